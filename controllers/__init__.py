@@ -1,0 +1,1 @@
+"""Pluggable controllers, registered under the ``continuum_hil.controllers`` entry points."""

@@ -1,0 +1,117 @@
+"""CC model-based controller: Jacobian pseudo-inverse with a null-space term (Eq. 6.39-6.40).
+
+Each control step (triggered by a new target):
+
+    dp*     = p_target - p_feedback
+    du      = J+ dp* + (I - J+ J) beta (u0 - u_k)          (Eq. 3.22, 6.39)
+    u_{k+1} = u_k + Kp du                                   (Eq. 6.40)
+
+then the per-step change is bounded by ``max_step`` (the stepper speed bounds the actuation per
+step) and u is clamped to the actuator limits. J is the analytic CC Jacobian at u_k.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+from controllers.cc_kinematics import ChamberCCModel, KinematicModel, TendonCCModel
+from hil.components import AssemblyContext, Controller
+from hil.errors import HilError
+from hil.messages import ActuatorCommand, Target, TipPose
+from hil.node import Context, Node
+
+
+@dataclass(frozen=True)
+class CCModelParams:
+    """Scenario table of the CC model-based controller."""
+
+    model: Literal["tendon_planar", "pneumatic_3ch"] = "tendon_planar"
+    """Which CC model the controller believes (in the plant's actuator units)."""
+    kp: float = 1.0
+    """Proportional gain Kp of Eq. 6.40 (the thesis tunes 0.04-0.10 on the real robot)."""
+    beta: float = 0.1
+    """Null-space gain beta of Eq. 6.39, pulling u towards its initial value u0."""
+    length_mm: float = 65.0
+    """Bendable length the model assumes (mm)."""
+    tendon_spacing_mm: float = 2.0
+    """Tendon spacing dR (mm), tendon model only."""
+    chamber_offset_mm: float = 4.0
+    """Chamber offset d (mm), pneumatic model only."""
+    steps_per_mm: tuple[float, float, float] = (100.0, 100.0, 100.0)
+    """Linear stepper map alpha of Eq. 6.41 (steps/mm), pneumatic model only."""
+    max_step: tuple[float, ...] = ()
+    """Largest change of each actuator per control step (actuator units); empty = unbounded."""
+
+    def __post_init__(self) -> None:
+        if not self.kp > 0:
+            raise ValueError(f"kp must be > 0, got {self.kp}")
+        if self.beta < 0:
+            raise ValueError(f"beta must be >= 0, got {self.beta}")
+        if any(s <= 0 for s in self.max_step):
+            raise ValueError(f"max_step values must be > 0, got {self.max_step}")
+
+    def kinematic_model(self) -> KinematicModel:
+        if self.model == "tendon_planar":
+            return TendonCCModel(self.length_mm, self.tendon_spacing_mm)
+        return ChamberCCModel(self.length_mm, self.chamber_offset_mm, self.steps_per_mm)
+
+
+def cc_step(model: KinematicModel, u: np.ndarray, p_feedback: np.ndarray, p_target: np.ndarray,
+            u0: np.ndarray, kp: float, beta: float) -> np.ndarray:
+    """One step of Eq. 6.39-6.40 before limits: the next actuator command (n,)."""
+    jac = model.jacobian(u)
+    j_pinv = np.linalg.pinv(jac)
+    null = np.eye(len(u)) - j_pinv @ jac
+    du = j_pinv @ (p_target - p_feedback) + null @ (beta * (u0 - u))
+    return u + kp * du
+
+
+class CCModelNode(Node):
+    """CC model-based controller node (Eq. 6.39-6.40)."""
+
+    def __init__(self, name: str, params: CCModelParams, u0: np.ndarray, lower: np.ndarray,
+                 upper: np.ndarray) -> None:
+        super().__init__(name)
+        self.params = params
+        self.model = params.kinematic_model()
+        self.u0, self.lower, self.upper = u0, lower, upper
+        self.max_step = np.asarray(params.max_step) if params.max_step else np.full(len(u0), np.inf)
+        self.declare_input("feedback", TipPose)
+        self.declare_input("target", Target, on_message=self._on_target)
+        self.declare_output("command", ActuatorCommand)
+
+    def initial_state(self, rng: np.random.Generator) -> Any:
+        return {"u": self.u0.copy()}
+
+    def _on_target(self, ctx: Context, msg: Any) -> None:
+        feedback = ctx.latest("feedback")
+        if not isinstance(feedback, TipPose):
+            return  # no feedback yet: hold
+        u = ctx.state["u"]
+        p = self.params
+        u_next = cc_step(self.model, u, feedback.position_mm, msg.position_mm, self.u0, p.kp,
+                         p.beta)
+        u_next = u + np.clip(u_next - u, -self.max_step, self.max_step)
+        u_next = np.clip(u_next, self.lower, self.upper)
+        ctx.state["u"] = u_next
+        ctx.emit("command", ActuatorCommand(t_sample_s=ctx.time_s, position=u_next))
+
+
+class CCModelController(Controller):
+    """CC model-based Jacobian pseudo-inverse control with null-space term (Eq. 6.39-6.41)."""
+
+    Params = CCModelParams
+
+    @classmethod
+    def create(cls, name: str, params: Any, ctx: AssemblyContext) -> Node:
+        if ctx.plant is None:
+            raise HilError("the cc_model controller needs a plant")
+        n = len(ctx.plant.actuator_names)
+        if params.max_step and len(params.max_step) != n:
+            raise HilError(f"controller.max_step: expected {n} values (one per actuator: "
+                           f"{', '.join(ctx.plant.actuator_names)}), got {len(params.max_step)}")
+        return CCModelNode(name, params, np.array(ctx.plant.initial_position),
+                           np.array(ctx.plant.lower_limits), np.array(ctx.plant.upper_limits))

@@ -1,0 +1,1 @@
+"""Pure physics models: kinematics, actuation maps and plant models (mm, rad)."""

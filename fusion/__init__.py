@@ -1,0 +1,1 @@
+"""Estimators and fusion, registered under ``continuum_hil.estimators`` / ``.fusers``."""

@@ -1,0 +1,185 @@
+"""The ``hil`` command line: run, validate, list, serve, bench (+ registered sub-commands).
+
+Exit codes: 0 ok, 2 user error (bad scenario, bad arguments), 1 internal error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import traceback
+from collections.abc import Sequence
+from importlib.metadata import entry_points
+
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from hil import registry
+from hil.errors import HilError
+
+DEFAULT_SCENARIO = "ch3-cc-square"
+console = Console(stderr=True)
+out = Console()
+
+
+class UserError(HilError):
+    """Bad command-line usage."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise UserError(f"{self.prog}: {message}")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="hil", description="continuum-hil: HIL emulation for continuum robots")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    run = sub.add_parser("run", help="run a scenario and report its metrics")
+    run.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
+                     help=f"scenario file or name (default: {DEFAULT_SCENARIO})")
+    run.add_argument("--seed", type=int, help="override the scenario's seed")
+    run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                     help="override any scenario value, e.g. --set controller.kp=0.5")
+    run.add_argument("--json", help="write metrics JSON here")
+    run.add_argument("--trace", help="write the per-control-step trace (.csv or .parquet)")
+    mode = run.add_mutually_exclusive_group()
+    mode.add_argument("--fast", action="store_true", help="simulated time, as fast as possible "
+                      "(default)")
+    mode.add_argument("--realtime", action="store_true", help="wall-clock time")
+    val = sub.add_parser("validate", help="check a scenario (schema and graph) without running")
+    val.add_argument("scenario")
+    val.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    sub.add_parser("list", help="registered plants, devices, estimators, fusers, controllers")
+    for name, helptext in (("serve", "run one device emulator as its own process"),
+                           ("bench", "run benchmarks (e.g. hil bench devices)")):
+        sp = sub.add_parser(name, help=helptext, add_help=False)
+        sp.add_argument("target", nargs="?")
+        sp.add_argument("args", nargs=argparse.REMAINDER)
+    for ep in entry_points(group=registry.GROUP_PREFIX + "commands"):
+        sp = sub.add_parser(ep.name, help="(plugin command)", add_help=False)
+        sp.add_argument("args", nargs=argparse.REMAINDER)
+    return p
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from hil.run import run_scenario
+    from hil.scenario import load
+    from hil.scenario.assemble import assemble
+    from hil.trace import write_path, write_trace
+
+    overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
+    sc = load(args.scenario, overrides)
+    assembly = assemble(sc)  # every check before anything runs
+    with Progress(TextColumn(f"[bold]{sc.name}[/] seed {sc.seed}"), BarColumn(),
+                  TextColumn("{task.completed:.1f}/{task.total:.1f} s sim"), TimeElapsedColumn(),
+                  console=console, transient=False) as bar:
+        task = bar.add_task("run", total=sc.duration_s)
+        result = run_scenario(sc, realtime=args.realtime, assembly=assembly,
+                              progress=lambda t: bar.update(task, completed=t))
+    table = Table(title=f"{sc.name} (seed {sc.seed})")
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    for k, v in result.metrics.items():
+        if "." not in k:
+            table.add_row(k, f"{v:.4g}")
+    out.print(table)
+    console.print(f"wall time {result.wall_s:.2f} s for {sc.duration_s:g} s simulated "
+                  f"({sc.duration_s / max(result.wall_s, 1e-9):.1f}x real time)")
+    json_path = args.json or sc.outputs.json
+    if json_path:
+        result.write_json(json_path)
+        console.print(f"metrics -> {json_path}")
+    trace_path = args.trace or sc.outputs.trace
+    if trace_path:
+        write_trace(trace_path, result.table)
+        write_path(f"{trace_path}.path.csv", result.path_mm)
+        console.print(f"trace -> {trace_path} (+ reference polyline {trace_path}.path.csv)")
+    return 0
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    from hil.scenario import load
+    from hil.scenario.assemble import assemble
+
+    sc = load(args.scenario, args.overrides)
+    graph = assemble(sc).graph
+    out.print(f"[green]ok[/]: {sc.file} — {len(graph.nodes)} nodes, "
+              f"{len(graph.connections)} connections")
+    out.print(graph.describe())
+    return 0
+
+
+def _cmd_list(args: argparse.Namespace) -> int:
+    from hil.paths import BUILTIN
+    from hil.scenario.loader import scenario_dirs
+
+    for kind, title in registry.KINDS.items():
+        table = Table(title=title, show_header=False, title_justify="left")
+        table.add_column("name", style="bold")
+        table.add_column("description")
+        for name in registry.names(kind):
+            try:
+                desc = registry.describe(kind, name)
+            except HilError as exc:
+                desc = f"[red]unavailable[/]: {exc}"
+            table.add_row(name, desc)
+        if not registry.names(kind):
+            table.add_row("(none yet)", "")
+        out.print(table)
+    out.print(f"paths: {', '.join(BUILTIN)}, or a CSV file of x_mm,y_mm,z_mm")
+    found = sorted({f.stem for d in scenario_dirs() if d.is_dir() for f in d.glob("*.toml")})
+    out.print(f"scenarios: {', '.join(found)}")
+    return 0
+
+
+def _plugin(group: str, name: str | None, args: list[str]) -> int:
+    known = registry.names(group)
+    if not name or name in ("-h", "--help"):
+        out.print(f"hil {group}: one of {', '.join(known) or 'none'}")
+        return 0 if name else 2
+    return int(registry.load(group, name, what=f"hil {group} target")(args) or 0)
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    known = registry.names("bench")
+    chosen = [n for n in known if args.target and (n == args.target
+                                                     or n.startswith(f"{args.target}."))]
+    if not chosen:
+        raise UserError(f"hil bench {args.target or ''}: expected a group or name; known: "
+                        f"{', '.join(sorted({n.split('.')[0] for n in known} | set(known)))}")
+    status = 0
+    for name in chosen:
+        console.rule(f"bench {name}")
+        status |= int(registry.load("bench", name)(list(args.args)) or 0)
+    return status
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``hil`` console script."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        args = _parser().parse_args(argv)
+        if args.command == "run":
+            return _cmd_run(args)
+        if args.command == "validate":
+            return _cmd_validate(args)
+        if args.command == "list":
+            return _cmd_list(args)
+        if args.command == "serve":
+            return _plugin("serve", args.target, list(args.args))
+        if args.command == "bench":
+            return _cmd_bench(args)
+        return _plugin("commands", args.command, list(args.args))
+    except HilError as exc:
+        console.print(f"[red]error:[/] {exc}", highlight=False, markup=True, soft_wrap=True)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    except Exception:  # internal error: show the traceback, exit 1
+        traceback.print_exc()
+        return 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

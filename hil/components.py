@@ -1,0 +1,76 @@
+"""Contracts of the pluggable components a scenario names: plants and controllers.
+
+(Devices are in `hil.device`.) Each component class has a ``Params`` frozen dataclass, which is
+the schema of its scenario table, and a factory classmethod that returns graph nodes. Ports by
+convention, so the assembler can wire any plant to any controller:
+
+* plant node: input ``actuator_command`` (ActuatorCommand), output ``state`` (PlantState);
+* controller node: inputs ``feedback`` (TipPose) and ``target`` (Target; a new target triggers
+  a control step), output ``command`` (ActuatorCommand).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+from hil.graph import GraphBuilder
+from hil.node import Node
+
+
+@dataclass(frozen=True)
+class NoParams:
+    """A component without parameters."""
+
+
+@dataclass(frozen=True)
+class PlantInfo:
+    """What the rest of the graph may know of a plant: its actuators and their limits."""
+
+    actuator_names: tuple[str, ...]
+    lower_limits: tuple[float, ...]
+    upper_limits: tuple[float, ...]
+    initial_position: tuple[float, ...]
+    physics_rate_hz: float
+
+
+@dataclass(frozen=True)
+class AssemblyContext:
+    """What a component needs to add itself to a graph.
+
+    ``plant_state`` is the output path of ground truth (``"plant.state"``), ``plant_actuators``
+    the plant's actuator names, ``disturbances`` the scenario's time line (kind -> list of
+    disturbance tables).
+    """
+
+    builder: GraphBuilder
+    plant_state: str
+    plant_actuators: tuple[str, ...]
+    seed: int
+    disturbances: dict[str, list[Any]]
+    scenario_dir: str
+    plant: PlantInfo | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class Plant:
+    """Base of a plant factory (registered under ``continuum_hil.plants``)."""
+
+    Params: ClassVar[type] = NoParams
+
+    @classmethod
+    def create(cls, name: str, params: Any, physics_rate_hz: float,
+               disturbances: dict[str, list[Any]]) -> tuple[Node, PlantInfo]:
+        """Build the plant node and describe its actuators."""
+        raise NotImplementedError
+
+
+class Controller:
+    """Base of a controller factory (registered under ``continuum_hil.controllers``)."""
+
+    Params: ClassVar[type] = NoParams
+
+    @classmethod
+    def create(cls, name: str, params: Any, ctx: AssemblyContext) -> Node:
+        """Build the controller node (ports: feedback, target -> command)."""
+        raise NotImplementedError

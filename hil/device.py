@@ -1,0 +1,48 @@
+"""The device contract: how a device family puts its emulator and driver into a graph.
+
+A device family (``devices/<family>/``) registers a `Device` subclass under the
+``continuum_hil.devices`` entry points. The scenario's ``[devices.NAME]`` table gives its
+``type``, ``rate_hz``, ``link`` and family parameters (validated against ``Params``).
+
+* ``link = "memory"``: the family adds its emulator node (reading ``PlantState`` from the
+  plant) and its driver node, joined by an in-memory byte link (simulated time).
+* ``link = "udp://..."`` (or serial, socketcand, http): only the driver node is added and its
+  endpoint is bound to the real transport; the far side is a real device or ``hil serve``.
+
+Either way the driver is the same code, and bytes always go through the codec.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from hil.components import AssemblyContext
+from hil.links.memory import MemoryLinkParams
+
+__all__ = ["AssemblyContext", "Device", "DeviceParams"]
+
+
+@dataclass(frozen=True)
+class DeviceParams:
+    """Fields every device table has (families extend this dataclass)."""
+
+    rate_hz: float = 100.0
+    link: str = "memory"
+    latency_s: float = 1e-4
+    jitter_s: float = 0.0
+    drop_probability: float = 0.0
+
+    def memory_link_params(self, ordered: bool = True) -> MemoryLinkParams:
+        return MemoryLinkParams(self.latency_s, self.jitter_s, self.drop_probability, ordered)
+
+
+class Device:
+    """Base of a device family's graph factory. ``add`` returns the driver's output paths."""
+
+    Params: ClassVar[type[DeviceParams]] = DeviceParams
+
+    @classmethod
+    def add(cls, name: str, params: Any, ctx: AssemblyContext) -> dict[str, str]:
+        """Add emulator (memory link only) and driver nodes; return {output name: path}."""
+        raise NotImplementedError

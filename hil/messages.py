@@ -1,0 +1,160 @@
+"""Typed, timestamped, immutable messages: the only things graph nodes exchange.
+
+Every message carries ``t_sample_s`` (simulated or wall time at which the physics / device was
+sampled) and ``t_arrival_s`` (when it reached the consumer, after link latency). Array fields are
+made read-only on construction so a message can be shared between consumers without copies.
+Units are in the field names (``position_mm``, ``wavelength_nm``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+def frozen_array(values: Any, shape: tuple[int, ...] | None = None) -> FloatArray:
+    """Return a read-only float64 copy of ``values``, optionally checking its shape."""
+    arr = np.array(values, dtype=np.float64)
+    if shape is not None and arr.shape != shape:
+        raise ValueError(f"expected an array of shape {shape}, got {arr.shape}")
+    arr.setflags(write=False)
+    return arr
+
+
+@functools.cache
+def _field_names(cls: type) -> tuple[str, ...]:
+    return tuple(f.name for f in dataclasses.fields(cls))
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Message:
+    """Base of every message: when it was sampled and when it arrived (seconds)."""
+
+    t_sample_s: float
+    t_arrival_s: float = math.nan
+
+    #: Fields left out of trace columns (e.g. images).
+    trace_exclude: ClassVar[tuple[str, ...]] = ()
+
+    def __post_init__(self) -> None:
+        for name in _field_names(type(self)):
+            value = getattr(self, name)
+            if isinstance(value, np.ndarray) and value.flags.writeable:
+                value = value.copy()
+                value.setflags(write=False)
+                object.__setattr__(self, name, value)
+
+    def arrived(self, t_arrival_s: float) -> Message:
+        """A copy stamped with its arrival time (fields are immutable, so a shallow copy)."""
+        new = object.__new__(type(self))
+        new.__dict__.update(self.__dict__)
+        object.__setattr__(new, "t_arrival_s", t_arrival_s)
+        return new
+
+    def columns(self, prefix: str) -> dict[str, float]:
+        """Flatten numeric fields into trace columns ``prefix.field[i]`` (row-major)."""
+        out: dict[str, float] = {}
+        for f in dataclasses.fields(self):
+            if f.name in self.trace_exclude:
+                continue
+            value = getattr(self, f.name)
+            key = f"{prefix}.{f.name}"
+            if isinstance(value, bool | int | float | np.floating | np.integer):
+                out[key] = float(value)
+            elif isinstance(value, np.ndarray) and value.dtype.kind in "fiub":
+                flat = value.reshape(-1)
+                for i, v in enumerate(flat):
+                    out[f"{key}[{i}]"] = float(v)
+        return out
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class TipPose(Message):
+    """Pose of the robot tip in the robot base frame: position (3,) mm, rotation (3, 3)."""
+
+    position_mm: FloatArray
+    rotation: FloatArray = field(default_factory=lambda: frozen_array(np.eye(3)))
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class PoseEstimate(TipPose):
+    """A tip pose estimated by an estimator or fuser, with a 3x3 position covariance (mm^2)."""
+
+    position_cov_mm2: FloatArray = field(
+        default_factory=lambda: frozen_array(np.full((3, 3), np.nan))
+    )
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class PlantState(Message):
+    """Ground truth from the physics: actuator positions, tip pose and backbone points.
+
+    Emulators sample this to synthesise their sensor data; it never reaches a controller except
+    through a device or an explicit ``feedback = "ground_truth"`` in the scenario.
+    """
+
+    actuator_position: FloatArray
+    tip_position_mm: FloatArray
+    tip_rotation: FloatArray
+    backbone_mm: FloatArray
+    trace_exclude: ClassVar[tuple[str, ...]] = ("backbone_mm",)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class ActuatorCommand(Message):
+    """Set-points for the actuators, in the plant's actuator units (see the plant's names)."""
+
+    position: FloatArray
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class ActuatorState(Message):
+    """Measured actuator positions as reported by the drives."""
+
+    position: FloatArray
+    velocity: FloatArray
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Target(Message):
+    """The current reference point (mm) with its index on the path and the path cycle number."""
+
+    position_mm: FloatArray
+    index: int
+    cycle: int
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class FbgPeaks(Message):
+    """One interrogator scan: peak wavelengths (channels, gratings) in nm, NaN for 'no peak'."""
+
+    wavelength_nm: FloatArray
+    frame_counter: int
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class CameraFrame(Message):
+    """One camera image (H, W) or (H, W, 3) uint8 with its frame counter."""
+
+    image: NDArray[np.uint8]
+    frame_counter: int
+    trace_exclude: ClassVar[tuple[str, ...]] = ("image",)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class EmSensorPose(Message):
+    """One EM sensor reading: position (3,) mm, quaternion (4,) wxyz, RMS error, missing flag."""
+
+    position_mm: FloatArray
+    quaternion_wxyz: FloatArray
+    rms_error_mm: float
+    missing: bool
+    frame_number: int

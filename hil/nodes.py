@@ -1,0 +1,100 @@
+"""Core graph nodes every scenario uses: the reference, a perfect pose sensor, the recorder."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hil.messages import ActuatorCommand, Message, PlantState, Target, TipPose
+from hil.node import Context, Node
+from hil.scenario.model import ReferenceSpec
+
+
+class ReferenceNode(Node):
+    """Publishes the current target at ``rate_hz``: moving along the path, or waypoint by waypoint.
+
+    Moving: the target advances at constant speed along the polyline's arc length, one cycle per
+    ``period_s``; after the last cycle it holds the end point. Waypoints: each point is held for
+    ``dwell_s``.
+    """
+
+    def __init__(self, name: str, path_mm: NDArray[np.float64], closed: bool,
+                 spec: ReferenceSpec) -> None:
+        super().__init__(name)
+        self.path_mm = path_mm
+        self.closed = closed
+        self.spec = spec
+        pts = np.vstack([path_mm, path_mm[:1]]) if closed else path_mm
+        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        self._walk = pts
+        self._s = np.concatenate([[0.0], np.cumsum(seg)])
+        self.declare_output("target", Target)
+        self.declare_periodic(1.0 / spec.rate_hz, self._tick)
+
+    def target_at(self, t_s: float) -> tuple[NDArray[np.float64], int, int]:
+        """(position (3,) mm, path index, cycle) at time ``t_s``."""
+        spec, n = self.spec, len(self.path_mm)
+        if spec.mode == "waypoints":
+            k = min(int(t_s // spec.dwell_s), n * spec.cycles - 1)
+            return self.path_mm[k % n], k % n, k // n
+        cycle = int(t_s // spec.period_s)
+        if cycle >= spec.cycles:
+            return self._walk[-1], n - 1 if not self.closed else 0, spec.cycles - 1
+        s = (t_s / spec.period_s - cycle) * self._s[-1]
+        i = int(np.clip(np.searchsorted(self._s, s, side="right") - 1, 0, len(self._s) - 2))
+        f = (s - self._s[i]) / max(self._s[i + 1] - self._s[i], 1e-12)
+        pos = self._walk[i] * (1 - f) + self._walk[i + 1] * f
+        return pos, i % n, cycle
+
+    def _tick(self, ctx: Context) -> None:
+        pos, index, cycle = self.target_at(ctx.time_s)
+        ctx.emit("target", Target(t_sample_s=ctx.time_s, position_mm=pos, index=index, cycle=cycle))
+
+
+class GroundTruthPose(Node):
+    """A perfect tip-pose sensor: forwards the plant's ground-truth pose as a TipPose."""
+
+    def __init__(self, name: str) -> None:
+        super().__init__(name)
+        self.declare_input("plant", PlantState, on_message=self._on_state)
+        self.declare_output("pose", TipPose)
+
+    def _on_state(self, ctx: Context, msg: Message) -> None:
+        assert isinstance(msg, PlantState)
+        ctx.emit("pose", TipPose(t_sample_s=msg.t_sample_s, position_mm=msg.tip_position_mm,
+                                 rotation=msg.tip_rotation))
+
+
+class TraceRecorder(Node):
+    """One row per control step (on each command): target, ground truth, estimates, actuators.
+
+    Ground truth columns are prefixed ``gt.``, estimates ``est.<name>.``, the target ``target.``
+    and the command ``cmd.``, so estimates are never confused with the truth.
+    """
+
+    def __init__(self, name: str, estimates: dict[str, type[Message]]) -> None:
+        super().__init__(name)
+        self.estimate_names = tuple(estimates)
+        self.declare_input("command", ActuatorCommand, on_message=self._on_command)
+        self.declare_input("target", Target)
+        self.declare_input("ground_truth", PlantState)
+        for est, msg_type in estimates.items():
+            self.declare_input(f"est_{est}", msg_type, required=False)
+
+    def initial_state(self, rng: np.random.Generator) -> Any:
+        return []
+
+    def _on_command(self, ctx: Context, msg: Message) -> None:
+        row: dict[str, float] = {"t_s": ctx.time_s}
+        for prefix, port in (("target", "target"), ("gt", "ground_truth")):
+            latest = ctx.latest(port)
+            if latest is not None:
+                row.update(latest.columns(prefix))
+        for est in self.estimate_names:
+            latest = ctx.latest(f"est_{est}")
+            if latest is not None:
+                row.update(latest.columns(f"est.{est}"))
+        row.update(msg.columns("cmd"))
+        ctx.state.append(row)

@@ -1,0 +1,156 @@
+"""Load a scenario TOML file, apply ``--set`` overrides, and validate every table.
+
+Errors are `ScenarioError`s naming the file, the key path and what was expected.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from hil import registry
+from hil.errors import HilError, ScenarioError
+from hil.scenario.model import (
+    ComponentSpec,
+    Disturbance,
+    MetricsSpec,
+    OutputsSpec,
+    ReferenceSpec,
+    Scenario,
+    ScenarioHeader,
+)
+from hil.schema import convert, parse_dataclass
+
+SECTIONS = ("plant", "controller", "devices", "estimators", "fusion", "disturbances",
+            "reference", "metrics", "outputs")
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``key.path=value`` -> (["key", "path"], value); value is TOML, else a plain string."""
+    key, sep, raw = text.partition("=")
+    if not sep or not key.strip():
+        raise HilError(f"--set {text!r}: expected key.path=value")
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return key.strip().split("."), value
+
+
+def apply_overrides(data: dict[str, Any], overrides: list[str]) -> None:
+    """Set each ``key.path=value`` in the raw table (validation happens afterwards)."""
+    for text in overrides:
+        path, value = parse_override(text)
+        table = data
+        for part in path[:-1]:
+            nxt = table.setdefault(part, {})
+            if not isinstance(nxt, dict):
+                raise HilError(f"--set {text!r}: '{part}' is not a table")
+            table = nxt
+        table[path[-1]] = value
+
+
+def _component(kind: str, key: str, table: Any, file: str) -> ComponentSpec:
+    if not isinstance(table, dict):
+        raise ScenarioError(file, key, "a table with a 'type' key", table)
+    if "type" not in table:
+        raise ScenarioError(file, f"{key}.type", f"a {kind[:-1]} type name (required); known: "
+                            f"{', '.join(registry.names(kind)) or 'none'}")
+    type_name = table["type"]
+    if not isinstance(type_name, str):
+        raise ScenarioError(file, f"{key}.type", "a string", type_name)
+    known = registry.names(kind)
+    if type_name not in known:
+        hint = registry.unknown_name_hint(type_name, known)
+        raise ScenarioError(file, f"{key}.type", f"a registered {kind[:-1]} type{hint}", type_name)
+    factory = registry.load(kind, type_name)
+    rest = {k: v for k, v in table.items() if k != "type"}
+    params = parse_dataclass(factory.Params, rest, key, file)
+    return ComponentSpec(type=type_name, params=params, key=key)
+
+
+def _components(kind: str, key: str, tables: Any, file: str) -> dict[str, ComponentSpec]:
+    if not isinstance(tables, dict):
+        raise ScenarioError(file, key, "a table of named tables", tables)
+    return {name: _component(kind, f"{key}.{name}", t, file) for name, t in tables.items()}
+
+
+def _disturbances(items: Any, file: str) -> tuple[Disturbance, ...]:
+    if not isinstance(items, list):
+        raise ScenarioError(file, "disturbances", "an array of tables ([[disturbances]])", items)
+    out = []
+    for i, item in enumerate(items):
+        key = f"disturbances[{i}]"
+        if not isinstance(item, dict) or "kind" not in item:
+            raise ScenarioError(file, f"{key}.kind", "a disturbance kind (required)")
+        d = Disturbance(
+            kind=convert(str, item["kind"], f"{key}.kind", file),
+            start_s=convert(float, item.get("start_s", 0.0), f"{key}.start_s", file),
+            end_s=convert(float, item.get("end_s", float("inf")), f"{key}.end_s", file),
+            params={k: v for k, v in item.items() if k not in ("kind", "start_s", "end_s")},
+        )
+        if d.end_s < d.start_s:
+            raise ScenarioError(file, f"{key}.end_s", f"a time >= start_s ({d.start_s})", d.end_s)
+        out.append(d)
+    return tuple(out)
+
+
+def validate(data: dict[str, Any], file: str = "") -> Scenario:
+    """Validate a raw scenario table into a `Scenario`."""
+    header = parse_dataclass(ScenarioHeader, {k: v for k, v in data.items() if k not in SECTIONS},
+                             "", file)
+    for required in ("plant", "controller"):
+        if required not in data:
+            raise ScenarioError(file, required, "a table with a 'type' key (required)")
+    fusion = data.get("fusion")
+    return Scenario(
+        name=header.name,
+        duration_s=header.duration_s,
+        description=header.description,
+        seed=header.seed,
+        physics_rate_hz=header.physics_rate_hz,
+        actuation_delay_s=header.actuation_delay_s,
+        feedback=header.feedback,
+        file=file,
+        plant=_component("plants", "plant", data["plant"], file),
+        controller=_component("controllers", "controller", data["controller"], file),
+        devices=_components("devices", "devices", data.get("devices", {}), file),
+        estimators=_components("estimators", "estimators", data.get("estimators", {}), file),
+        fusion=None if fusion is None else _component("fusers", "fusion", fusion, file),
+        disturbances=_disturbances(data.get("disturbances", []), file),
+        reference=parse_dataclass(ReferenceSpec, data.get("reference", {}), "reference", file),
+        metrics=parse_dataclass(MetricsSpec, data.get("metrics", {}), "metrics", file),
+        outputs=parse_dataclass(OutputsSpec, data.get("outputs", {}), "outputs", file),
+    )
+
+
+def scenario_dirs() -> list[Path]:
+    """Where scenario names are looked up: ./scenarios, then the project's scenarios/."""
+    return [Path.cwd() / "scenarios", Path(__file__).resolve().parents[2] / "scenarios"]
+
+
+def resolve(path_or_name: str) -> Path:
+    """A scenario file path, or a scenario name like ``ch3-cc-square``."""
+    p = Path(path_or_name)
+    if p.suffix == ".toml" or p.exists():
+        return p
+    for d in scenario_dirs():
+        candidate = d / f"{path_or_name}.toml"
+        if candidate.exists():
+            return candidate
+    known = sorted({f.stem for d in scenario_dirs() if d.is_dir() for f in d.glob("*.toml")})
+    raise HilError(f"no scenario {path_or_name!r}{registry.unknown_name_hint(path_or_name, known)}")
+
+
+def load(path_or_name: str, overrides: list[str] | None = None) -> Scenario:
+    """Read, override and validate a scenario file."""
+    path = resolve(path_or_name)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise HilError(f"scenario file {path} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise HilError(f"{path}: not valid TOML ({exc})") from None
+    apply_overrides(data, overrides or [])
+    return validate(data, str(path))

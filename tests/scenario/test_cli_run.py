@@ -1,0 +1,125 @@
+"""End to end: `hil run` on the thesis scenarios, determinism, trace recomputation, errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hil import metrics
+from hil.cli import main
+from hil.paths import polyline_distance
+from hil.scenario import load
+from hil.trace import read_trace
+
+ROOT = Path(__file__).resolve().parents[2]
+SQUARE = str(ROOT / "scenarios" / "ch3-cc-square.toml")
+
+
+def test_ch3_square_mean_tracking_error_below_0_1_mm(tmp_path: Path) -> None:
+    out = tmp_path / "m.json"
+    assert main(["run", SQUARE, "--json", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["scenario"] == "ch3-cc-square"
+    assert doc["seed"] == 1
+    assert set(doc) == {"scenario", "seed", "metrics", "comparisons"}
+    # thesis §3.3.1 reports 0.0443 mm; a 20 Hz loop lags a 1 mm/s target by ~0.05 mm
+    assert 0.0 < doc["metrics"]["tracking_error_mean_mm"] < 0.1
+    assert doc["metrics"]["control_steps"] == 1600
+
+
+def test_same_seed_gives_byte_identical_json(tmp_path: Path) -> None:
+    args = ["run", SQUARE, "--set", "duration_s=12", "--set", "reference.period_s=6"]
+    for name in ("a.json", "b.json"):
+        assert main([*args, "--json", str(tmp_path / name)]) == 0
+    assert (tmp_path / "a.json").read_bytes() == (tmp_path / "b.json").read_bytes()
+    assert main([*args, "--seed", "2", "--json", str(tmp_path / "c.json")]) == 0
+    assert json.loads((tmp_path / "c.json").read_text())["seed"] == 2
+
+
+def test_metrics_recomputed_from_trace_equal_json(tmp_path: Path) -> None:
+    circle = str(ROOT / "scenarios" / "ch3-cc-circle.toml")
+    js, tr = tmp_path / "m.json", tmp_path / "trace.csv"
+    assert main(["run", circle, "--set", "duration_s=25", "--json", str(js),
+                 "--trace", str(tr)]) == 0
+    table = read_trace(tr)
+    expected = json.loads(js.read_text())["metrics"]
+    # ground truth and estimates are separate columns
+    assert "gt.tip_position_mm[0]" in table and "est.feedback.position_mm[0]" in table
+    assert "cmd.position[2]" in table and "gt.actuator_position[2]" in table
+    path_mm = np.loadtxt(f"{tr}.path.csv", delimiter=",", skiprows=1)
+    sc = load(circle, ["duration_s=25"])
+    again = metrics.compute(table, path_mm, True, sc.metrics)
+    assert again == expected
+    # and by hand, the way a user would in pandas
+    keep = table["t_s"] >= sc.metrics.start_s
+    gt = metrics.xyz(table, "gt.tip_position_mm")[keep]
+    err = np.linalg.norm(gt - metrics.xyz(table, "target.position_mm")[keep], axis=1)
+    assert np.mean(err) == pytest.approx(expected["tracking_error_mean_mm"], rel=1e-12)
+    dev = polyline_distance(gt, path_mm, closed=True)
+    assert np.max(dev) == pytest.approx(expected["path_deviation_max_mm"], rel=1e-12)
+
+
+def _write(tmp_path: Path, text: str) -> str:
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    return str(p)
+
+
+GOOD = (ROOT / "scenarios" / "ch3-cc-square.toml").read_text()
+
+
+@pytest.mark.parametrize(("mutation", "needles"), [
+    (("kp = 1.0", "kpp = 1.0"), ["controller.kpp", "did you mean 'controller.kp'"]),
+    (("kp = 1.0", 'kp = "fast"'), ["controller.kp", "a number", "'fast'"]),
+    (('type = "cc_model"', 'type = "cc_modle"'), ["controller.type", "did you mean 'cc_model'"]),
+    (("duration_s = 80.0", "duraton_s = 80.0"), ["duraton_s", "did you mean 'duration_s'"]),
+    (('plane = "xz"', 'plane = "xq"'), ["reference.plane", "one of 'xy', 'xz', 'yz'"]),
+    (("max_step = [0.5, 0.05, 0.1]", "max_step = [0.5, 0.05]"),
+     ["controller.max_step", "3 values"]),
+])
+def test_user_errors_exit_2_naming_the_key(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                           mutation: tuple[str, str], needles: list[str]) -> None:
+    assert mutation[0] in GOOD
+    path = _write(tmp_path, GOOD.replace(mutation[0], mutation[1], 1))
+    assert main(["run", path]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    flat = " ".join(err.split())
+    assert "bad.toml" in flat
+    for needle in needles:
+        assert needle in flat
+
+
+def test_validate_and_list(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["validate", SQUARE]) == 0
+    text = capsys.readouterr().out
+    assert "controller.command -> plant.actuator_command" in text
+    assert main(["list"]) == 0
+    text = capsys.readouterr().out
+    for name in ("tendon_planar", "soft_pneumatic_3ch", "cc_model", "udp"):
+        assert name in text
+
+
+def test_bad_override_and_missing_file(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", SQUARE, "--set", "nonsense"]) == 2
+    assert main(["run", "no-such-scenario"]) == 2
+    assert main(["run", SQUARE, "--set", "feedback=plant.nowhere"]) == 2
+    err = capsys.readouterr().err
+    assert "expected key.path=value" in err
+    assert "no scenario 'no-such-scenario'" in err
+    assert "'plant' has no output 'nowhere'" in err
+
+
+def test_console_script_exit_codes() -> None:
+    """The installed `hil` entry point: 0 ok, 2 usage error."""
+    hil = Path(sys.executable).with_name("hil")
+    ok = subprocess.run([str(hil), "validate", SQUARE], capture_output=True, timeout=60)
+    assert ok.returncode == 0
+    bad = subprocess.run([str(hil), "run", "--bogus"], capture_output=True, timeout=60)
+    assert bad.returncode == 2
+    assert b"Traceback" not in bad.stderr
