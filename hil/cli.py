@@ -8,8 +8,9 @@ from __future__ import annotations
 import argparse
 import sys
 import traceback
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from importlib.metadata import entry_points
+from pathlib import Path
 
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -63,29 +64,28 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from hil.run import run_scenario
-    from hil.scenario import load
-    from hil.scenario.assemble import assemble
+    from hil.run import run_with_variants
+    from hil.scenario import Scenario, load
     from hil.trace import write_path, write_trace
 
     overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
     sc = load(args.scenario, overrides)
-    assembly = assemble(sc)  # every check before anything runs
-    with Progress(TextColumn(f"[bold]{sc.name}[/] seed {sc.seed}"), BarColumn(),
+    with Progress(TextColumn("[bold]{task.description}[/]"), BarColumn(),
                   TextColumn("{task.completed:.1f}/{task.total:.1f} s sim"), TimeElapsedColumn(),
                   console=console, transient=False) as bar:
-        task = bar.add_task("run", total=sc.duration_s)
-        result = run_scenario(sc, realtime=args.realtime, assembly=assembly,
-                              progress=lambda t: bar.update(task, completed=t))
-    table = Table(title=f"{sc.name} (seed {sc.seed})")
-    table.add_column("metric")
-    table.add_column("value", justify="right")
-    for k, v in result.metrics.items():
-        if "." not in k:
-            table.add_row(k, f"{v:.4g}")
-    out.print(table)
-    console.print(f"wall time {result.wall_s:.2f} s for {sc.duration_s:g} s simulated "
-                  f"({sc.duration_s / max(result.wall_s, 1e-9):.1f}x real time)")
+
+        def progress_for(name: str, scen: Scenario) -> Callable[[float], None]:
+            label = f"{sc.name} seed {sc.seed}" + (f" variant {name}" if name else "")
+            task = bar.add_task(label, total=scen.duration_s)
+            return lambda t: bar.update(task, completed=t)
+
+        result, results = run_with_variants(sc, realtime=args.realtime, progress_for=progress_for)
+    out.print(_metrics_table(sc.name, sc.seed, result.metrics,
+                             {n: r.metrics for n, r in results.items()}))
+    wall = result.wall_s + sum(r.wall_s for r in results.values())
+    n_runs = 1 + len(results)
+    console.print(f"wall time {wall:.2f} s for {n_runs} x {sc.duration_s:g} s simulated "
+                  f"({n_runs * sc.duration_s / max(wall, 1e-9):.1f}x real time)")
     json_path = args.json or sc.outputs.json
     if json_path:
         result.write_json(json_path)
@@ -94,8 +94,32 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if trace_path:
         write_trace(trace_path, result.table)
         write_path(f"{trace_path}.path.csv", result.path_mm)
+        for name, r in results.items():
+            stem = Path(trace_path)
+            write_trace(stem.with_name(f"{stem.stem}.{name}{stem.suffix}"), r.table)
         console.print(f"trace -> {trace_path} (+ reference polyline {trace_path}.path.csv)")
     return 0
+
+
+def _metrics_table(name: str, seed: int, main: dict[str, float],
+                   variants: dict[str, dict[str, float]]) -> Table:
+    """Overall metrics of the main run beside each variant (same scenario, same seed)."""
+    table = Table(title=f"{name} (seed {seed})")
+    table.add_column("metric")
+    table.add_column("this run", justify="right")
+    for v in variants:
+        table.add_column(v, justify="right")
+        table.add_column("change", justify="right")
+    for k, value in main.items():
+        if "." in k:
+            continue
+        row = [k, f"{value:.4g}"]
+        for other in variants.values():
+            ov = other.get(k, float("nan"))
+            change = f"{100 * (value - ov) / abs(ov):+.1f} %" if ov and k != "control_steps" else ""
+            row += [f"{ov:.4g}", change]
+        table.add_row(*row)
+    return table
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:

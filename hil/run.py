@@ -5,8 +5,9 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -25,7 +26,7 @@ class RunResult:
     seed: int
     table: metrics.Table
     metrics: dict[str, float]
-    comparisons: dict[str, dict[str, float]]
+    comparisons: dict[str, Any]
     path_mm: np.ndarray
     wall_s: float
     realtime: bool
@@ -54,3 +55,37 @@ def run_scenario(sc: Scenario, *, realtime: bool = False,
     table = rows_to_table(runtime.contexts[RECORDER].state)
     scores = metrics.compute(table, assembly.path_mm, assembly.closed, sc.metrics) if table else {}
     return RunResult(sc, sc.seed, table, scores, {}, assembly.path_mm, wall, realtime)
+
+
+def relative_change_pct(main: dict[str, float], other: dict[str, float]) -> dict[str, float]:
+    """100 * (main - other) / |other| per shared metric: negative = main has the smaller value."""
+    return {k: 100.0 * (main[k] - other[k]) / abs(other[k]) for k in main
+            if k in other and other[k] != 0 and k != "control_steps"}
+
+
+def with_comparisons(main: RunResult, variants: dict[str, RunResult]) -> RunResult:
+    """Attach each variant's metrics and the main run's change relative to it."""
+    comps = {name: {"metrics": r.metrics,
+                    "main_vs_variant_pct": relative_change_pct(main.metrics, r.metrics)}
+             for name, r in variants.items()}
+    return replace(main, comparisons=comps)
+
+
+ProgressFor = Callable[[str, Scenario], Callable[[float], None] | None]
+
+
+def run_with_variants(sc: Scenario, *, realtime: bool = False,
+                      progress_for: ProgressFor | None = None) -> tuple[RunResult,
+                                                                       dict[str, RunResult]]:
+    """Run the scenario and each of its variants (same seed); every graph is checked first.
+
+    Returns the main result, with ``comparisons`` filled in, and the variants' own results.
+    """
+    runs = {"": (sc, assemble(sc))} | {n: (v, assemble(v)) for n, v in sc.variants.items()}
+    results = {}
+    for name, (scen, assembly) in runs.items():
+        progress = progress_for(name, scen) if progress_for else None
+        results[name] = run_scenario(scen, realtime=realtime, assembly=assembly,
+                                     progress=progress)
+    main = results.pop("")
+    return with_comparisons(main, results), results

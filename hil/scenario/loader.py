@@ -5,6 +5,7 @@ Errors are `ScenarioError`s naming the file, the key path and what was expected.
 
 from __future__ import annotations
 
+import copy
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -23,7 +24,7 @@ from hil.scenario.model import (
 from hil.schema import convert, parse_dataclass
 
 SECTIONS = ("plant", "controller", "devices", "estimators", "fusion", "disturbances",
-            "reference", "metrics", "outputs")
+            "reference", "metrics", "outputs", "variants")
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -38,17 +39,43 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return key.strip().split("."), value
 
 
+def set_path(data: dict[str, Any], path: list[str], value: Any, origin: str) -> None:
+    """Set ``data[path[0]][path[1]]... = value``, creating tables on the way."""
+    table = data
+    for part in path[:-1]:
+        nxt = table.setdefault(part, {})
+        if not isinstance(nxt, dict):
+            raise HilError(f"{origin}: '{part}' is not a table")
+        table = nxt
+    table[path[-1]] = value
+
+
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> None:
     """Set each ``key.path=value`` in the raw table (validation happens afterwards)."""
     for text in overrides:
         path, value = parse_override(text)
-        table = data
-        for part in path[:-1]:
-            nxt = table.setdefault(part, {})
-            if not isinstance(nxt, dict):
-                raise HilError(f"--set {text!r}: '{part}' is not a table")
-            table = nxt
-        table[path[-1]] = value
+        set_path(data, path, value, f"--set {text!r}")
+
+
+def _variants(data: dict[str, Any], file: str) -> dict[str, Scenario]:
+    """Each ``[variants.NAME]`` table of dotted keys -> the scenario with those keys set."""
+    tables = data.get("variants", {})
+    if not isinstance(tables, dict):
+        raise ScenarioError(file, "variants", "a table of [variants.NAME] tables", tables)
+    out: dict[str, Scenario] = {}
+    for name, overrides in tables.items():
+        if not isinstance(overrides, dict) or not overrides:
+            raise ScenarioError(file, f"variants.{name}", 'a table of "dotted.key" = value',
+                                overrides)
+        raw = copy.deepcopy({k: v for k, v in data.items() if k != "variants"})
+        for key, value in overrides.items():
+            set_path(raw, key.split("."), value, f"{file}: variants.{name}")
+        try:
+            out[name] = validate(raw, file)
+        except ScenarioError as exc:
+            raise ScenarioError(file, f"variants.{name} -> {exc.key}", exc.expected,
+                                exc.got) from None
+    return out
 
 
 def _component(kind: str, key: str, table: Any, file: str) -> ComponentSpec:
@@ -122,6 +149,7 @@ def validate(data: dict[str, Any], file: str = "") -> Scenario:
         reference=parse_dataclass(ReferenceSpec, data.get("reference", {}), "reference", file),
         metrics=parse_dataclass(MetricsSpec, data.get("metrics", {}), "metrics", file),
         outputs=parse_dataclass(OutputsSpec, data.get("outputs", {}), "outputs", file),
+        variants=_variants(data, file),
     )
 
 

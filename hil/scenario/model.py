@@ -102,6 +102,9 @@ class Scenario:
     reference: ReferenceSpec = field(default_factory=ReferenceSpec)
     metrics: MetricsSpec = field(default_factory=MetricsSpec)
     outputs: OutputsSpec = field(default_factory=OutputsSpec)
+    variants: dict[str, Scenario] = field(default_factory=dict)
+    """Comparison runs: the same scenario and seed with some keys overridden (baseline vs
+    proposed). Written under ``comparisons`` in the JSON."""
 
 
 @dataclass(frozen=True)

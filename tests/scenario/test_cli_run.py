@@ -123,3 +123,27 @@ def test_console_script_exit_codes() -> None:
     bad = subprocess.run([str(hil), "run", "--bogus"], capture_output=True, timeout=60)
     assert bad.returncode == 2
     assert b"Traceback" not in bad.stderr
+
+
+def test_variants_run_with_the_same_seed_and_fill_comparisons(tmp_path: Path) -> None:
+    text = GOOD.replace("duration_s = 80.0", "duration_s = 10.0") + (
+        '\n[variants.slow_gain]\n"controller.kp" = 0.5\n')
+    path = _write(tmp_path, text)
+    js = tmp_path / "m.json"
+    assert main(["run", path, "--json", str(js), "--trace", str(tmp_path / "t.csv")]) == 0
+    doc = json.loads(js.read_text())
+    comp = doc["comparisons"]["slow_gain"]
+    main_err = doc["metrics"]["tracking_error_mean_mm"]
+    slow_err = comp["metrics"]["tracking_error_mean_mm"]
+    assert slow_err > main_err  # half the gain lags a moving target twice as far
+    assert comp["main_vs_variant_pct"]["tracking_error_mean_mm"] == pytest.approx(
+        100 * (main_err - slow_err) / slow_err)
+    variant_trace = read_trace(tmp_path / "t.slow_gain.csv")
+    assert len(variant_trace["t_s"]) == doc["metrics"]["control_steps"]
+
+
+def test_bad_variant_names_the_variant_key(tmp_path: Path,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    path = _write(tmp_path, GOOD + '\n[variants.oops]\n"controller.kpp" = 0.5\n')
+    assert main(["validate", path]) == 2
+    assert "variants.oops -> controller.kpp" in " ".join(capsys.readouterr().err.split())
