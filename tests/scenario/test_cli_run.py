@@ -147,3 +147,21 @@ def test_bad_variant_names_the_variant_key(tmp_path: Path,
     path = _write(tmp_path, GOOD + '\n[variants.oops]\n"controller.kpp" = 0.5\n')
     assert main(["validate", path]) == 2
     assert "variants.oops -> controller.kpp" in " ".join(capsys.readouterr().err.split())
+
+
+def test_realtime_run_uses_the_same_graph_on_the_wall_clock(tmp_path: Path) -> None:
+    import time
+
+    js = tmp_path / "rt.json"
+    t0 = time.perf_counter()
+    assert main(["run", SQUARE, "--realtime", "--set", "duration_s=1.0", "--json", str(js)]) == 0
+    assert time.perf_counter() - t0 >= 1.0
+    steps = json.loads(js.read_text())["metrics"]["control_steps"]
+    assert 15 <= steps <= 21  # 20 Hz for 1 s of wall time
+
+
+def test_parquet_trace_round_trip(tmp_path: Path) -> None:
+    pq = tmp_path / "t.parquet"
+    assert main(["run", SQUARE, "--set", "duration_s=2", "--trace", str(pq)]) == 0
+    table = read_trace(pq)
+    assert len(table["t_s"]) == 40 and "gt.tip_position_mm[2]" in table
