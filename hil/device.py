@@ -38,9 +38,17 @@ class DeviceParams:
 
 
 class Device:
-    """Base of a device family's graph factory. ``add`` returns the driver's output paths."""
+    """Base of a device family's graph factory. ``add`` returns the driver's output paths.
+
+    ``role = "sensor"``: the outputs are measurements (traced as ``dev.<name>.<output>``).
+    ``role = "actuator"`` (drives): ``add`` returns ``{"command": input path taking the
+    controller's ActuatorCommand, "actuators": output path of the ActuatorCommand the plant
+    follows}`` and the assembler routes the control loop through the device's bytes.
+    """
 
     Params: ClassVar[type[DeviceParams]] = DeviceParams
+    role: ClassVar[str] = "sensor"
+    disturbance_kinds: ClassVar[tuple[str, ...]] = ()
 
     @classmethod
     def add(cls, name: str, params: Any, ctx: AssemblyContext) -> dict[str, str]:

@@ -70,31 +70,33 @@ class GroundTruthPose(Node):
 class TraceRecorder(Node):
     """One row per control step (on each command): target, ground truth, estimates, actuators.
 
-    Ground truth columns are prefixed ``gt.``, estimates ``est.<name>.``, the target ``target.``
-    and the command ``cmd.``, so estimates are never confused with the truth.
+    Ground truth columns are prefixed ``gt.``, the target ``target.``, the command ``cmd.``;
+    every other tapped output gets the prefix it is tapped under (``est.<name>`` for estimates,
+    ``dev.<device>.<output>`` for device measurements), so estimates never mix with the truth.
     """
 
-    def __init__(self, name: str, estimates: dict[str, type[Message]]) -> None:
+    def __init__(self, name: str, taps: dict[str, type[Message]]) -> None:
         super().__init__(name)
-        self.estimate_names = tuple(estimates)
+        self.taps = {prefix: self.port_name(prefix) for prefix in taps}
         self.declare_input("command", ActuatorCommand, on_message=self._on_command)
         self.declare_input("target", Target)
         self.declare_input("ground_truth", PlantState)
-        for est, msg_type in estimates.items():
-            self.declare_input(f"est_{est}", msg_type, required=False)
+        for prefix, msg_type in taps.items():
+            self.declare_input(self.taps[prefix], msg_type, required=False)
+
+    @staticmethod
+    def port_name(prefix: str) -> str:
+        """The input port that records under ``prefix`` (dots are not allowed in port names)."""
+        return "tap_" + prefix.replace(".", "_")
 
     def initial_state(self, rng: np.random.Generator) -> Any:
         return []
 
     def _on_command(self, ctx: Context, msg: Message) -> None:
         row: dict[str, float] = {"t_s": ctx.time_s}
-        for prefix, port in (("target", "target"), ("gt", "ground_truth")):
+        for prefix, port in (("target", "target"), ("gt", "ground_truth"), *self.taps.items()):
             latest = ctx.latest(port)
             if latest is not None:
                 row.update(latest.columns(prefix))
-        for est in self.estimate_names:
-            latest = ctx.latest(f"est_{est}")
-            if latest is not None:
-                row.update(latest.columns(f"est.{est}"))
         row.update(msg.columns("cmd"))
         ctx.state.append(row)

@@ -81,17 +81,25 @@ def _assemble(sc: Scenario) -> Assembly:
     ctx = AssemblyContext(b, "plant.state", info.actuator_names, sc.seed, disturbances,
                           str(Path(sc.file).parent) if sc.file else ".", plant=info)
 
-    estimates: dict[str, str] = {}
+    taps: dict[str, str] = {}  # trace column prefix -> output path
+    actuator: dict[str, str] = {}
     for name, spec in sc.devices.items():
         dev = registry.load("devices", spec.type)
         claimed |= set(getattr(dev, "disturbance_kinds", ()))
-        dev.add(name, spec.params, ctx)
+        outputs = dev.add(name, spec.params, ctx)
+        if getattr(dev, "role", "sensor") == "actuator":
+            if actuator:
+                raise ScenarioError(sc.file, f"devices.{name}", "at most one actuator device")
+            actuator = outputs
+        else:
+            taps |= {f"dev.{name}.{out}": path for out, path in outputs.items()}
     for kind, table in (("estimators", sc.estimators),
                         ("fusers", {"fusion": sc.fusion} if sc.fusion else {})):
         for name, spec in table.items():
             comp = registry.load(kind, spec.type)
-            for out, path in comp.add(name, spec.params, ctx).items():
-                estimates[f"{name}.{out}"] = path
+            claimed |= set(getattr(comp, "disturbance_kinds", ()))
+            taps |= {f"est.{name}.{out}": path
+                     for out, path in comp.add(name, spec.params, ctx).items()}
 
     path_mm, closed = reference_path(sc)
     b.add(ReferenceNode("reference", path_mm, closed, sc.reference))
@@ -104,16 +112,19 @@ def _assemble(sc: Scenario) -> Assembly:
     feedback = "ground_truth.pose" if sc.feedback == "ground_truth" else sc.feedback
     b.connect(feedback, "controller.feedback")
     b.connect("reference.target", "controller.target")
-    delay = sc.actuation_delay_s if sc.actuation_delay_s >= 0 else 1.0 / sc.physics_rate_hz
-    b.connect("controller.command", "plant.actuator_command", delay_s=delay)
+    if actuator:  # commands reach the plant through the drives' bytes (the link closes the loop)
+        b.connect("controller.command", actuator["command"])
+        b.connect(actuator["actuators"], "plant.actuator_command")
+    else:
+        delay = sc.actuation_delay_s if sc.actuation_delay_s >= 0 else 1.0 / sc.physics_rate_hz
+        b.connect("controller.command", "plant.actuator_command", delay_s=delay)
     _check_disturbances(sc, claimed)
 
-    taps = {"feedback": feedback} | {k.replace(".", "_"): v for k, v in estimates.items()}
-    types = {k: b.output_port(v).msg_type for k, v in taps.items()}
-    b.add(TraceRecorder(RECORDER, types))
+    taps = {"est.feedback": feedback} | taps
+    b.add(TraceRecorder(RECORDER, {k: b.output_port(v).msg_type for k, v in taps.items()}))
     b.connect("controller.command", f"{RECORDER}.command")
     b.connect("reference.target", f"{RECORDER}.target")
     b.connect("plant.state", f"{RECORDER}.ground_truth")
-    for k, v in taps.items():
-        b.connect(v, f"{RECORDER}.est_{k}")
+    for prefix, path in taps.items():
+        b.connect(path, f"{RECORDER}.{TraceRecorder.port_name(prefix)}")
     return Assembly(b.build(), path_mm, closed, info)
