@@ -183,6 +183,10 @@ class Context:
         """Send bytes on a declared link endpoint."""
         self._runtime.send_bytes(self.node.name, endpoint, data)
 
+    def link_control(self, endpoint: str, **settings: object) -> None:
+        """Change the settings of the link behind an endpoint (e.g. ``baudrate``)."""
+        self._runtime.link_control(self.node.name, endpoint, **settings)
+
     def schedule(self, delay_s: float, handler: PeriodicHandler) -> None:
         """Run ``handler(ctx)`` once, ``delay_s`` seconds from now (timeouts, replies)."""
         self._runtime.clock.call_later(delay_s, lambda: handler(self))

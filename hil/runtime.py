@@ -70,6 +70,9 @@ class Runtime:
     def send_bytes(self, node: str, endpoint: str, data: bytes) -> None:
         self.links[(node, endpoint)].send(data)
 
+    def link_control(self, node: str, endpoint: str, **settings: object) -> None:
+        self.links[(node, endpoint)].control(**settings)
+
     # -- running ---------------------------------------------------------------------------
     def run(self, duration_s: float, progress: Callable[[float], None] | None = None) -> None:
         """Start every node at t = 0, run its periodic events until ``duration_s``, finish."""

@@ -59,6 +59,9 @@ class Link(ABC):
     def close(self) -> None:
         """Release the transport."""
 
+    def control(self, **settings: object) -> None:
+        """Change transport settings (e.g. ``baudrate`` after NDI COMM); no-op by default."""
+
     def _deliver(self, data: bytes) -> None:
         self.bytes_received += len(data)
         if self._receiver is not None:

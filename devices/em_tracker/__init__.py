@@ -1,0 +1,1 @@
+"""NDI Aurora EM tracker: NDI Combined API codec, emulator, driver and graph nodes."""
