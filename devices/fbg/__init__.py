@@ -1,0 +1,1 @@
+"""FBG interrogator: Smart Fibres SmartScan UDP peak data (codec, emulator, driver, nodes)."""

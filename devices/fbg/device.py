@@ -1,0 +1,95 @@
+"""The FBG interrogator device: SmartScan emulator + driver, wired into a graph.
+
+Scenario table ``[devices.NAME]`` with ``type = "fbg_interrogator"``. Simulated time:
+``link = "memory"``. Real time: ``link = "udp://127.0.0.1:30002"`` (the SmartScan host data
+port; add ``?remote=127.0.0.1:30070`` so the start-up configuration can reach the
+interrogator's maintenance port before the first datagram arrives) with ``hil serve fbg`` or a
+real SmartScan on the far side.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from devices.fbg import codec
+from devices.fbg.driver import FbgDriver
+from devices.fbg.emulator import FbgEmulatorConfig, FbgFaults, scan_interval_us
+from devices.fbg.nodes import FbgDriverNode, FbgEmulatorNode
+from devices.physics.fiber import make_fiber
+from hil.device import AssemblyContext, Device, DeviceParams
+from hil.links.memory import MemoryLinkParams
+
+REALTIME_LINK = f"udp://127.0.0.1:{codec.DATA_PORT}"
+
+
+@dataclass(frozen=True)
+class FbgParams(DeviceParams):
+    """FBG interrogator parameters (defaults from the device table in REFERENCE.md).
+
+    rate_hz: scan rate (commercial units 1-5 kHz; max 5000); scans_per_datagram: 0 = the most
+    that fit in 1464 bytes (44 for 1x16, 11 for 4x16); fiber: "helical_16" (soft robot) or
+    "multicore_3x21" (catheter); noise_pm: 1 pm RMS; temperature in °C and °C/s;
+    tx_every_n_scans: continuous TX rate; drop/duplicate/reorder probabilities per datagram,
+    stuck_channel (-1 none) from stuck_after_s. ``drop_probability`` is applied by the emulator
+    (the frame counter shows the gap); the in-memory link itself does not drop.
+    """
+
+    rate_hz: float = 1000.0
+    link: str = "memory"
+    scans_per_datagram: int = 0
+    fiber: Literal["helical_16", "multicore_3x21"] = "helical_16"
+    noise_pm: float = 1.0
+    temperature_offset_c: float = 0.0
+    temperature_drift_c_per_s: float = 0.0
+    tx_every_n_scans: int = 1
+    duplicate_probability: float = 0.0
+    reorder_probability: float = 0.0
+    stuck_channel: int = -1
+    stuck_after_s: float = 0.0
+    configure_on_start: bool = True
+
+    def __post_init__(self) -> None:
+        self.emulator_config()  # validates every field with a clear message
+
+    def emulator_config(self) -> FbgEmulatorConfig:
+        faults = FbgFaults(self.drop_probability, self.duplicate_probability,
+                           self.reorder_probability, self.stuck_channel, self.stuck_after_s)
+        return FbgEmulatorConfig(
+            fiber=self.fiber, scan_interval_us=scan_interval_us(self.rate_hz),
+            scans_per_datagram=self.scans_per_datagram, tx_every_n_scans=self.tx_every_n_scans,
+            noise_pm=self.noise_pm, temperature_offset_c=self.temperature_offset_c,
+            temperature_drift_c_per_s=self.temperature_drift_c_per_s, faults=faults)
+
+    def configure_bytes(self) -> bytes:
+        """The maintenance message the driver sends at start: format, TX rate, scan rate, on."""
+        fiber = make_fiber(self.fiber)
+        return FbgDriver.configure(self.rate_hz, self.tx_every_n_scans, fiber.channels,
+                                   fiber.gratings_per_channel)
+
+    def wire_params(self) -> MemoryLinkParams:
+        """In-memory link: latency and jitter as UDP (may reorder), no link-level drops."""
+        return dataclasses.replace(self.memory_link_params(ordered=False), drop_probability=0.0)
+
+
+class FbgInterrogator(Device):
+    """FBG interrogator (Smart Fibres SmartScan UDP peak stream) with its driver."""
+
+    Params = FbgParams
+
+    @classmethod
+    def add(cls, name: str, params: Any, ctx: AssemblyContext) -> dict[str, str]:
+        p: FbgParams = params
+        b = ctx.builder
+        memory = p.link == "memory"
+        b.add(FbgDriverNode(name, device_clock="graph" if memory else "utc",
+                            configure=p.configure_bytes() if p.configure_on_start else None))
+        if memory:
+            emu = f"{name}_emulator"
+            b.add(FbgEmulatorNode(emu, p.emulator_config()))
+            b.connect(ctx.plant_state, f"{emu}.plant")
+            b.memory_link(f"{emu}.wire", f"{name}.wire", p.wire_params())
+        else:
+            b.external_link(f"{name}.wire", p.link)
+        return {"peaks": f"{name}.peaks"}

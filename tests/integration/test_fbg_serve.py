@@ -1,0 +1,206 @@
+"""`python -m devices.fbg.serve` as a real process on real UDP sockets (loopback only)."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import re
+import select
+import socket
+import struct
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from devices.fbg import codec
+from devices.fbg.driver import FbgDriver
+from devices.fbg.serve import demo_profile
+from devices.physics.fiber import make_fiber
+
+READY = re.compile(r"maintenance <- udp://([\d.]+):(\d+)")
+STOPPED = re.compile(r"(\d+) dropped, (\d+) duplicated, (\d+) reordered")
+
+
+def free_udp_socket() -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 * 1024 * 1024)
+    s.bind(("127.0.0.1", 0))
+    return s
+
+
+@contextlib.contextmanager
+def serve(port: int, *args: str, timeout_s: float = 8.0
+          ) -> Iterator[tuple[subprocess.Popen[str], tuple[str, int]]]:
+    """Start the server sending to 127.0.0.1:port; yield it and its maintenance address."""
+    cmd = [sys.executable, "-m", "devices.fbg.serve", "--dest", f"127.0.0.1:{port}",
+           "--maintenance-port", "0", *args]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        assert proc.stdout is not None
+        ready, _, _ = select.select([proc.stdout], [], [], timeout_s)
+        line = proc.stdout.readline() if ready else ""
+        match = READY.search(line)
+        assert match, f"server did not print its address in {timeout_s} s: {line!r}"
+        assert f"udp://127.0.0.1:{port}" in line
+        yield proc, (match.group(1), int(match.group(2)))
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+
+
+def recv_for(sock: socket.socket, seconds: float) -> list[bytes]:
+    out, end = [], time.monotonic() + seconds
+    while (left := end - time.monotonic()) > 0:
+        sock.settimeout(left)
+        try:
+            out.append(sock.recv(65535))
+        except TimeoutError:
+            break
+    return out
+
+
+@pytest.mark.parametrize("fiber,channels", [("helical_16", 1), ("multicore_3x21", 4)])
+def test_raw_datagrams_match_the_documented_layout_and_the_physics(fiber: str, channels: int
+                                                                   ) -> None:
+    rx = free_udp_socket()
+    try:
+        with serve(rx.getsockname()[1], "--fiber", fiber, "--noise-pm", "0", "--rate", "2000"):
+            raw = recv_for(rx, 0.6)
+    finally:
+        rx.close()
+    assert len(raw) >= 5
+    phys = make_fiber(fiber)
+    res_nm = codec.code_resolution_nm(codec.LAMBDA_MAX_NM)
+    counts = []
+    for data in raw:
+        # decoded by hand from protocols.md §2c, not with our codec
+        (size, hdr4, fmt, count, ts_h, ts_l, _tc, interval, _s, _minc, _maxc, _mwf,
+         _s2) = struct.unpack(">HBBIIIIHHHHII", data[:36])
+        assert size == len(data) - 2 and hdr4 == 9 and len(data) <= 1464
+        gratings, ch = (fmt >> 4) or 16, fmt & 0x0F
+        assert (ch, gratings) == (channels, 16) and interval == 500
+        scans = (len(data) - 36) // (2 * ch * gratings)
+        assert scans == (1464 - 36) // (2 * ch * gratings)  # 44 or 11: as many as fit
+        codes = np.array(struct.unpack(f">{scans * ch * gratings}H", data[36:]))
+        codes = codes.reshape(scans, ch, gratings)
+        lam = np.where(codes == 0, np.nan, 299792458.0 / (codes / 128 * 12.5 + 191125.0))
+        for f in range(scans):
+            t = ts_h + ts_l / 2**32 + f * interval * 1e-6
+            expect = phys.wavelengths_nm(demo_profile(fiber, t))
+            assert np.array_equal(np.isnan(lam[f]), np.isnan(expect))
+            ok = np.isfinite(expect)
+            assert np.abs(lam[f][ok] - expect[ok]).max() <= res_nm  # within one code step
+        counts.append(count)
+    assert counts == list(range(counts[0], counts[0] + len(counts)))
+    assert abs(ts_h - time.time()) < 5  # UTC seconds
+
+
+def test_dropped_duplicated_reordered_datagrams_are_counted() -> None:
+    rx = free_udp_socket()
+    drv = FbgDriver()
+    try:
+        with serve(rx.getsockname()[1], "--rate", "5000", "--duration", "1.5", "--drop", "0.1",
+                   "--duplicate", "0.1", "--reorder", "0.1", "--seed", "4") as (proc, _):
+            end = time.monotonic() + 6.0
+            while time.monotonic() < end and proc.poll() is None:
+                for data in recv_for(rx, 0.2):
+                    drv.feed(data)
+            for data in recv_for(rx, 0.3):  # drain what is left
+                drv.feed(data)
+            assert proc.wait(5) == 0
+            assert proc.stderr is not None
+            m = STOPPED.search(proc.stderr.read())
+    finally:
+        rx.close()
+    assert m, "the server did not report its fault counts"
+    dropped, duplicated, reordered = (int(g) for g in m.groups())
+    s = drv.stats
+    assert s.datagrams > 100 and dropped > 3 and duplicated > 3 and reordered > 3
+    assert s.duplicated_frames == duplicated
+    # a drop or a held-back datagram at the very end is invisible to any client
+    assert dropped - 2 <= s.lost_frames <= dropped
+    assert reordered - 1 <= s.out_of_order_frames <= reordered
+    assert s.bad_packets == 0
+
+
+def test_standby_and_back_via_the_maintenance_port() -> None:
+    rx = free_udp_socket()
+    drv = FbgDriver()
+    try:
+        with serve(rx.getsockname()[1], "--rate", "2000") as (_, maint):
+            first = [drv.feed(d) for d in recv_for(rx, 0.3)]
+            assert any(b is not None for b in first)
+            rx.sendto(FbgDriver.standby(), maint)  # from the data socket: replies come here
+            for d in recv_for(rx, 0.3):  # the reply, and datagrams already in flight
+                drv.feed(d)
+            assert drv.stats.device_state == codec.STATE_STANDBY
+            before = drv.stats.datagrams
+            quiet = recv_for(rx, 0.4)
+            assert quiet == []  # standby: no data
+            rx.sendto(FbgDriver.configure(scan_rate_hz=5000), maint)
+            back = recv_for(rx, 0.5)
+            for d in back:
+                drv.feed(d)
+    finally:
+        rx.close()
+    assert drv.stats.device_state == codec.STATE_OPERATIONAL
+    assert drv.stats.datagrams > before + 3
+    assert drv.stats.lost_frames == 0  # the frame counter pauses in standby
+    peaks = [codec.decode_peak_datagram(d) for d in back if not codec.looks_like_maintenance(d)]
+    assert peaks[-1].interval_us == 200  # the new scan rate took effect
+
+
+def test_driver_node_in_real_time_over_udp() -> None:
+    """The same driver node as in simulated time, bound to a real UDP link (WallClock)."""
+    from devices.fbg.device import FbgInterrogator, FbgParams
+    from hil.clock import WallClock
+    from hil.device import AssemblyContext
+    from hil.graph import GraphBuilder
+    from hil.messages import FbgPeaks
+    from hil.node import Context, Node
+    from hil.runtime import Runtime
+
+    class Sink(Node):
+        def __init__(self) -> None:
+            super().__init__("sink")
+            self.declare_input("peaks", FbgPeaks, on_message=self._on)
+
+        def initial_state(self, rng: np.random.Generator) -> list[FbgPeaks]:
+            return []
+
+        def _on(self, ctx: Context, msg: object) -> None:
+            ctx.state.append(msg)
+
+    probe = free_udp_socket()
+    port = probe.getsockname()[1]
+    probe.close()
+    with serve(port, "--rate", "1000", "--standby") as (_, maint):
+        b = GraphBuilder()
+        b.add(Sink())
+        ctx = AssemblyContext(builder=b, plant_state="plant.state", plant_actuators=(), seed=0,
+                              disturbances={}, scenario_dir=".")
+        link = f"udp://127.0.0.1:{port}?remote={maint[0]}:{maint[1]}"
+        out = FbgInterrogator.add("fbg", FbgParams(link=link, rate_hz=2000.0), ctx)
+        b.connect(out["peaks"], "sink.peaks")
+        rt = Runtime(b.build(), WallClock(), seed=0)
+        rt.run(1.0)
+    peaks: list[FbgPeaks] = rt.contexts["sink"].state
+    stats = rt.contexts["fbg"].state.driver.stats
+    # the server started in standby: the driver's start-up configuration switched it on at 2 kHz
+    assert stats.device_state == codec.STATE_OPERATIONAL
+    assert len(peaks) > 800 and stats.lost_frames == 0
+    dt = np.diff([p.t_sample_s for p in peaks])
+    np.testing.assert_allclose(dt, 0.5e-3, atol=1e-6)
+    assert all(-0.05 < p.t_sample_s < 1.05 for p in peaks)  # UTC mapped to graph time
+    assert math.isfinite(peaks[-1].t_arrival_s)
