@@ -6,6 +6,9 @@ Each control step (triggered by a new target):
     du      = J+ dp* + (I - J+ J) beta (u0 - u_k)          (Eq. 3.22, 6.39)
     u_{k+1} = u_k + Kp du                                   (Eq. 6.40)
 
+u_k is the last command, or the drives' measured positions when an ``actuator_state`` input
+is connected (emulated or real CiA 402 drives).
+
 then the per-step change is bounded by ``max_step`` (the stepper speed bounds the actuation per
 step) and u is clamped to the actuator limits. J is the analytic CC Jacobian at u_k.
 """
@@ -20,7 +23,7 @@ import numpy as np
 from controllers.cc_kinematics import ChamberCCModel, KinematicModel, TendonCCModel
 from hil.components import AssemblyContext, Controller
 from hil.errors import HilError
-from hil.messages import ActuatorCommand, Target, TipPose
+from hil.messages import ActuatorCommand, ActuatorState, Target, TipPose
 from hil.node import Context, Node
 
 
@@ -81,6 +84,9 @@ class CCModelNode(Node):
         self.max_step = np.asarray(params.max_step) if params.max_step else np.full(len(u0), np.inf)
         self.declare_input("feedback", TipPose)
         self.declare_input("target", Target, on_message=self._on_target)
+        # measured actuator positions from the drives, when there are drives: u_k is then where
+        # the actuators are, not where they were told to go (no wind-up behind slow drives)
+        self.declare_input("actuator_state", ActuatorState, required=False)
         self.declare_output("command", ActuatorCommand)
 
     def initial_state(self, rng: np.random.Generator) -> Any:
@@ -90,7 +96,9 @@ class CCModelNode(Node):
         feedback = ctx.latest("feedback")
         if not isinstance(feedback, TipPose):
             return  # no feedback yet: hold
-        u = ctx.state["u"]
+        measured = ctx.latest("actuator_state")
+        u = np.asarray(measured.position) if isinstance(measured, ActuatorState) \
+            and np.all(np.isfinite(measured.position)) else ctx.state["u"]
         p = self.params
         u_next = cc_step(self.model, u, feedback.position_mm, msg.position_mm, self.u0, p.kp,
                          p.beta)

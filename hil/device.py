@@ -42,8 +42,9 @@ class Device:
 
     ``role = "sensor"``: the outputs are measurements (traced as ``dev.<name>.<output>``).
     ``role = "actuator"`` (drives): ``add`` returns ``{"command": input path taking the
-    controller's ActuatorCommand, "actuators": output path of the ActuatorCommand the plant
-    follows}`` and the assembler routes the control loop through the device's bytes.
+    controller's ActuatorCommand, "actuators": output path of the ActuatorState the plant
+    follows (emulated drives only), "state": measured ActuatorState}`` and the assembler routes
+    the control loop through the device's bytes.
     """
 
     Params: ClassVar[type[DeviceParams]] = DeviceParams

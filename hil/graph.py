@@ -161,10 +161,10 @@ class GraphBuilder:
                     raise GraphError(f"link endpoint {node.name}.{name} is not bound to a link")
 
     def _check_cycles(self) -> None:
-        """Reject a cycle made only of zero-delay connections (depth-first search)."""
+        """Reject a cycle of zero-delay connections into feedthrough inputs (depth-first search)."""
         edges: dict[str, list[Connection]] = {n: [] for n in self._nodes}
         for c in self._connections:
-            if c.delay_s == 0:
+            if c.delay_s == 0 and c.dst.feedthrough:
                 edges[c.src.node].append(c)
         color: dict[str, int] = dict.fromkeys(self._nodes, 0)
         stack: list[Connection] = []

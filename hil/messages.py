@@ -142,7 +142,7 @@ class FbgPeaks(Message):
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class CameraFrame(Message):
-    """One camera image (H, W) or (H, W, 3) uint8 with its frame counter."""
+    """One camera image (H, W) or (H, W, 3) uint8, colour in BGR (OpenCV) order, + its counter."""
 
     image: NDArray[np.uint8]
     frame_counter: int

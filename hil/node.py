@@ -26,13 +26,18 @@ BytesHandler = Callable[["Context", bytes], None]
 
 @dataclass(frozen=True)
 class InputPort:
-    """A typed input. ``on_message`` (if set) runs when a message arrives."""
+    """A typed input. ``on_message`` (if set) runs when a message arrives.
+
+    ``feedthrough`` says whether a message here can lead to an output at the same instant
+    (Drake's direct feedthrough); the cycle check only follows feedthrough inputs.
+    """
 
     node: str
     name: str
     msg_type: type[Message]
     required: bool
     on_message: MessageHandler | None
+    feedthrough: bool = True
 
     @property
     def path(self) -> str:
@@ -91,10 +96,16 @@ class Node:
         *,
         required: bool = True,
         on_message: MessageHandler | None = None,
+        feedthrough: bool = True,
     ) -> InputPort:
-        """Declare a typed input; optional ones may stay unconnected."""
+        """Declare a typed input; optional ones may stay unconnected.
+
+        Set ``feedthrough=False`` when the input never causes an output at the same instant
+        (e.g. a driver whose outputs come only from its link), so that a loop through it is not
+        taken for a loop without delay.
+        """
         self._check_new(name, self.inputs)
-        port = InputPort(self.name, name, msg_type, required, on_message)
+        port = InputPort(self.name, name, msg_type, required, on_message, feedthrough)
         self.inputs[name] = port
         return port
 

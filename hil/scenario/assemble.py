@@ -83,6 +83,7 @@ def _assemble(sc: Scenario) -> Assembly:
 
     taps: dict[str, str] = {}  # trace column prefix -> output path
     actuator: dict[str, str] = {}
+    actuator_name = ""
     for name, spec in sc.devices.items():
         dev = registry.load("devices", spec.type)
         claimed |= set(getattr(dev, "disturbance_kinds", ()))
@@ -90,7 +91,7 @@ def _assemble(sc: Scenario) -> Assembly:
         if getattr(dev, "role", "sensor") == "actuator":
             if actuator:
                 raise ScenarioError(sc.file, f"devices.{name}", "at most one actuator device")
-            actuator = outputs
+            actuator, actuator_name = outputs, name
         else:
             taps |= {f"dev.{name}.{out}": path for out, path in outputs.items()}
     for kind, table in (("estimators", sc.estimators),
@@ -114,7 +115,12 @@ def _assemble(sc: Scenario) -> Assembly:
     b.connect("reference.target", "controller.target")
     if actuator:  # commands reach the plant through the drives' bytes (the link closes the loop)
         b.connect("controller.command", actuator["command"])
-        b.connect(actuator["actuators"], "plant.actuator_command")
+        if "actuators" in actuator:  # emulated drives (memory link) move the simulated plant
+            b.connect(actuator["actuators"], "plant.actuator_position")
+        if "state" in actuator:
+            taps[f"dev.{actuator_name}.state"] = actuator["state"]
+            if "actuator_state" in b.node("controller").inputs:
+                b.connect(actuator["state"], "controller.actuator_state")
     else:
         delay = sc.actuation_delay_s if sc.actuation_delay_s >= 0 else 1.0 / sc.physics_rate_hz
         b.connect("controller.command", "plant.actuator_command", delay_s=delay)

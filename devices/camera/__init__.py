@@ -1,0 +1,1 @@
+"""Tip camera: MJPEG over HTTP (codec, emulator, driver, graph nodes, `hil serve camera`)."""

@@ -1,0 +1,152 @@
+"""Tip-camera renderer: geometry, scenes and the imaging effects the estimators must face."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from devices.physics import kinematics as km
+from devices.physics.camera_scene import (
+    CameraModel,
+    CameraScene,
+    Conditions,
+    LedSpot,
+    Occluder,
+    Pose,
+    orb_feature_count,
+)
+
+STRAIGHT = (np.array([0.0, 0.0, 90.0]), np.eye(3))
+
+
+@pytest.fixture(scope="module")
+def lego() -> CameraScene:
+    return CameraScene("lego")
+
+
+@pytest.fixture(scope="module")
+def liver() -> CameraScene:
+    return CameraScene("liver")
+
+
+def _bent(bend_deg: float, phi_rad: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
+    k = math.radians(bend_deg) / 90.0
+    return km.cc_tip_position(k, phi_rad, 90.0), km.cc_tip_rotation(k, phi_rad, 90.0)
+
+
+def test_focal_length_from_the_diagonal_fov() -> None:
+    cam = CameraModel()
+    assert cam.focal_px == pytest.approx(200 * math.sqrt(2))  # tan(45 deg) = 1
+    assert cam.deg_per_px == pytest.approx(0.159, abs=1e-3)  # thesis: 0.16 deg/px
+    # The image corner ray is 45 deg off the axis.
+    corner = np.array([399 - cam.principal_point_px[0] + 0.5, 399 - cam.principal_point_px[1]
+                       + 0.5])
+    assert math.degrees(math.atan(np.hypot(*corner) / cam.focal_px)) == pytest.approx(45.0)
+
+
+def test_projection_matches_the_rendered_plane(lego: CameraScene) -> None:
+    pos, rot = _bent(20.0)
+    axis_hit = pos + rot[:, 2] * (lego.plane_z_mm - pos[2]) / rot[2, 2]
+    uv = lego.camera.project(axis_hit, pos, rot)[0]
+    np.testing.assert_allclose(uv, lego.camera.principal_point_px, atol=1e-6)
+
+
+def test_image_shape_and_type(lego: CameraScene) -> None:
+    img = lego.render(*STRAIGHT, Conditions())
+    assert img.shape == (400, 400, 3) and img.dtype == np.uint8
+    assert 60 < img.mean() < 200
+
+
+def test_pose_change_changes_the_image(lego: CameraScene) -> None:
+    a = lego.render(*_bent(10.0), Conditions()).astype(float)
+    b = lego.render(*_bent(12.0), Conditions()).astype(float)
+    c = lego.render(*_bent(10.0), Conditions()).astype(float)
+    assert np.abs(a - b).mean() > 10.0
+    assert np.array_equal(a, c)  # no hidden state without noise
+
+
+def test_darkness_lowers_the_mean_intensity(lego: CameraScene, liver: CameraScene) -> None:
+    for scene in (lego, liver):
+        lit = scene.render(*STRAIGHT, Conditions()).mean()
+        dim = scene.render(*STRAIGHT, Conditions(gain=0.3)).mean()
+        dark = scene.render(*STRAIGHT, Conditions(gain=0.0)).mean()
+        assert dark < 1.0 < dim < 0.45 * lit
+
+
+def test_led_spot_raises_the_local_maximum(liver: CameraScene) -> None:
+    centre = (300.0, 100.0)
+    base = liver.render(*STRAIGHT, Conditions())
+    led = liver.render(*STRAIGHT, Conditions(led=LedSpot(centre, radius_px=20.0)))
+    win = (slice(90, 111), slice(290, 311))
+    assert led[win].max() == 255 and base[win].max() < 200
+    assert led[win].mean() > base[win].mean() + 100
+    far = (slice(300, 400), slice(0, 100))
+    assert abs(float(led[far].mean()) - float(base[far].mean())) < 3.0
+
+
+@pytest.mark.parametrize("coverage", [0.25, 0.5, 0.8])
+def test_occluder_covers_the_requested_fraction(lego: CameraScene, coverage: float) -> None:
+    img = lego.render(*STRAIGHT, Conditions(occluder=Occluder(coverage, 0.7, 1.0)))
+    plain = lego.render(*STRAIGHT, Conditions())
+    changed = np.abs(img.astype(int) - plain).sum(axis=-1) > 30
+    assert changed.mean() == pytest.approx(coverage, abs=0.06)
+
+
+def test_occlusion_reduces_orb_features(lego: CameraScene) -> None:
+    counts = [orb_feature_count(lego.render(*STRAIGHT, Conditions(occluder=Occluder(c))))
+              for c in (0.0, 0.5, 0.9, 1.0)]
+    assert counts[0] > counts[1] > counts[2] > counts[3]
+    assert counts[3] == 0 and counts[1] < 0.75 * counts[0]
+
+
+def test_lego_has_many_more_features_than_liver(lego: CameraScene, liver: CameraScene) -> None:
+    n_lego = orb_feature_count(lego.render(*_bent(8.0), Conditions()))
+    n_liver = orb_feature_count(liver.render(*_bent(8.0), Conditions()))
+    assert n_lego > 500
+    assert n_lego > 10 * max(n_liver, 1)
+
+
+def test_liver_is_dark_red_with_specular_highlights(liver: CameraScene) -> None:
+    img = liver.render(*STRAIGHT, Conditions()).astype(float)
+    b, g, r = (img[..., i].mean() for i in range(3))
+    assert r > 1.8 * g and r > 1.8 * b and img.mean() < 80
+    assert img.max() > 200  # wet highlights
+
+
+def test_motion_blur_follows_the_pose_change(lego: CameraScene) -> None:
+    prev = Pose(*_bent(10.0))
+    now = _bent(13.0)
+    sharp = lego.render(*now, Conditions())
+    blurred = lego.render(*now, Conditions(exposure_fraction=1.0), previous=prev)
+    still = lego.render(*now, Conditions(exposure_fraction=1.0), previous=Pose(*now))
+
+    def sharpness(img: np.ndarray) -> float:
+        g = img.mean(axis=-1)
+        return float(np.abs(np.diff(g, axis=0)).mean() + np.abs(np.diff(g, axis=1)).mean())
+
+    assert sharpness(blurred) < 0.8 * sharpness(sharp)
+    assert np.array_equal(still, sharp)
+
+
+def test_noise_comes_from_the_rng(lego: CameraScene) -> None:
+    cond = Conditions(noise_std_dn=3.0)
+    a = lego.render(*STRAIGHT, cond, np.random.default_rng(5))
+    b = lego.render(*STRAIGHT, cond, np.random.default_rng(5))
+    c = lego.render(*STRAIGHT, cond, np.random.default_rng(6))
+    clean = lego.render(*STRAIGHT, Conditions()).astype(float)
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    assert np.std(a.astype(float) - clean) == pytest.approx(3.0, rel=0.25)
+    with pytest.raises(ValueError, match="rng"):
+        lego.render(*STRAIGHT, cond)
+
+
+def test_looking_away_from_the_plane_is_black(lego: CameraScene) -> None:
+    away = np.diag([1.0, -1.0, -1.0])  # camera z pointing to -z
+    assert lego.render(STRAIGHT[0], away, Conditions()).max() == 0
+
+
+def test_unknown_scene_is_a_clear_error() -> None:
+    with pytest.raises(ValueError, match="unknown camera scene 'forest'"):
+        CameraScene("forest")
