@@ -16,7 +16,7 @@ from devices.physics.pneumatic_3ch import Pneumatic3ChamberParams, Pneumatic3Cha
 from devices.physics.state import RobotState
 from devices.physics.tendon_planar import TendonPlanarParams, TendonPlanarRobot
 from hil.components import Plant, PlantInfo
-from hil.messages import ActuatorCommand, PlantState
+from hil.messages import ActuatorCommand, ActuatorState, PlantState
 from hil.node import Context, Node
 
 
@@ -43,6 +43,8 @@ class PlantNode(Node):
         self.dt_s = 1.0 / physics_rate_hz
         self.backbone_points = backbone_points
         self.declare_input("actuator_command", ActuatorCommand, required=False)
+        # when drives are emulated, the plant follows their measured rotor positions
+        self.declare_input("actuator_position", ActuatorState, required=False)
         self.declare_output("state", PlantState)
         self.declare_periodic(self.dt_s, self._step, offset_s=self.dt_s)
 
@@ -54,8 +56,10 @@ class PlantNode(Node):
 
     def _step(self, ctx: Context) -> None:
         state: RobotState = ctx.state
-        cmd = ctx.latest("actuator_command")
-        target = cmd.position if isinstance(cmd, ActuatorCommand) else state.actuator_position
+        drives = ctx.latest("actuator_position")
+        cmd = drives if drives is not None else ctx.latest("actuator_command")
+        target = cmd.position if isinstance(cmd, ActuatorCommand | ActuatorState) \
+            else state.actuator_position
         ctx.state = self.model.step(state, target, self.dt_s)
         self._publish(ctx)
 

@@ -123,3 +123,20 @@ def test_subtype_feeds_base_type() -> None:
     b.build()
     assert issubclass(PoseSub, TipPose)
     assert not issubclass(Target, TipPose)
+
+
+def test_loop_through_a_non_feedthrough_input_is_legal() -> None:
+    class Driver(Node):
+        """Outputs come from its link only: its command input does not feed through."""
+
+        def __init__(self, name: str) -> None:
+            super().__init__(name)
+            self.declare_input("cmd", TipPose, feedthrough=False)
+            self.declare_output("state", TipPose)
+
+    b = GraphBuilder()
+    b.add(Relay("ctrl"))
+    b.add(Driver("drv"))
+    b.connect("ctrl.out", "drv.cmd")
+    b.connect("drv.state", "ctrl.pose")
+    b.build()

@@ -1,0 +1,724 @@
+"""One CiA 402 stepper drive: object dictionary from the shipped EDS, driven by explicit time.
+
+Pure logic, no threads, no I/O: ``boot(t)``, ``handle(frame, t)`` and ``advance(t)`` return the
+CAN frames the drive puts on the bus. What it does (``research/protocols.md`` §3):
+
+* NMT (boot-up, pre-operational / operational / stopped, reset node / communication) and a
+  heartbeat producer (0x1017, ms);
+* an expedited SDO server with CiA 301 abort codes (unknown object / subindex, read-only,
+  write-only, length mismatch, value range, PDO mapping checks) plus the segmented upload of
+  strings (0x1008, 0x100A);
+* RPDOs and TPDOs from the mapping objects 0x1400-0x1A03: transmission types 0..240 act on
+  SYNC (RPDO data applied at the next SYNC, TPDO sent every n-th SYNC), 254/255 are
+  event-driven (RPDO applied on reception, TPDO on change after the inhibit time);
+* the controlword state machine (0x6040 / 0x6041, Beckhoff SSC command masks), illegal
+  commands ignored and counted;
+* profile-position mode (0x6060 = 1): new-set-point (cw bit 4) / set-point-acknowledge (sw bit
+  12), change-set-immediately (bit 5), relative (bit 6), halt (bit 8), target reached (sw bit
+  10: |target - actual| <= 0x6067 for 0x6068 ms), profile velocity / acceleration limits;
+* following error (|demand - actual| > 0x6065 for 0x6066 ms) and software position limits
+  (0x607D, disabled while min == max) -> FAULT REACTION ACTIVE -> FAULT with an EMCY; fault
+  reset on the rising edge of cw bit 7 (EMCY 0x0000).
+
+Units: positions in steps, velocities in steps/s, accelerations in steps/s^2 (the SI-unit
+objects 0x60A8/0x60A9 of the Nanotec EDS are not emulated).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any
+
+from canopen.objectdictionary import ODArray, ODRecord, ODVariable
+from canopen.objectdictionary.datatypes import SIGNED_TYPES, VISIBLE_STRING
+
+from devices.can_stepper import codec
+from devices.can_stepper.codec import (
+    CanFrame,
+    CanFrameError,
+    Emcy,
+    EmcyCode,
+    MappedObject,
+    NmtCommand,
+    NmtState,
+    SdoAbort,
+)
+from devices.can_stepper.od import EDS_PATH, load_od
+from devices.physics.stepper import (
+    ProfileState,
+    StepperParams,
+    brake_step,
+    profile_step,
+    quantize_steps,
+    rotor_step,
+)
+
+#: Longest motion integration step (s); ``advance`` sub-steps longer gaps.
+MAX_SUBSTEP_S = 1e-3
+PP_MODE = 1
+PDO_COMM = (0x1400, 0x1401, 0x1402, 0x1403, 0x1800, 0x1801, 0x1802, 0x1803)
+
+
+class State(Enum):
+    """CiA 402 power states with their statusword bits (mask 0x6F / 0x4F patterns)."""
+
+    NOT_READY = 0x00
+    SWITCH_ON_DISABLED = 0x40
+    READY_TO_SWITCH_ON = 0x21
+    SWITCHED_ON = 0x23
+    OPERATION_ENABLED = 0x27
+    QUICK_STOP_ACTIVE = 0x07
+    FAULT_REACTION_ACTIVE = 0x0F
+    FAULT = 0x08
+
+
+class Command(Enum):
+    """Controlword commands, decoded with the Beckhoff SSC masks."""
+
+    DISABLE_VOLTAGE = "disable voltage"
+    QUICK_STOP = "quick stop"
+    SHUTDOWN = "shutdown"
+    SWITCH_ON = "switch on / disable operation"
+    ENABLE_OPERATION = "enable operation"
+
+
+def decode_command(cw: int) -> Command | None:
+    """The command in a controlword (None for bit patterns that are no command)."""
+    if cw & 0x82 == 0x00:
+        return Command.DISABLE_VOLTAGE
+    if cw & 0x86 == 0x02:
+        return Command.QUICK_STOP
+    if cw & 0x87 == 0x06:
+        return Command.SHUTDOWN
+    if cw & 0x8F == 0x07:
+        return Command.SWITCH_ON
+    if cw & 0x8F == 0x0F:
+        return Command.ENABLE_OPERATION
+    return None
+
+
+S, C = State, Command
+#: (state, command) -> new state, with the CiA 402 transition numbers.
+TRANSITIONS: dict[tuple[State, Command], State] = {
+    (S.SWITCH_ON_DISABLED, C.SHUTDOWN): S.READY_TO_SWITCH_ON,  # 2
+    (S.READY_TO_SWITCH_ON, C.SWITCH_ON): S.SWITCHED_ON,  # 3
+    (S.READY_TO_SWITCH_ON, C.ENABLE_OPERATION): S.OPERATION_ENABLED,  # 3 + 4
+    (S.SWITCHED_ON, C.ENABLE_OPERATION): S.OPERATION_ENABLED,  # 4
+    (S.OPERATION_ENABLED, C.SWITCH_ON): S.SWITCHED_ON,  # 5
+    (S.SWITCHED_ON, C.SHUTDOWN): S.READY_TO_SWITCH_ON,  # 6
+    (S.READY_TO_SWITCH_ON, C.DISABLE_VOLTAGE): S.SWITCH_ON_DISABLED,  # 7
+    (S.READY_TO_SWITCH_ON, C.QUICK_STOP): S.SWITCH_ON_DISABLED,  # 7
+    (S.OPERATION_ENABLED, C.SHUTDOWN): S.READY_TO_SWITCH_ON,  # 8
+    (S.OPERATION_ENABLED, C.DISABLE_VOLTAGE): S.SWITCH_ON_DISABLED,  # 9
+    (S.SWITCHED_ON, C.DISABLE_VOLTAGE): S.SWITCH_ON_DISABLED,  # 10
+    (S.SWITCHED_ON, C.QUICK_STOP): S.SWITCH_ON_DISABLED,  # 10
+    (S.OPERATION_ENABLED, C.QUICK_STOP): S.QUICK_STOP_ACTIVE,  # 11
+    (S.QUICK_STOP_ACTIVE, C.DISABLE_VOLTAGE): S.SWITCH_ON_DISABLED,  # 12
+    (S.QUICK_STOP_ACTIVE, C.ENABLE_OPERATION): S.OPERATION_ENABLED,  # 16
+}
+#: Commands that leave the state as it is without being an error.
+NO_OPS: set[tuple[State, Command]] = {
+    (S.SWITCH_ON_DISABLED, C.DISABLE_VOLTAGE), (S.SWITCH_ON_DISABLED, C.QUICK_STOP),
+    (S.READY_TO_SWITCH_ON, C.SHUTDOWN), (S.SWITCHED_ON, C.SWITCH_ON),
+    (S.OPERATION_ENABLED, C.ENABLE_OPERATION), (S.QUICK_STOP_ACTIVE, C.QUICK_STOP),
+}
+POWERED = {S.OPERATION_ENABLED, S.QUICK_STOP_ACTIVE, S.FAULT_REACTION_ACTIVE}
+
+# statusword bits
+SW_VOLTAGE = 1 << 4
+SW_REMOTE = 1 << 9
+SW_TARGET_REACHED = 1 << 10
+SW_LIMIT = 1 << 11
+SW_SETPOINT_ACK = 1 << 12
+SW_FOLLOWING_ERROR = 1 << 13
+# controlword bits
+CW_NEW_SETPOINT = 1 << 4
+CW_IMMEDIATE = 1 << 5
+CW_RELATIVE = 1 << 6
+CW_FAULT_RESET = 1 << 7
+CW_HALT = 1 << 8
+
+#: Error register (0x1001) bits set with each fault: generic + device-profile specific.
+FAULT_REGISTER = 0x21
+Key = tuple[int, int]
+
+
+@dataclass
+class _TpdoRuntime:
+    sync_count: int = 0
+    last_payload: bytes | None = None
+    last_sent_s: float = -math.inf
+
+
+class Drive:
+    """A CiA 402 profile-position stepper drive with node id ``node_id`` (1..127).
+
+    ``load_fraction`` (load torque / holding torque) may be changed at any time: the following
+    error grows with it and the rotor stalls at >= 1 (``devices.physics.stepper``).
+    """
+
+    def __init__(self, node_id: int, *, stepper: StepperParams | None = None,
+                 load_fraction: float = 0.0, eds_path: str = str(EDS_PATH)) -> None:
+        if not 1 <= node_id <= 127:
+            raise ValueError(f"CANopen node id must be 1..127, got {node_id}")
+        self.node_id = node_id
+        self.od = load_od(node_id, eds_path)
+        self.stepper = stepper or StepperParams()
+        self.load_fraction = load_fraction
+        self.errors: Counter[str] = Counter()
+        self.last_error = ""
+        self.illegal_commands = 0
+        self.store: dict[Key, Any] = {}
+        self.nmt = NmtState.BOOT_UP
+        self.state = State.NOT_READY
+        self.t_s = 0.0
+        self._booted = False
+        self._pending_emcy: list[CanFrame] = []
+        self._segment: tuple[int, int, bytes, int, int] | None = None
+        self._next_heartbeat_s = math.inf
+        self.actual_steps = 0.0
+        #: Fault knob: the encoder reads this value (steps) instead of the rotor when set.
+        self.encoder_stuck_at: int | None = None
+        self._reset_motion()
+
+    # -- object dictionary -----------------------------------------------------------------
+    def _variables(self) -> list[ODVariable]:
+        out: list[ODVariable] = []
+        for obj in self.od.values():
+            if isinstance(obj, ODRecord | ODArray):
+                out.extend(obj[s] for s in obj)
+            else:
+                out.append(obj)
+        return out
+
+    def _reset_store(self, lo: int = 0x0000, hi: int = 0xFFFF) -> None:
+        for var in self._variables():
+            if lo <= var.index <= hi:
+                default = var.value if var.value is not None else var.default
+                if default is None:
+                    default = "" if var.data_type == VISIBLE_STRING else 0
+                self.store[(var.index, var.subindex)] = default
+        self._tpdo = [_TpdoRuntime() for _ in range(4)]
+        self._map_cache: dict[int, tuple[MappedObject, ...]] = {}
+        self._rpdo_pending: list[bytes | None] = [None] * 4
+
+    def _var(self, index: int, subindex: int) -> ODVariable | SdoAbort:
+        if index not in self.od:
+            return SdoAbort.NO_OBJECT
+        obj = self.od[index]
+        if isinstance(obj, ODRecord | ODArray):
+            if subindex not in obj.subindices:
+                return SdoAbort.NO_SUBINDEX
+            return obj[subindex]
+        if subindex != 0:
+            return SdoAbort.NO_SUBINDEX
+        return obj
+
+    def get(self, index: int, subindex: int = 0) -> Any:
+        """Current value of an object (raw integer or string)."""
+        return self.store[(index, subindex)]
+
+    def _set(self, index: int, value: Any, subindex: int = 0) -> None:
+        self.store[(index, subindex)] = value
+
+    # -- power-on / NMT --------------------------------------------------------------------
+    def boot(self, t_s: float) -> list[CanFrame]:
+        """Power on: defaults from the EDS, boot-up frame, PRE-OPERATIONAL, SWITCH ON DISABLED."""
+        self.t_s = t_s
+        self._reset_store()
+        self._booted = True
+        return self._restart(t_s)
+
+    def _restart(self, t_s: float) -> list[CanFrame]:
+        self.state = State.NOT_READY
+        self._reset_motion(keep_position=True)
+        self.nmt = NmtState.PRE_OPERATIONAL
+        self._next_heartbeat_s = self._heartbeat_period_s(t_s)
+        self.state = State.SWITCH_ON_DISABLED  # transition 1 (automatic)
+        self._update_live()
+        return [codec.heartbeat_frame(self.node_id, NmtState.BOOT_UP)]
+
+    def _reset_motion(self, keep_position: bool = False) -> None:
+        pos = self.actual_steps if keep_position else 0.0
+        self.actual_steps = pos
+        self.profile = ProfileState(pos, 0.0)
+        self.active_target = quantize_steps(pos)
+        self.buffered_target: int | None = None
+        self.setpoint_ack = False
+        self.target_reached = True
+        self.limit_active = False
+        self._in_window_s = math.inf
+        self._fe_s = 0.0
+        self._prev_cw = 0
+        self._velocity = 0.0
+
+    def _heartbeat_period_s(self, t_s: float) -> float:
+        period_ms = int(self.store.get((0x1017, 0), 0))
+        return t_s + period_ms / 1000.0 if period_ms > 0 else math.inf
+
+    def _on_nmt(self, data: bytes, t_s: float) -> list[CanFrame]:
+        command, node = codec.decode_nmt(data)
+        if node not in (0, self.node_id):
+            return []
+        if command is NmtCommand.START:
+            self.nmt = NmtState.OPERATIONAL
+        elif command is NmtCommand.STOP:
+            self.nmt = NmtState.STOPPED
+        elif command is NmtCommand.ENTER_PRE_OPERATIONAL:
+            self.nmt = NmtState.PRE_OPERATIONAL
+        elif command is NmtCommand.RESET_NODE:
+            self._reset_store()
+            return self._restart(t_s)
+        elif command is NmtCommand.RESET_COMMUNICATION:
+            self._reset_store(0x1000, 0x1FFF)
+            frames = [codec.heartbeat_frame(self.node_id, NmtState.BOOT_UP)]
+            self.nmt = NmtState.PRE_OPERATIONAL
+            self._next_heartbeat_s = self._heartbeat_period_s(t_s)
+            return frames
+        return []
+
+    # -- frames in -------------------------------------------------------------------------
+    def handle(self, frame: CanFrame, t_s: float) -> list[CanFrame]:
+        """React to one frame seen on the bus at ``t_s``; bad frames are counted, never raised."""
+        if not self._booted:
+            return []
+        out = self.advance(t_s)
+        try:
+            out += self._dispatch(frame, t_s)
+        except CanFrameError as exc:
+            self._count("bad_frame", str(exc))
+        out += self._take_emcy() + self._event_tpdos(t_s)
+        return out
+
+    def _take_emcy(self) -> list[CanFrame]:
+        out, self._pending_emcy = self._pending_emcy, []
+        return out
+
+    def _dispatch(self, frame: CanFrame, t_s: float) -> list[CanFrame]:
+        if frame.extended or frame.rtr:
+            return []
+        cid = frame.can_id
+        if cid == codec.NMT_ID:
+            return self._on_nmt(frame.data, t_s)
+        if self.nmt is NmtState.STOPPED:
+            return []
+        if cid == int(self.get(0x1005)) & 0x7FF:
+            return self._on_sync(t_s)
+        if cid == codec.SDO_RX_BASE + self.node_id:
+            return self._on_sdo(frame.data)
+        for n in range(4):
+            cob = int(self.get(0x1400 + n, 1))
+            if not cob & 0x8000_0000 and cid == cob & 0x7FF:
+                return self._on_rpdo(n, frame.data)
+        return []
+
+    def _count(self, what: str, detail: str) -> None:
+        self.errors[what] += 1
+        self.last_error = detail
+
+    # -- SDO server ------------------------------------------------------------------------
+    def _on_sdo(self, data: bytes) -> list[CanFrame]:
+        if len(data) != 8:
+            self._count("sdo_dlc", f"SDO request with dlc {len(data)}, expected 8: ignored")
+            return []
+        sdo = codec.decode_sdo(data)
+        reply = self._sdo_reply(sdo)
+        return [] if reply is None else [CanFrame(codec.SDO_TX_BASE + self.node_id, reply)]
+
+    def _sdo_reply(self, sdo: codec.SdoFrame) -> bytes | None:
+        ccs = sdo.ccs
+        if ccs == 4:  # abort from the client
+            self._segment = None
+            return None
+        if ccs == 3:  # upload segment request
+            return self._upload_segment(sdo)
+        if ccs == 2:
+            self._segment = None
+            return self._upload(sdo.index, sdo.subindex)
+        if ccs == 1:
+            self._segment = None
+            return self._download(sdo)
+        self._count("sdo_command", f"SDO command 0x{sdo.command:02X} not supported")
+        return codec.sdo_abort(sdo.index, sdo.subindex, SdoAbort.COMMAND_SPECIFIER)
+
+    def _abort(self, index: int, subindex: int, code: SdoAbort) -> bytes:
+        self.errors[f"sdo_abort_{code.name.lower()}"] += 1
+        return codec.sdo_abort(index, subindex, code)
+
+    def _upload(self, index: int, subindex: int) -> bytes:
+        var = self._var(index, subindex)
+        if isinstance(var, SdoAbort):
+            return self._abort(index, subindex, var)
+        if not var.readable:
+            return self._abort(index, subindex, SdoAbort.WRITE_ONLY)
+        raw = var.encode_raw(self.store[(index, subindex)])
+        if 1 <= len(raw) <= 4:
+            return codec.sdo_upload_response(index, subindex, raw)
+        # segmented upload (strings): initiate response with the size indicated
+        self._segment = (index, subindex, raw, 0, 0)
+        return codec.SDO_STRUCT.pack(0x41, index, subindex, len(raw).to_bytes(4, "little"))
+
+    def _upload_segment(self, sdo: codec.SdoFrame) -> bytes:
+        if self._segment is None:
+            return self._abort(0, 0, SdoAbort.COMMAND_SPECIFIER)
+        index, subindex, raw, offset, toggle = self._segment
+        if (sdo.command >> 4) & 1 != toggle:
+            self._segment = None
+            return self._abort(index, subindex, SdoAbort.TOGGLE_BIT)
+        chunk = raw[offset:offset + 7]
+        last = offset + 7 >= len(raw)
+        command = (toggle << 4) | ((7 - len(chunk)) << 1) | int(last)
+        self._segment = None if last else (index, subindex, raw, offset + 7, toggle ^ 1)
+        return bytes((command,)) + chunk.ljust(7, b"\0")
+
+    def _download(self, sdo: codec.SdoFrame) -> bytes:
+        index, sub = sdo.index, sdo.subindex
+        var = self._var(index, sub)
+        if isinstance(var, SdoAbort):
+            return self._abort(index, sub, var)
+        if not var.writable:
+            return self._abort(index, sub, SdoAbort.READ_ONLY)
+        if not sdo.command & 0x02:
+            return self._abort(index, sub, SdoAbort.COMMAND_SPECIFIER)  # segmented download
+        payload = codec.expedited_payload(sdo)
+        size = len(var) // 8
+        if sdo.command & 0x01 and len(payload) != size:
+            return self._abort(index, sub, SdoAbort.LENGTH_MISMATCH)
+        value = var.decode_raw(payload[:size])
+        if var.min is not None and value < var.min:
+            return self._abort(index, sub, SdoAbort.VALUE_TOO_LOW)
+        if var.max is not None and value > var.max:
+            return self._abort(index, sub, SdoAbort.VALUE_TOO_HIGH)
+        code = self._write(index, sub, value)
+        if code is not None:
+            return self._abort(index, sub, code)
+        return codec.sdo_download_ack(index, sub)
+
+    def _write(self, index: int, sub: int, value: int) -> SdoAbort | None:
+        """Write an object with its side effects; an abort code when it is refused."""
+        if 0x1600 <= index <= 0x1603 or 0x1A00 <= index <= 0x1A03:
+            code = self._check_mapping(index, sub, value)
+            if code is not None:
+                return code
+        else:
+            bad_tt = index in PDO_COMM and sub == 2 and 240 < value < 254
+            if bad_tt or (index == 0x6060 and value not in (0, PP_MODE)):
+                return SdoAbort.VALUE_RANGE
+        self.store[(index, sub)] = value
+        if 0x1600 <= index <= 0x1A03:
+            self._map_cache.clear()
+        if index == 0x1017:
+            self._next_heartbeat_s = self._heartbeat_period_s(self.t_s)
+        elif index == 0x6040:
+            self._on_controlword(value)
+        elif index == 0x6060:
+            self._set(0x6061, value)
+        self._update_live()
+        return None
+
+    def _check_mapping(self, index: int, sub: int, value: int) -> SdoAbort | None:
+        comm = index - 0x200  # 0x1600 -> 0x1400, 0x1A00 -> 0x1800
+        if not int(self.get(comm, 1)) & 0x8000_0000 and sub == 0:
+            return SdoAbort.DEVICE_STATE  # PDO must be disabled (cob-id bit 31) to re-map
+        if sub == 0:
+            if value > 8:
+                return SdoAbort.VALUE_TOO_HIGH
+            bits = 0
+            for k in range(1, value + 1):
+                m = MappedObject.from_entry(int(self.get(index, k)))
+                var = self._var(m.index, m.subindex)
+                if isinstance(var, SdoAbort) or not var.pdo_mappable or len(var) != m.bits:
+                    return SdoAbort.NOT_MAPPABLE
+                bits += m.bits
+            if bits > 64:
+                return SdoAbort.PDO_LENGTH
+        elif int(self.get(index, 0)) != 0:
+            return SdoAbort.DEVICE_STATE  # entries change only while sub0 == 0
+        return None
+
+    # -- PDOs ------------------------------------------------------------------------------
+    def _mapping(self, map_index: int) -> tuple[MappedObject, ...]:
+        cached = self._map_cache.get(map_index)
+        if cached is not None:
+            return cached
+        out = []
+        for k in range(1, int(self.get(map_index, 0)) + 1):
+            m = MappedObject.from_entry(int(self.get(map_index, k)))
+            var = self._var(m.index, m.subindex)
+            signed = isinstance(var, ODVariable) and var.data_type in SIGNED_TYPES
+            out.append(MappedObject(m.index, m.subindex, m.bits, signed))
+        self._map_cache[map_index] = tuple(out)
+        return self._map_cache[map_index]
+
+    def _on_rpdo(self, n: int, data: bytes) -> list[CanFrame]:
+        if self.nmt is not NmtState.OPERATIONAL:
+            self._count("pdo_not_operational", f"RPDO{n + 1} outside OPERATIONAL: ignored")
+            return []
+        mapping = self._mapping(0x1600 + n)
+        if len(data) < codec.pdo_length_bytes(mapping):
+            self._count("pdo_length", f"RPDO{n + 1} dlc {len(data)}, mapping needs "
+                        f"{codec.pdo_length_bytes(mapping)} bytes")
+            return self._emcy(Emcy(EmcyCode.PDO_LENGTH, int(self.get(0x1001)) | 0x10))
+        if int(self.get(0x1400 + n, 2)) <= 240:
+            self._rpdo_pending[n] = bytes(data)  # applied at the next SYNC
+            return []
+        self._apply_rpdos([(n, data)])
+        return []
+
+    def _apply_rpdos(self, pdos: list[tuple[int, bytes]]) -> None:
+        """Write the mapped values; the controlword last, so that a new set-point latches the
+        target position that came with the same SYNC."""
+        writes = [(n, key, value) for n, data in pdos
+                  for key, value in codec.unpack_pdo(self._mapping(0x1600 + n), data).items()]
+        writes.sort(key=lambda w: w[1] == (0x6040, 0))
+        for n, key, value in writes:
+            var = self._var(*key)
+            if isinstance(var, ODVariable) and var.writable:
+                code = self._write(key[0], key[1], value)
+                if code is not None:
+                    self._count("pdo_value", f"RPDO{n + 1} 0x{key[0]:04X}: {code.name}")
+
+    def _tpdo_frame(self, n: int) -> CanFrame | None:
+        cob = int(self.get(0x1800 + n, 1))
+        if cob & 0x8000_0000:
+            return None
+        return CanFrame(cob & 0x7FF, codec.pack_pdo(self._mapping(0x1A00 + n), self.store))
+
+    def _on_sync(self, t_s: float) -> list[CanFrame]:
+        if self.nmt is not NmtState.OPERATIONAL:
+            return []
+        pending = [(n, data) for n, data in enumerate(self._rpdo_pending) if data is not None]
+        self._rpdo_pending = [None] * 4
+        self._apply_rpdos(pending)
+        out: list[CanFrame] = []
+        for n in range(4):
+            tt = int(self.get(0x1800 + n, 2))
+            frame = self._tpdo_frame(n) if tt <= 240 else None
+            if frame is None:
+                continue
+            rt = self._tpdo[n]
+            if tt == 0:
+                send = frame.data != rt.last_payload
+            else:
+                rt.sync_count += 1
+                send = rt.sync_count >= tt
+            if send:
+                rt.sync_count = 0
+                rt.last_payload, rt.last_sent_s = frame.data, t_s
+                out.append(frame)
+        return out
+
+    def _event_tpdos(self, t_s: float) -> list[CanFrame]:
+        if self.nmt is not NmtState.OPERATIONAL:
+            return []
+        out = []
+        for n in range(4):
+            if int(self.get(0x1800 + n, 2)) < 254:
+                continue
+            frame = self._tpdo_frame(n)
+            if frame is None:
+                continue
+            rt = self._tpdo[n]
+            inhibit_s = int(self.get(0x1800 + n, 3)) * 100e-6
+            timer_ms = int(self.get(0x1800 + n, 5))
+            changed = frame.data != rt.last_payload
+            due = timer_ms > 0 and t_s - rt.last_sent_s >= timer_ms / 1000.0
+            if (changed and t_s - rt.last_sent_s >= inhibit_s) or due:
+                rt.last_payload, rt.last_sent_s = frame.data, t_s
+                out.append(frame)
+        return out
+
+    # -- EMCY and faults -------------------------------------------------------------------
+    def _emcy(self, emcy: Emcy) -> list[CanFrame]:
+        """Queue an EMCY (sent with the next frames out; only in PRE-OPERATIONAL/OPERATIONAL)."""
+        if self.nmt in (NmtState.PRE_OPERATIONAL, NmtState.OPERATIONAL):
+            payload = codec.EMCY_STRUCT.pack(emcy.code, emcy.register, emcy.vendor)
+            self._pending_emcy.append(CanFrame(int(self.get(0x1014)) & 0x7FF, payload))
+        return []
+
+    def fault(self, code: EmcyCode) -> None:
+        """Enter FAULT REACTION ACTIVE with ``code`` in 0x603F and an EMCY."""
+        if self.state in (State.FAULT, State.FAULT_REACTION_ACTIVE, State.NOT_READY):
+            return
+        self.state = State.FAULT_REACTION_ACTIVE
+        self._set(0x603F, int(code))
+        self._set(0x1001, FAULT_REGISTER)
+        self.buffered_target = None
+        self.setpoint_ack = False
+        self._emcy(Emcy(int(code), FAULT_REGISTER))
+        self._update_live()
+
+    # -- controlword / state machine -------------------------------------------------------
+    def _on_controlword(self, cw: int) -> None:
+        prev, self._prev_cw = self._prev_cw, cw
+        if self.state is State.FAULT:
+            if cw & CW_FAULT_RESET and not prev & CW_FAULT_RESET:  # transition 15
+                self.state = State.SWITCH_ON_DISABLED
+                self._set(0x603F, 0)
+                self._set(0x1001, 0)
+                self.limit_active = False
+                self._emcy(Emcy(EmcyCode.NO_ERROR, 0))
+            return
+        if self.state in (State.FAULT_REACTION_ACTIVE, State.NOT_READY):
+            return
+        command = decode_command(cw)
+        if command is not None:
+            key = (self.state, command)
+            if key in TRANSITIONS:
+                self._enter(TRANSITIONS[key])
+            elif key not in NO_OPS:
+                self.illegal_commands += 1
+                self._count("illegal_command", f"{command.value} in {self.state.name}: ignored")
+        if self.state is State.OPERATION_ENABLED and int(self.get(0x6061)) == PP_MODE:
+            self._profile_position_bits(cw, prev)
+
+    def _enter(self, new: State) -> None:
+        if new is State.OPERATION_ENABLED and self.state is not State.QUICK_STOP_ACTIVE:
+            self.profile = ProfileState(self.actual_steps, 0.0)
+            self.active_target = quantize_steps(self.actual_steps)
+            self.buffered_target = None
+            self.setpoint_ack = False
+            self._fe_s = 0.0
+        self.state = new
+
+    def _profile_position_bits(self, cw: int, prev: int) -> None:
+        rising = cw & CW_NEW_SETPOINT and not prev & CW_NEW_SETPOINT
+        falling = prev & CW_NEW_SETPOINT and not cw & CW_NEW_SETPOINT
+        if rising:
+            target = int(self.get(0x607A))
+            if cw & CW_RELATIVE:
+                target += self.active_target
+            if cw & CW_IMMEDIATE or self._motion_done():
+                self._activate(target)
+            else:
+                self.buffered_target = target
+            self.setpoint_ack = True
+        elif falling:
+            self.setpoint_ack = False
+
+    def _activate(self, target: int) -> None:
+        lo, hi = int(self.get(0x607D, 1)), int(self.get(0x607D, 2))
+        if lo != hi and not lo <= target <= hi:
+            self.limit_active = True
+            self._count("software_limit", f"target {target} outside [{lo}, {hi}]")
+            self.fault(EmcyCode.REFERENCE_LIMIT)
+            return
+        self.active_target = target
+        self.target_reached = False
+        self._in_window_s = 0.0
+
+    def _motion_done(self) -> bool:
+        return self.profile.position_steps == self.active_target and \
+            self.profile.velocity_steps_s == 0.0
+
+    # -- time ------------------------------------------------------------------------------
+    def advance(self, t_s: float) -> list[CanFrame]:
+        """Move the stepper up to ``t_s`` and return what became due (EMCY, heartbeat, TPDOs)."""
+        if not self._booted:
+            return []
+        while t_s - self.t_s > 1e-9:
+            dt = min(MAX_SUBSTEP_S, t_s - self.t_s)
+            self._substep(dt)
+            self.t_s += dt
+        self.t_s = max(self.t_s, t_s)
+        self._update_live()
+        out = self._take_emcy()
+        if self.nmt is not NmtState.BOOT_UP and t_s >= self._next_heartbeat_s:
+            out.append(codec.heartbeat_frame(self.node_id, self.nmt))
+            period = int(self.get(0x1017)) / 1000.0
+            self._next_heartbeat_s += period
+            if self._next_heartbeat_s <= t_s:  # fell behind (wall-clock hiccup): re-phase
+                self._next_heartbeat_s = t_s + period
+        return out + self._event_tpdos(t_s)
+
+    def _substep(self, dt: float) -> None:
+        state, p = self.state, self.profile
+        if state is State.OPERATION_ENABLED and int(self.get(0x6061)) == PP_MODE:
+            if int(self.get(0x6040)) & CW_HALT:
+                p = brake_step(p, int(self.get(0x6084)), dt)
+            else:
+                if self._motion_done() and self.buffered_target is not None:
+                    target, self.buffered_target = self.buffered_target, None
+                    self._activate(target)
+                v_max = min(int(self.get(0x6081)), int(self.get(0x607F)))
+                p = profile_step(p, self.active_target, v_max, int(self.get(0x6083)),
+                                 int(self.get(0x6084)), dt)
+        elif state in (State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE):
+            p = brake_step(p, int(self.get(0x6085)), dt)
+            if p.velocity_steps_s == 0.0:
+                self.state = (State.SWITCH_ON_DISABLED if state is State.QUICK_STOP_ACTIVE
+                              else State.FAULT)
+        elif state is not State.OPERATION_ENABLED:
+            p = ProfileState(self.actual_steps, 0.0)  # power stage off: demand follows rotor
+        self.profile = p
+        before = self.actual_steps
+        if self.state in POWERED:
+            self.actual_steps = rotor_step(before, p.position_steps, self.load_fraction, dt,
+                                           self.stepper)
+        self._velocity = (self.actual_steps - before) / dt
+        self._check_motion(dt)
+
+    def _check_motion(self, dt: float) -> None:
+        if self.state is not State.OPERATION_ENABLED:
+            self._fe_s = 0.0
+            self.target_reached = True
+            return
+        fe = abs(self.profile.position_steps - self.actual_steps)
+        if fe > int(self.get(0x6065)):
+            self._fe_s += dt
+            if self._fe_s * 1000.0 > int(self.get(0x6066)):
+                self._count("following_error", f"following error {fe:.0f} steps")
+                self.fault(EmcyCode.FOLLOWING_ERROR)
+                return
+        else:
+            self._fe_s = 0.0
+        lo, hi = int(self.get(0x607D, 1)), int(self.get(0x607D, 2))
+        if lo != hi and not lo <= self.actual_steps <= hi:
+            self.limit_active = True
+            self._count("software_limit", f"position {self.actual_steps:.0f} outside "
+                        f"[{lo}, {hi}]")
+            self.fault(EmcyCode.REFERENCE_LIMIT)
+            return
+        if int(self.get(0x6040)) & CW_HALT:
+            self.target_reached = self.profile.velocity_steps_s == 0.0
+            return
+        in_window = (self._motion_done() and
+                     abs(self.active_target - self.actual_steps) <= int(self.get(0x6067)))
+        self._in_window_s = self._in_window_s + dt if in_window else 0.0
+        self.target_reached = self._in_window_s * 1000.0 >= int(self.get(0x6068))
+
+    def _update_live(self) -> None:
+        self._set(0x6062, quantize_steps(self.profile.position_steps))
+        stuck = self.encoder_stuck_at
+        self._set(0x6064, quantize_steps(self.actual_steps) if stuck is None else stuck)
+        self._set(0x606C, quantize_steps(self._velocity))
+        self._set(0x60F4, quantize_steps(self.profile.position_steps - self.actual_steps))
+        self._set(0x6041, self.statusword)
+
+    @property
+    def statusword(self) -> int:
+        """0x6041 from the power state and the mode-specific bits."""
+        sw = self.state.value | SW_VOLTAGE | SW_REMOTE
+        if self.target_reached:
+            sw |= SW_TARGET_REACHED
+        if self.limit_active:
+            sw |= SW_LIMIT
+        if self.state is State.OPERATION_ENABLED and int(self.get(0x6061)) == PP_MODE:
+            if self.setpoint_ack:
+                sw |= SW_SETPOINT_ACK
+            if self._fe_s > 0.0:
+                sw |= SW_FOLLOWING_ERROR
+        return sw
+
+    @property
+    def position_steps(self) -> int:
+        """Position actual value (0x6064), steps."""
+        return quantize_steps(self.actual_steps)
+
+    @property
+    def velocity_steps_s(self) -> int:
+        """Velocity actual value (0x606C), steps/s."""
+        return quantize_steps(self._velocity)

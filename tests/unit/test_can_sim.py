@@ -1,0 +1,124 @@
+"""Simulated time: driver node <-> memory link <-> drive emulator node (real CAN frames)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from devices.can_stepper.device import Cia402Drives, Cia402Params
+from devices.can_stepper.driver import Phase
+from hil.clock import SimClock
+from hil.device import AssemblyContext
+from hil.graph import GraphBuilder
+from hil.messages import ActuatorCommand, ActuatorState, PlantState, frozen_array
+from hil.node import Context, Node
+from hil.runtime import Runtime
+
+
+class FakePlant(Node):
+    """Stands in for the plant: offers PlantState, records the drives' actuator positions."""
+
+    def __init__(self) -> None:
+        super().__init__("plant")
+        self.declare_output("state", PlantState)
+        self.declare_input("actuators", ActuatorState, required=False,
+                           on_message=lambda ctx, m: ctx.state.append(m))
+
+    def initial_state(self, rng: np.random.Generator) -> list[ActuatorState]:
+        return []
+
+
+class Commander(Node):
+    """Sends fixed targets every 50 ms and records the measured state."""
+
+    def __init__(self, targets: list[float]) -> None:
+        super().__init__("ctrl")
+        self.targets = targets
+        self.declare_output("command", ActuatorCommand)
+        self.declare_input("measured", ActuatorState, on_message=lambda c, m: c.state.append(m))
+        self.declare_periodic(0.05, self._tick)
+
+    def initial_state(self, rng: np.random.Generator) -> list[ActuatorState]:
+        return []
+
+    def _tick(self, ctx: Context) -> None:
+        ctx.emit("command", ActuatorCommand(t_sample_s=ctx.time_s,
+                                            position=frozen_array(self.targets)))
+
+
+def run(params: Cia402Params, targets: list[float], duration_s: float,
+        seed: int = 3) -> Runtime:
+    b = GraphBuilder()
+    b.add(FakePlant())
+    b.add(Commander(targets))
+    ctx = AssemblyContext(b, "plant.state", ("stepper1_steps", "stepper2_steps", "stepper3_steps"),
+                          seed, {}, ".")
+    outs = Cia402Drives.add("drives", params, ctx)
+    b.connect(outs["actuators"], "plant.actuators")
+    b.connect(outs["state"], "ctrl.measured")
+    b.connect("ctrl.command", "drives.command")  # the loop closes through the wire
+    rt = Runtime(b.build(), SimClock(), seed)
+    rt.run(duration_s)
+    return rt
+
+
+def trace(rt: Runtime) -> list[tuple[Any, ...]]:
+    return [(m.t_sample_s, m.t_arrival_s, *m.position, *m.velocity)
+            for m in rt.contexts["ctrl"].state]
+
+
+def test_drives_follow_commands_in_plant_units() -> None:
+    params = Cia402Params(steps_per_unit=(10.0, 10.0, 20.0), profile_velocity_steps_s=2000,
+                          profile_acceleration_steps_s2=4000)
+    rt = run(params, [30.0, -12.5, 5.0], 3.0)
+    master = rt.contexts["drives"].state.master
+    assert all(d.phase is Phase.RUN and d.state == "OPERATION ENABLED"
+               for d in master.drives.values())
+    last = rt.contexts["ctrl"].state[-1]
+    np.testing.assert_allclose(last.position, [30.0, -12.5, 5.0], atol=0.11)
+    # the plant side sees the rotor positions in the same units
+    np.testing.assert_allclose(rt.contexts["plant"].state[-1].position, [30.0, -12.5, 5.0],
+                               atol=0.11)
+    # one state per SYNC at 100 Hz, sampled at the SYNC instant, after two link latencies
+    states = rt.contexts["ctrl"].state
+    assert len(states) > 250
+    dt = np.diff([m.t_sample_s for m in states[5:]])
+    np.testing.assert_allclose(dt, 0.01, atol=1e-9)
+    assert all(abs(m.t_arrival_s - m.t_sample_s - 2e-4) < 1e-9 for m in states[5:])
+    assert master.stats["tpdo_missed"] == 0 and master.stats["setpoints"] >= 3
+    # the master re-mapped the PDOs by SDO (CiA 301 order) without a single abort
+    emu = rt.contexts["drives_emulator"].state
+    assert all(not d.errors for d in emu.drives), [d.errors for d in emu.drives]
+    assert all(int(d.get(0x1800, 2)) == 1 and int(d.get(0x1A01, 0)) == 2 for d in emu.drives)
+
+
+def test_same_seed_same_trace_with_faults() -> None:
+    params = Cia402Params(tpdo_drop_probability=0.05, jitter_s=5e-5)
+    a, b = run(params, [200.0, 100.0, -50.0], 1.5), run(params, [200.0, 100.0, -50.0], 1.5)
+    assert trace(a) == trace(b) and len(trace(a)) > 50
+    assert a.contexts["drives"].state.master.stats["tpdo_missed"] > 0
+    c = run(params, [200.0, 100.0, -50.0], 1.5, seed=4)
+    assert trace(c) != trace(a)
+
+
+def test_heartbeat_loss_is_detected() -> None:
+    rt = run(Cia402Params(silent_after_s=1.0, heartbeat_ms=100, heartbeat_timeout_s=0.3),
+             [0.0, 0.0, 0.0], 2.0)
+    master = rt.contexts["drives"].state.master
+    assert all(d.heartbeat_lost for d in master.drives.values())
+    lost = [t for t, _, what in master.events if what == "heartbeat lost"]
+    assert len(lost) == 3 and all(1.2 < t < 1.5 for t in lost)
+
+
+def test_following_error_fault_emcy_and_reset() -> None:
+    params = Cia402Params(load_fraction=(0.0, 1.5, 0.0), fault_reset_after_s=0.5)
+    rt = run(params, [2000.0, 2000.0, 2000.0], 3.5)
+    master = rt.contexts["drives"].state.master
+    codes = [(e.node_id, e.code) for e in master.emcy]
+    assert (2, 0x8611) in codes and (2, 0x0000) in codes  # fault, then error reset
+    assert all(n == 2 for n, _ in codes)
+    assert master.stats["fault_resets"] >= 1
+    emu = rt.contexts["drives_emulator"].state
+    assert emu.drives[1].errors["following_error"] >= 1
+    assert emu.drives[0].position_steps > 1000  # the unloaded drives kept moving
