@@ -11,7 +11,6 @@
 from __future__ import annotations
 
 import argparse
-import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
@@ -29,6 +28,7 @@ from hil.clock import WallClock
 from hil.graph import GraphBuilder
 from hil.messages import CameraFrame
 from hil.node import Context, Node
+from hil.process import served
 from hil.runtime import Runtime
 
 
@@ -84,11 +84,10 @@ def render_figures(scene: str, n_frames: int) -> dict[str, float]:
 
 def stream_figures(scene: str, fps: float, seconds: float) -> dict[str, float]:
     """Serve in a subprocess, read with HttpStreamLink + driver for ``seconds``."""
-    cmd = [sys.executable, "-m", "devices.camera.serve", "--port", "0", "--fps", str(fps),
-           "--scene", scene]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
-    try:
-        url = _read_url(proc, deadline_s=20.0)
+    with served("devices.camera.serve", "--port", "0", "--fps", str(fps), "--scene", scene,
+                what="camera server", deadline_s=20.0) as (_, url):
+        if not url.startswith("http://"):
+            raise RuntimeError(f"camera server printed {url!r}, expected its URL")
         b = GraphBuilder()
         b.add(CameraDriverNode("camera"))
         b.add(_LatencySink("sink"))
@@ -98,12 +97,6 @@ def stream_figures(scene: str, fps: float, seconds: float) -> dict[str, float]:
         rt.run(seconds)
         stats = rt.contexts["camera"].state.stats
         arr: _Arrivals = rt.contexts["sink"].state
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
     wall = arr.wall_s
     span = wall[-1] - wall[0] if len(wall) > 1 else float("nan")
     lat = np.array(arr.latency_s) * 1e3
@@ -112,20 +105,6 @@ def stream_figures(scene: str, fps: float, seconds: float) -> dict[str, float]:
             "lat_median": float(np.median(lat)) if lat.size else float("nan"),
             "lat_p95": float(np.percentile(lat, 95)) if lat.size else float("nan"),
             "mbit_s": stats.bytes_received * 8 / 1e6 / seconds}
-
-
-def _read_url(proc: subprocess.Popen[str], deadline_s: float) -> str:
-    import selectors
-
-    assert proc.stdout is not None
-    sel = selectors.DefaultSelector()
-    sel.register(proc.stdout, selectors.EVENT_READ)
-    if not sel.select(deadline_s):
-        raise RuntimeError(f"camera server printed no URL within {deadline_s} s")
-    line = proc.stdout.readline().strip()
-    if not line.startswith("http://"):
-        raise RuntimeError(f"camera server printed {line!r}, expected its URL")
-    return line
 
 
 def main(argv: list[str]) -> int:

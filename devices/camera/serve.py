@@ -21,12 +21,10 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
-import signal
 import sys
 import threading
 import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from types import FrameType
 
 import numpy as np
 
@@ -38,6 +36,7 @@ from devices.camera.emulator import (
     parse_disturbances,
 )
 from devices.physics import kinematics as km
+from hil.process import announce, stop_on_signals
 
 #: Parts a client may wait for before its connection is called dead (s).
 CLIENT_WAIT_S = 2.0
@@ -49,7 +48,8 @@ class CameraServer(ThreadingHTTPServer):
     daemon_threads = True
     allow_reuse_address = True
 
-    def __init__(self, address: tuple[str, int], emulator: CameraEmulator) -> None:
+    def __init__(self, address: tuple[str, int], emulator: CameraEmulator,
+                 stopping: threading.Event | None = None) -> None:
         super().__init__(address, CameraHandler)
         self.emulator = emulator
         self.cond = threading.Condition()
@@ -58,7 +58,7 @@ class CameraServer(ThreadingHTTPServer):
         self.jpeg: bytes | None = None
         self.epoch = 0
         self.down = False
-        self.stopping = threading.Event()
+        self.stopping = stopping if stopping is not None else threading.Event()
         self.clients = 0
         self.snapshot_waiters = 0
 
@@ -226,27 +226,20 @@ def main(argv: list[str]) -> int:
         print(f"hil serve camera: {exc}", file=sys.stderr)
         return 2
     emulator = CameraEmulator(config)
+    stop = stop_on_signals()
     try:
-        server = CameraServer((args.host, args.port), emulator)
+        server = CameraServer((args.host, args.port), emulator, stopping=stop)
     except OSError as exc:
         print(f"hil serve camera: cannot listen on {args.host}:{args.port} ({exc})",
               file=sys.stderr)
         return 2
-    stop = server.stopping
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGTERM, on_signal)
     http_thread = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.1},
                                    name="http", daemon=True)
     http_thread.start()
     host, port = server.server_address[:2]
-    print(f"http://{host}:{port}/stream", flush=True)
+    announce(f"http://{host}:{port}/stream")
     try:
         _capture_loop(server, emulator, args)
-    except KeyboardInterrupt:
-        pass
     finally:
         stop.set()
         with server.cond:

@@ -9,9 +9,7 @@ SYNC-to-TPDO latency (SYNC sent -> TPDO2 of each drive received; and -> the last
 from __future__ import annotations
 
 import argparse
-import contextlib
 import math
-import subprocess
 import sys
 import time
 
@@ -22,43 +20,9 @@ from rich.table import Table
 from devices.can_stepper.codec import CanFrame
 from devices.can_stepper.driver import Cia402Master, MasterConfig, run_master_on_bus
 from hil.links.can import open_bus
+from hil.process import served
 
 START_TIMEOUT_S = 10.0
-
-
-def _read_line(proc: subprocess.Popen[str], what: str, timeout_s: float) -> str:
-    """First stdout line of a child (with a deadline)."""
-    import selectors
-
-    sel = selectors.DefaultSelector()
-    assert proc.stdout is not None
-    sel.register(proc.stdout, selectors.EVENT_READ)
-    if not sel.select(timeout_s):
-        raise RuntimeError(f"{what} printed nothing within {timeout_s} s")
-    line = proc.stdout.readline().strip()
-    if not line:
-        raise RuntimeError(f"{what} exited (code {proc.poll()})")
-    return line
-
-
-def spawn(args: list[str], what: str) -> tuple[subprocess.Popen[str], str]:
-    proc = subprocess.Popen([sys.executable, "-m", *args], stdout=subprocess.PIPE, text=True)
-    try:
-        return proc, _read_line(proc, what, START_TIMEOUT_S)
-    except BaseException:
-        proc.kill()
-        proc.wait(5)
-        raise
-
-
-def stop(proc: subprocess.Popen[str]) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
 
 
 def measure(url: str, n_drives: int, rate_hz: float, duration_s: float) -> dict[str, float]:
@@ -133,19 +97,13 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--rate", type=float, default=100.0, help="SYNC rate (Hz)")
     parser.add_argument("--nodes", type=int, default=3)
     args = parser.parse_args(argv)
-    hub, addr = spawn(["devices.can_stepper.hub", "--port", "0"], "can-hub")
-    url = f"socketcand://{addr}/can0"
-    serve = None
-    try:
-        serve, _ = spawn(["devices.can_stepper.serve", "--can", url, "--nodes",
-                          str(args.nodes)], "serve stepper")
-        time.sleep(0.1)  # the hub admits a client after its join grace
-        r = measure(url, args.nodes, args.rate, args.duration)
-    finally:
-        with contextlib.suppress(Exception):
-            if serve is not None:
-                stop(serve)
-        stop(hub)
+    with served("devices.can_stepper.hub", "--port", "0", what="can-hub",
+                deadline_s=START_TIMEOUT_S) as (_, addr):
+        url = f"socketcand://{addr}/can0"
+        with served("devices.can_stepper.serve", "--can", url, "--nodes", str(args.nodes),
+                    what="serve stepper", deadline_s=START_TIMEOUT_S):
+            time.sleep(0.1)  # the hub admits a client after its join grace
+            r = measure(url, args.nodes, args.rate, args.duration)
     table = Table(title=f"CiA 402 bus: {args.nodes} drives, SYNC {args.rate:g} Hz, "
                         f"socketcand hub across processes, {args.duration:g} s")
     table.add_column("figure")

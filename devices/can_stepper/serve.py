@@ -9,7 +9,6 @@ Ctrl-C / SIGTERM stops cleanly with exit code 0.
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import threading
 import time
@@ -21,6 +20,7 @@ from devices.can_stepper.codec import CanFrame
 from devices.can_stepper.emulator import DriveBus, EmulatorFaults
 from hil.errors import HilError
 from hil.links.can import open_bus
+from hil.process import announce, stop_on_signals
 
 TICK_S = 1e-3
 
@@ -81,11 +81,8 @@ def main(argv: list[str]) -> int:
         return 2
     faults = EmulatorFaults(load_fraction=args.load, silent_after_s=args.silent_after)
     drives = DriveBus(args.nodes, faults=faults)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    print(f"stepper: {args.nodes} CiA 402 drives (node ids 1..{args.nodes}) on {args.can}",
-          flush=True)
+    stop = stop_on_signals()
+    announce(f"stepper: {args.nodes} CiA 402 drives (node ids 1..{args.nodes}) on {args.can}")
     try:
         run_drives(bus, drives, stop)
     except (can.CanError, OSError) as exc:

@@ -9,25 +9,13 @@ on a plain pty (instant bytes) and once with ``--pace`` (UART timing at 115200 b
 from __future__ import annotations
 
 import argparse
-import subprocess
 import sys
 import time
 
 import numpy as np
 
 from devices.em_tracker.driver import AuroraClient
-
-
-def _start_server(sensors: int, *extra: str) -> tuple[subprocess.Popen[str], str]:
-    proc = subprocess.Popen([sys.executable, "-m", "devices.em_tracker.serve",
-                             "--sensors", str(sensors), *extra], stdout=subprocess.PIPE,
-                            text=True)
-    assert proc.stdout is not None
-    line = proc.stdout.readline().strip()
-    if not line:
-        proc.kill()
-        raise RuntimeError("em-tracker emulator printed no address")
-    return proc, line.split()[0]
+from hil.process import served
 
 
 def _run(url: str, use_tx: bool, seconds: float, rate_hz: float) -> dict[str, float]:
@@ -63,16 +51,11 @@ def main(argv: list[str]) -> int:
 
     rows = []
     for label, extra in (("", ()), ("@115k2", ("--pace",))):
-        proc, url = _start_server(args.sensors, *extra)
-        try:
+        with served("devices.em_tracker.serve", "--sensors", str(args.sensors), *extra,
+                    what="em-tracker emulator") as (_, line):
+            url = line.split()[0]
             rows += [(f"{name}{label}", _run(url, tx, args.seconds, args.rate_hz))
                      for name, tx in (("BX", False), ("TX", True))]
-        finally:
-            proc.terminate()
-            try:
-                proc.wait(5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
     table = Table(title=f"NDI Aurora emulator, {args.sensors} sensors, reply option 0801, "
                         f"{args.rate_hz:g} Hz polls by our driver")
     table.add_column("poll", no_wrap=True)

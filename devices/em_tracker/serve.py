@@ -31,10 +31,10 @@ import heapq
 import itertools
 import os
 import select
-import signal
 import socket
 import sys
 import termios
+import threading
 import time
 import tty
 from collections.abc import Callable
@@ -44,6 +44,7 @@ import numpy as np
 
 from devices.em_tracker.emulator import AuroraConfig, AuroraEmulator, EmFaults
 from devices.physics.em_field import standalone_path
+from hil.process import announce, stop_on_signals
 
 _BAUD_CONST = {9600: termios.B9600, 19200: termios.B19200, 38400: termios.B38400,
                57600: termios.B57600, 115200: termios.B115200, 230400: termios.B230400,
@@ -145,7 +146,6 @@ class Server:
         self._seeds = itertools.count(args.seed)
         self._queue: list[tuple[float, int, Session, bytes, int | None]] = []
         self._seq = itertools.count()
-        self.stop = False
         self.master, self.slave = os.openpty()
         tty.setraw(self.slave)
         _set_pty_baud(self.slave, 9600)
@@ -231,8 +231,8 @@ class Server:
             if new_baud is not None and s.is_pty:
                 _set_pty_baud(self.master, new_baud)
 
-    def serve_forever(self) -> None:
-        while not self.stop:
+    def serve_forever(self, stop: threading.Event) -> None:
+        while not stop.is_set():
             rlist: list[int | socket.socket] = [self.master]
             if self.listener is not None:
                 rlist.append(self.listener)
@@ -290,19 +290,14 @@ def main(argv: list[str]) -> int:
     except OSError as exc:
         print(f"hil serve em-tracker: cannot open the transport: {exc}", file=sys.stderr)
         return 2
-
-    def _stop(signum: int, frame: object) -> None:
-        server.stop = True
-
-    signal.signal(signal.SIGTERM, _stop)
-    signal.signal(signal.SIGINT, _stop)
+    stop = stop_on_signals()
     if args.link:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(args.link)
         os.symlink(server.slave_path, args.link)
-    print(server.address_line(), flush=True)
+    announce(server.address_line())
     try:
-        server.serve_forever()
+        server.serve_forever(stop)
     finally:
         server.close()
         if args.link:

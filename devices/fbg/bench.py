@@ -10,7 +10,6 @@ scan (decode plus building one FbgPeaks message per scan, as the driver node doe
 from __future__ import annotations
 
 import argparse
-import os
 import re
 import socket
 import subprocess
@@ -23,6 +22,7 @@ from rich.table import Table
 
 from devices.fbg.driver import FbgDriver
 from hil.messages import FbgPeaks
+from hil.process import served
 
 READY = re.compile(r"maintenance <- udp://([\d.]+):(\d+)")
 RCVBUF_BYTES = 8 * 1024 * 1024
@@ -55,17 +55,14 @@ def run_one(rate_hz: float, duration_s: float, fiber: str = "helical_16",
     rx.bind(("127.0.0.1", 0))
     rx.settimeout(0.5)
     port = rx.getsockname()[1]
-    cmd = [sys.executable, "-m", "devices.fbg.serve", "--dest", f"127.0.0.1:{port}",
-           "--maintenance-port", "0", "--rate", str(rate_hz), "--fiber", fiber,
-           "--duration", str(duration_s + 1.0)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
     driver = FbgDriver()
     decode_s = 0.0
     first_t = last_t = 0.0
     spd = 0
-    try:
-        line = proc.stdout.readline() if proc.stdout else ""
+    with rx, served("devices.fbg.serve", "--dest", f"127.0.0.1:{port}", "--maintenance-port",
+                    "0", "--rate", str(rate_hz), "--fiber", fiber, "--duration",
+                    str(duration_s + 1.0), what="fbg serve", deadline_s=timeout_s,
+                    stderr=subprocess.DEVNULL) as (_, line):
         if not READY.search(line):
             raise RuntimeError(f"fbg serve did not start: {line!r}")
         deadline = time.monotonic() + timeout_s
@@ -95,14 +92,6 @@ def run_one(rate_hz: float, duration_s: float, fiber: str = "helical_16",
             last_t = now
             if t_end is not None and now >= t_end:
                 break
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-        rx.close()
     s = driver.stats
     span = max(last_t - first_t, 1e-9)
     # scans between the first and last datagram's arrival: (n - 1) datagrams' worth

@@ -19,11 +19,10 @@ import argparse
 import contextlib
 import math
 import select
-import signal
 import socket
 import sys
+import threading
 import time
-from types import FrameType
 
 import numpy as np
 
@@ -36,6 +35,7 @@ from devices.fbg.emulator import (
     scan_interval_us,
 )
 from devices.physics.fiber import FIBERS, CurvatureProfile
+from hil.process import announce, stop_on_signals
 
 #: Backbone length of the demo motion per fiber (mm): the 90 mm pneumatic robot, the 63.4 mm
 #: bendable catheter section.
@@ -90,14 +90,6 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-class _Stop:
-    def __init__(self) -> None:
-        self.requested = False
-
-    def __call__(self, signum: int, frame: FrameType | None) -> None:
-        self.requested = True
-
-
 def main(argv: list[str]) -> int:
     """Run the emulator until Ctrl-C, SIGTERM or --duration; returns the exit status."""
     args = build_parser().parse_args(argv)
@@ -120,21 +112,18 @@ def main(argv: list[str]) -> int:
         sock.close()
         return 2
     sock.setblocking(False)
-    stop = _Stop()
-    signal.signal(signal.SIGTERM, stop)
+    stop = stop_on_signals()
     emu = FbgEmulator(config)
     st = emu.initial_state()
     rng = np.random.default_rng(args.seed)
     host, port = sock.getsockname()[:2]
     dest = args.dest
-    print(f"fbg: SmartScan peak data -> udp://{dest[0]}:{dest[1]}; maintenance <- "
-          f"udp://{host}:{port}; {args.fiber} {st.channels}x{st.gratings}, "
-          f"{1e6 / st.scan_interval_us:g} Hz scan, {st.scans_per_datagram} scans/datagram, "
-          f"{'standby' if args.standby else 'operational'}", flush=True)
+    announce(f"fbg: SmartScan peak data -> udp://{dest[0]}:{dest[1]}; maintenance <- "
+             f"udp://{host}:{port}; {args.fiber} {st.channels}x{st.gratings}, "
+             f"{1e6 / st.scan_interval_us:g} Hz scan, {st.scans_per_datagram} scans/datagram, "
+             f"{'standby' if args.standby else 'operational'}")
     try:
         _serve(sock, dest, emu, st, rng, args.fiber, args.duration, stop)
-    except KeyboardInterrupt:
-        pass
     finally:
         sock.close()
         print(f"fbg: stopped after {st.datagrams_sent} datagrams ({st.dropped} dropped, "
@@ -145,11 +134,11 @@ def main(argv: list[str]) -> int:
 
 def _serve(sock: socket.socket, dest: tuple[str, int], emu: FbgEmulator,
            st: FbgEmulatorState, rng: np.random.Generator, fiber: str, duration_s: float,
-           stop: _Stop) -> None:
+           stop: threading.Event) -> None:
     t_start = time.time()
     next_us = int(t_start * 1e6)
     clean = emu.clean_wavelengths_nm(None)
-    while not stop.requested:
+    while not stop.is_set():
         now = time.time()
         if duration_s > 0 and now - t_start >= duration_s:
             return

@@ -9,9 +9,8 @@
 
 from __future__ import annotations
 
-import selectors
+import signal
 import subprocess
-import sys
 import time
 import urllib.request
 from collections.abc import Iterator
@@ -33,6 +32,7 @@ from hil.links.base import parse_link_address
 from hil.links.http import HttpStreamLink
 from hil.messages import CameraFrame
 from hil.node import Context, Node
+from hil.process import spawn_module, stop_process
 from hil.runtime import Runtime
 
 URL_DEADLINE_S = 15.0
@@ -41,24 +41,15 @@ URL_DEADLINE_S = 15.0
 @contextmanager
 def camera_server(*args: str) -> Iterator[str]:
     """Start the camera server; yield its stream URL; always terminate it."""
-    proc = subprocess.Popen([sys.executable, "-m", "devices.camera.serve", "--port", "0", *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc, url = spawn_module("devices.camera.serve", "--port", "0", *args,
+                             what="camera server", deadline_s=URL_DEADLINE_S,
+                             stderr=subprocess.PIPE)
     try:
-        assert proc.stdout is not None
-        sel = selectors.DefaultSelector()
-        sel.register(proc.stdout, selectors.EVENT_READ)
-        if not sel.select(URL_DEADLINE_S):
-            pytest.fail(f"camera server printed no URL within {URL_DEADLINE_S} s")
-        url = proc.stdout.readline().strip()
         assert url.startswith("http://127.0.0.1:") and url.endswith("/stream"), url
         yield url
     finally:
-        proc.terminate()
-        try:
-            rc = proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+        rc = stop_process(proc)
+        if rc == -signal.SIGKILL:
             pytest.fail("camera server did not stop on SIGTERM")
         assert rc == 0, proc.stderr.read() if proc.stderr else rc
 

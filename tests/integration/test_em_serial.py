@@ -8,9 +8,7 @@ the server animates: sensor k at `standalone_path(frame / 40 Hz, sensor_index=k)
 from __future__ import annotations
 
 import os
-import select
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -27,6 +25,7 @@ from hil.device import AssemblyContext
 from hil.graph import GraphBuilder
 from hil.messages import EmSensorPose
 from hil.node import Node
+from hil.process import served
 from hil.runtime import Runtime
 
 ndicapy = pytest.importorskip("ndicapy")
@@ -36,22 +35,11 @@ ANGLE_TOL_DEG = 2.0
 
 @contextmanager
 def emulator(*args: str, deadline_s: float = 5.0) -> Iterator[list[str]]:
-    proc = subprocess.Popen([sys.executable, "-m", "devices.em_tracker.serve", *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    try:
-        assert proc.stdout is not None
-        ready, _, _ = select.select([proc.stdout], [], [], deadline_s)
-        assert ready, "emulator printed no address in time"
-        line = proc.stdout.readline().decode().split()
-        assert line and line[0].startswith("/dev/"), line
-        yield line
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+    with served("devices.em_tracker.serve", *args, what="emulator", deadline_s=deadline_s,
+                stderr=subprocess.PIPE) as (_, line):
+        words = line.split()
+        assert words and words[0].startswith("/dev/"), words
+        yield words
 
 
 def expected(frame: int, k: int) -> tuple[np.ndarray, np.ndarray]:

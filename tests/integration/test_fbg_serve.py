@@ -4,13 +4,10 @@ from __future__ import annotations
 
 import contextlib
 import math
-import os
 import re
-import select
 import socket
 import struct
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 
@@ -21,6 +18,7 @@ from devices.fbg import codec
 from devices.fbg.driver import FbgDriver
 from devices.fbg.serve import demo_profile
 from devices.physics.fiber import make_fiber
+from hil.process import served
 
 READY = re.compile(r"maintenance <- udp://([\d.]+):(\d+)")
 STOPPED = re.compile(r"(\d+) dropped, (\d+) duplicated, (\d+) reordered")
@@ -37,26 +35,13 @@ def free_udp_socket() -> socket.socket:
 def serve(port: int, *args: str, timeout_s: float = 8.0
           ) -> Iterator[tuple[subprocess.Popen[str], tuple[str, int]]]:
     """Start the server sending to 127.0.0.1:port; yield it and its maintenance address."""
-    cmd = [sys.executable, "-m", "devices.fbg.serve", "--dest", f"127.0.0.1:{port}",
-           "--maintenance-port", "0", *args]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    try:
-        assert proc.stdout is not None
-        ready, _, _ = select.select([proc.stdout], [], [], timeout_s)
-        line = proc.stdout.readline() if ready else ""
+    with served("devices.fbg.serve", "--dest", f"127.0.0.1:{port}", "--maintenance-port", "0",
+                *args, what="fbg serve", deadline_s=timeout_s,
+                stderr=subprocess.PIPE) as (proc, line):
         match = READY.search(line)
         assert match, f"server did not print its address in {timeout_s} s: {line!r}"
         assert f"udp://127.0.0.1:{port}" in line
         yield proc, (match.group(1), int(match.group(2)))
-    finally:
-        if proc.poll() is None:
-            proc.terminate()
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
 
 
 def recv_for(sock: socket.socket, seconds: float) -> list[bytes]:
