@@ -166,3 +166,13 @@ class EmSensorPose(Message):
     port_status: int = 0
     out_of_volume: bool = False
     partially_out: bool = False
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class TissueContact(Message):
+    """Tip-tissue contact from the phantom: force (N), indentation (mm), impedance (Ω)."""
+
+    in_contact: bool
+    force_n: float
+    indentation_mm: float
+    impedance_ohm: float

@@ -12,10 +12,12 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from devices.physics import disturbances as dist
 from devices.physics.pneumatic_3ch import Pneumatic3ChamberParams, Pneumatic3ChamberRobot
 from devices.physics.state import RobotState
 from devices.physics.tendon_planar import TendonPlanarParams, TendonPlanarRobot
 from hil.components import Plant, PlantInfo
+from hil.errors import HilError
 from hil.messages import ActuatorCommand, ActuatorState, PlantState
 from hil.node import Context, Node
 
@@ -54,6 +56,11 @@ class PlantNode(Node):
     def start(self, ctx: Context) -> None:
         self._publish(ctx)
 
+    def finish(self, ctx: Context) -> None:
+        close = getattr(self.model, "close", None)
+        if close is not None:
+            close(ctx.state)  # frees an FMU actuator instance
+
     def _step(self, ctx: Context) -> None:
         state: RobotState = ctx.state
         drives = ctx.latest("actuator_position")
@@ -76,7 +83,9 @@ class PlantNode(Node):
 
 def _info(model: PlantModel, rate_hz: float) -> PlantInfo:
     lo, hi = model.actuator_limits()
-    init = model.initial_state().actuator_position
+    init = lo  # both plants start at the lower limits (clamped zero for the tendon robot)
+    if isinstance(model, TendonPlanarRobot):
+        init = model.initial_state().actuator_position
     return PlantInfo(tuple(model.actuator_names), tuple(map(float, lo)), tuple(map(float, hi)),
                      tuple(map(float, init)), rate_hz)
 
@@ -94,12 +103,22 @@ class TendonPlanarPlant(Plant):
 
 
 class Pneumatic3ChamberPlant(Plant):
-    """3-chamber pneumatic robot (§3.2.2.2): steppers -> chamber lengths -> CC body."""
+    """3-chamber pneumatic robot (§3.2.2.2, §4.3.1, §6.3.1): steppers -> chambers -> body.
+
+    ``actuator = "ideal" | "native" | "fmu:<path>"`` and ``body = "cc" | "rod"`` select the
+    ideal (CC, Eq. 6.41) or the realistic plant; load disturbances need ``body = "rod"``.
+    """
 
     Params = Pneumatic3ChamberParams
+    disturbance_kinds = dist.SOFT_ROBOT_KINDS
 
     @classmethod
     def create(cls, name: str, params: Any, physics_rate_hz: float,
                disturbances: dict[str, list[Any]]) -> tuple[Node, PlantInfo]:
-        model = Pneumatic3ChamberRobot(params)
+        events = dist.parse(disturbances, dist.SOFT_ROBOT_KINDS)
+        if events and params.body != "rod":
+            kinds = sorted({e.kind for e in events})
+            raise HilError(f"plant: disturbances {', '.join(kinds)} load the body, which the "
+                           "CC body ignores; set plant.body = \"rod\"")
+        model = Pneumatic3ChamberRobot(params, events)
         return PlantNode(name, model, physics_rate_hz), _info(model, physics_rate_hz)

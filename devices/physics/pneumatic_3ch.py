@@ -1,25 +1,42 @@
-"""Three-chamber pneumatic continuum robot driven by stepper-actuated cylinders.
+"""Three-chamber pneumatic continuum robot driven by stepper-actuated syringes.
 
-Pure plant model (Sec. 3.2.2.2, 3.3.2, 6.5.1). Stepper positions slew towards the command at
-a bounded speed and are clamped to limits with a lower bound >= 0, so chamber lengths
-l_i = l0 + elongation(steps_i) never drop below the initial length (Sec. 3.3.2). The body is
-the CC arc of those chamber lengths (Eq. 3.15-3.19); a later model replaces it.
+Pure plant model (Sec. 3.2.2.2, 3.3.2, 4.3.1, 6.3.1, 6.5.1). Stepper positions slew towards the
+command at a bounded speed and are clamped to limits with a lower bound >= 0, so chamber lengths
+l_i = l0 + elongation_i never drop below the initial length (Sec. 3.3.2). Two switches:
+
+* ``actuator``: ``"ideal"`` — elongation is the instantaneous ``actuation_map`` of the steps
+  (Eq. 6.41 by default); ``"native"`` — ``chamber.py``: syringe volume -> first-order lag ->
+  air + saturating chamber -> pressure -> elongation, different per chamber;
+  ``"fmu:<path>"`` — the same as ``native`` computed by an FMI 2.0 FMU (``fmu:builtin`` is
+  ours, compiled on first use).
+* ``body``: ``"cc"`` — the CC arc of the chamber lengths (Eq. 3.15-3.19, what the controllers
+  assume); ``"rod"`` — ``soft_rod.py``: the free CC shape bent and twisted by gravity
+  (``gravity_m_s2``, any direction), tip mass and forces, solved at ``body_rate_hz`` with a
+  warm start.
+
+The realistic plant is ``actuator = "native"`` + ``body = "rod"``; the defaults stay ideal.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from devices.physics import kinematics
+from devices.physics import chamber, kinematics, soft_rod
+from devices.physics import disturbances as dist
 from devices.physics.actuation_map import ActuationMap
+from devices.physics.chamber import ChamberParams, ChamberState
+from devices.physics.soft_rod import RodParams, RodSolution
 from devices.physics.state import RobotState, check_limits, slew_actuators
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["Pneumatic3ChamberParams", "Pneumatic3ChamberRobot", "RobotState"]
+__all__ = ["Pneumatic3ChamberParams", "Pneumatic3ChamberRobot", "RobotState", "SoftRobotState"]
 
 
 @dataclass(frozen=True)
@@ -38,6 +55,20 @@ class Pneumatic3ChamberParams:
     """Upper stepper limits (steps); 15 mm elongation with the default 100 steps/mm."""
     max_actuator_speed: tuple[float, float, float] = (1000.0, 1000.0, 1000.0)
     """Stepper slew rate per second (steps/s)."""
+    actuator: str = "ideal"
+    """``"ideal"`` (actuation_map), ``"native"`` (chamber.py) or ``"fmu:<path>"`` /
+    ``"fmu:builtin"`` (the chamber model as an FMI 2.0 FMU)."""
+    body: Literal["cc", "rod"] = "cc"
+    """``"cc"``: CC arc of the chamber lengths; ``"rod"``: loaded discretised rod (soft_rod.py)."""
+    chamber: ChamberParams = field(default_factory=ChamberParams)
+    """Syringe/chamber figures for ``actuator = "native"`` / ``"fmu:..."``."""
+    rod: RodParams = field(default_factory=RodParams)
+    """Material, section and mass of the body for ``body = "rod"``."""
+    gravity_m_s2: tuple[float, float, float] = (0.0, 0.0, 9.81)
+    """Gravity in the base frame (m/s^2), rod body only. The thesis mounts the robot pointing
+    down (§4.3.1, §6.3.2), i.e. along +z of the base; [9.81, 0, 0] turns it horizontal."""
+    body_rate_hz: float = 100.0
+    """How often the rod body is re-solved (Hz); between solves the last shape holds."""
 
     def __post_init__(self) -> None:
         if not self.length_mm > 0:
@@ -57,15 +88,68 @@ class Pneumatic3ChamberParams:
             raise ValueError(
                 f"max_actuator_speed must be 3 values >= 0, got {self.max_actuator_speed}"
             )
+        if self.actuator not in ("ideal", "native") and not (
+                self.actuator.startswith("fmu:") and len(self.actuator) > 4):
+            raise ValueError(f"actuator must be 'ideal', 'native' or 'fmu:<path>', "
+                             f"got {self.actuator!r}")
+        if self.body not in ("cc", "rod"):
+            raise ValueError(f"body must be 'cc' or 'rod', got {self.body!r}")
+        if not self.body_rate_hz > 0:
+            raise ValueError(f"body_rate_hz must be > 0, got {self.body_rate_hz}")
+        if len(self.gravity_m_s2) != 3:
+            raise ValueError(f"gravity_m_s2 must have 3 values, got {self.gravity_m_s2}")
+        if self.body == "rod":
+            self.rod.section(self.chamber_offset_mm)  # raises if the chambers do not fit
+        if self.actuator != "ideal":
+            stroke = self.chamber.volume_per_step_mm3 * max(self.upper_limits)
+            if stroke >= 0.9 * min(self.chamber.initial_air_volume_mm3):
+                raise ValueError(f"upper_limits: a {stroke:.0f} mm^3 syringe stroke would "
+                                 "compress the chamber air more than 10x; lower the limits or "
+                                 "raise chamber.initial_air_volume_mm3")
+
+
+@dataclass(frozen=True, eq=False)
+class SoftRobotState(RobotState):
+    """RobotState plus the actuator and body state of the realistic plant."""
+
+    chamber: ChamberState | None = None
+    """Chamber volumes/pressures (native/FMU actuator); None for the ideal actuator."""
+    actuator_handle: Any = None
+    """The FMU instance of an ``fmu:`` actuator (stateful; freed by ``close``)."""
+    body: RodSolution | None = None
+    """Last rod solution (body = "rod"); warm start of the next solve."""
+    body_time_s: float = -np.inf
+    """When ``body`` was solved (s)."""
+
+    def __post_init__(self) -> None:
+        pos = self.actuator_position
+        if not (isinstance(pos, np.ndarray) and pos.dtype == np.float64
+                and not pos.flags.writeable):  # read-only arrays are shared, not copied
+            super().__post_init__()
 
 
 class Pneumatic3ChamberRobot:
-    """Three-chamber pneumatic plant; actuators are the three stepper positions (steps)."""
+    """Three-chamber pneumatic plant; actuators are the three stepper positions (steps).
+
+    ``events`` are the scheduled disturbances (``disturbances.parse``); they load the rod body.
+    """
 
     actuator_names: tuple[str, ...] = ("stepper1_steps", "stepper2_steps", "stepper3_steps")
 
-    def __init__(self, params: Pneumatic3ChamberParams) -> None:
+    def __init__(self, params: Pneumatic3ChamberParams,
+                 events: Sequence[dist.Event] = ()) -> None:
         self.params = params
+        self.events = tuple(events)
+        self._fmu = None
+        if params.actuator.startswith("fmu:"):
+            from devices.physics.fmu_plant import FmuChamberActuator
+
+            self._fmu = FmuChamberActuator(params.actuator[4:], params.chamber,
+                                           params.max_actuator_speed, params.lower_limits,
+                                           params.upper_limits)
+        self._backbone_cache: tuple[Any, int, FloatArray] | None = None
+        self._config_memo: tuple[Any, tuple[float, float, float]] | None = None
+        self._gravity_only = soft_rod.RodLoad(tuple(params.gravity_m_s2))  # type: ignore[arg-type]
 
     def actuator_limits(self) -> tuple[FloatArray, FloatArray]:
         """(lower (3,), upper (3,)) stepper limits in steps."""
@@ -76,41 +160,166 @@ class Pneumatic3ChamberRobot:
         return lower, upper
 
     def initial_state(self) -> RobotState:
-        """Steppers at their lower limits (unpressurised when 0), t = 0."""
-        return RobotState(self.actuator_limits()[0], 0.0)
+        """Steppers at their lower limits (unpressurised when 0), t = 0, body settled.
+
+        With an ``fmu:`` actuator this instantiates the FMU; free it with ``close``.
+        """
+        return self._settled(self.actuator_limits()[0], 0.0)
+
+    def _settled(self, steps: FloatArray, time_s: float) -> RobotState:
+        p = self.params
+        if p.actuator == "ideal" and p.body == "cc":
+            return RobotState(steps, time_s)
+        handle, cham = None, None
+        if self._fmu is not None:
+            handle, cham = self._fmu.open(steps)
+        elif p.actuator == "native":
+            cham = chamber.equilibrium(p.chamber, steps)
+        state = SoftRobotState(steps, time_s, chamber=cham, actuator_handle=handle)
+        return self._with_body(state, force=True)
+
+    def close(self, state: RobotState) -> None:
+        """Free an FMU actuator instance held by ``state`` (no-op otherwise)."""
+        handle = getattr(state, "actuator_handle", None)
+        if handle is not None:
+            handle.close()
 
     def step(self, state: RobotState, actuator_command: ArrayLike, dt_s: float) -> RobotState:
-        """Advance dt_s seconds: slew towards the command at max_actuator_speed, clamp."""
-        steps = slew_actuators(
-            state.actuator_position,
-            actuator_command,
-            dt_s,
-            np.asarray(self.params.max_actuator_speed),
-            self.actuator_limits(),
-        )
-        return RobotState(steps, state.time_s + dt_s)
+        """Advance dt_s seconds: steppers slew and clamp; chambers and body follow."""
+        p = self.params
+        if p.actuator == "ideal":
+            steps = slew_actuators(
+                state.actuator_position,
+                actuator_command,
+                dt_s,
+                np.asarray(p.max_actuator_speed),
+                self.actuator_limits(),
+            )
+            if p.body == "cc":
+                return RobotState(steps, state.time_s + dt_s)
+            prev = state if isinstance(state, SoftRobotState) else SoftRobotState(
+                state.actuator_position, state.time_s)
+            new = SoftRobotState(steps, state.time_s + dt_s, body=prev.body,
+                                 body_time_s=prev.body_time_s)
+            return self._with_body(new)
+        if not isinstance(state, SoftRobotState):
+            state = self._settled(np.asarray(state.actuator_position), state.time_s)
+        assert isinstance(state, SoftRobotState)
+        if self._fmu is not None:
+            if state.actuator_handle is None:
+                raise ValueError("an fmu: actuator needs a state from initial_state()")
+            cham = self._fmu.step(state.actuator_handle, actuator_command, dt_s)
+        else:
+            assert state.chamber is not None
+            cham = chamber.step(p.chamber, state.chamber, actuator_command, dt_s,
+                                p.max_actuator_speed, p.lower_limits, p.upper_limits)
+        new = SoftRobotState(cham.steps, state.time_s + dt_s, chamber=cham,
+                             actuator_handle=state.actuator_handle, body=state.body,
+                             body_time_s=state.body_time_s)
+        return self._with_body(new) if p.body == "rod" else new
+
+    # ------------------------------------------------------------------ chambers and body
+
+    def elongation_mm(self, state: RobotState) -> FloatArray:
+        """Chamber elongations (3,) mm, >= 0."""
+        cham = getattr(state, "chamber", None)
+        if self.params.actuator != "ideal" and cham is None:
+            state = self._settled(np.asarray(state.actuator_position), state.time_s)
+            self.close(state)
+            cham = getattr(state, "chamber", None)
+        if cham is not None:
+            return chamber.elongation_mm(self.params.chamber, cham.pressure_kpa)
+        return np.maximum(self.params.actuation_map.elongation_mm(state.actuator_position), 0.0)
 
     def chamber_lengths_mm(self, state: RobotState) -> FloatArray:
-        """Chamber lengths u (3,) mm = l0 + max(elongation, 0)."""
-        elongation = self.params.actuation_map.elongation_mm(state.actuator_position)
-        return self.params.length_mm + np.maximum(elongation, 0.0)
+        """Chamber lengths u (3,) mm = l0 + elongation."""
+        return self.params.length_mm + self.elongation_mm(state)
 
     def configuration(self, state: RobotState) -> tuple[float, float, float]:
-        """(curvature_per_mm, phi_rad, length_mm) of the body arc, Eq. 3.15-3.19."""
-        return kinematics.chamber_lengths_to_config(
+        """(curvature_per_mm, phi_rad, length_mm) of the free CC arc, Eq. 3.15-3.19."""
+        memo = self._config_memo  # pure memo of the last state (the node asks 2x per step)
+        if memo is not None and memo[0] is state:
+            return memo[1]
+        config = kinematics.chamber_lengths_to_config(
             self.chamber_lengths_mm(state), self.params.chamber_offset_mm
         )
+        self._config_memo = (state, config)
+        return config
+
+    def free_curvature(self, state: RobotState) -> tuple[FloatArray, float]:
+        """Free body-frame curvature (3,) 1/mm (CC bend + fibre twist) and length (mm).
+
+        (a, b) = (theta cos phi, theta sin phi) of Eq. 3.15-3.19, bending about
+        (-sin phi, cos phi, 0); the twist grows with the summed elongation.
+        """
+        e1, e2, e3 = self.elongation_mm(state).tolist()
+        d = self.params.chamber_offset_mm
+        a = (e2 - e3) / (math.sqrt(3.0) * d)
+        b = (e2 + e3 - 2.0 * e1) / (3.0 * d)
+        length = self.params.length_mm + (e1 + e2 + e3) / 3.0
+        twist = self.params.rod.twist_rad_per_mm * (e1 + e2 + e3)
+        return np.array([-b / length, a / length, twist / length]), length
+
+    def loads(self, state: RobotState, tip_mm: FloatArray) -> tuple[soft_rod.RodLoad, float]:
+        """Rod loads at the state's time (gravity + scheduled disturbances), stiffness scale."""
+        if not self.events:
+            return self._gravity_only, 1.0
+        ext = dist.soft_robot_loads(self.events, state.time_s, tip_mm)
+        load = soft_rod.RodLoad(self.params.gravity_m_s2, ext.tip_mass_g,
+                                tuple(float(v) for v in ext.tip_force_n))
+        return load, ext.stiffness_scale
+
+    def _with_body(self, state: SoftRobotState, force: bool = False) -> SoftRobotState:
+        """Re-solve the rod if ``body_rate_hz`` says so (or ``force``); else keep the shape."""
+        p = self.params
+        if p.body != "rod":
+            return state
+        due = state.time_s - state.body_time_s >= (1.0 - 1e-9) / p.body_rate_hz
+        if not (force or due or state.body is None):
+            return state
+        body = self._solve(state, state.body)
+        return SoftRobotState(state.actuator_position, state.time_s, chamber=state.chamber,
+                              actuator_handle=state.actuator_handle, body=body,
+                              body_time_s=state.time_s)
+
+    def _solve(self, state: RobotState, guess: RodSolution | None) -> RodSolution:
+        p = self.params
+        q0, length = self.free_curvature(state)
+        tip = guess.tip_mm if guess is not None else np.array([0.0, 0.0, length])
+        load, scale = self.loads(state, tip)
+        rod = p.rod
+        if scale != 1.0:  # material fatigue (stiffness_drift)
+            rod = replace(rod, youngs_modulus_mpa=rod.youngs_modulus_mpa * scale)
+        return soft_rod.solve(rod, q0, length, p.chamber_offset_mm, load, guess)
+
+    def body_solution(self, state: RobotState) -> RodSolution:
+        """The rod shape of ``state`` (solved cold if the state carries none)."""
+        body = getattr(state, "body", None)
+        return body if body is not None else self._solve(state, None)
 
     def tip_position_mm(self, state: RobotState) -> FloatArray:
-        """Tip position (3,) mm, Eq. 3.19 into Eq. 3.2."""
+        """Tip position (3,) mm: Eq. 3.19 into Eq. 3.2 (cc) or the loaded rod's tip (rod)."""
+        if self.params.body == "rod":
+            return self.body_solution(state).tip_mm.copy()
         return kinematics.chamber_lengths_tip_position(
             self.chamber_lengths_mm(state), self.params.chamber_offset_mm
         )
 
     def tip_rotation(self, state: RobotState) -> FloatArray:
-        """Torsion-free tip frame (3,3) Rz(phi) Ry(theta) Rz(-phi)."""
+        """Tip frame (3,3): torsion-free Rz(phi) Ry(theta) Rz(-phi) (cc), material frame (rod)."""
+        if self.params.body == "rod":
+            return self.body_solution(state).tip_rotation.copy()
         return kinematics.cc_tip_rotation(*self.configuration(state))
 
     def backbone_mm(self, state: RobotState, n_points: int = 20) -> FloatArray:
         """Backbone (n_points, 3) mm from base to tip."""
+        if self.params.body == "rod":
+            body = self.body_solution(state)
+            cache = self._backbone_cache  # pure memo of the last (solution, n) pair
+            if cache is not None and cache[0] is body and cache[1] == n_points:
+                return cache[2]
+            pts = soft_rod.backbone(body.q, body.segment_length_mm, n_points)
+            pts.setflags(write=False)
+            self._backbone_cache = (body, n_points, pts)
+            return pts
         return kinematics.cc_backbone(*self.configuration(state), n_points)

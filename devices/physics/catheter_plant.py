@@ -1,0 +1,203 @@
+"""The EP catheter plant (registry name ``ep_catheter``): catheter.py + LA phantom + flow.
+
+Thesis §5.4-§5.7. Actuators [knob_rad, rotation_rad, insertion_mm]. Each physics step the
+handle actuators slew, the transmission updates its hysteresis memory, and the ground truth is
+the true PCC shape (``catheter.py``) displaced by pulsatile flow / pushes and held back by the
+left-atrium wall (``la_phantom.py``). ``fixture_deg`` clamps the bendable section into one of the
+rigid grooves of §5.7.2 (``fixtures.py``) instead. The node also emits ``contact``
+(`TissueContact`: force, impedance) for the ablation logic of §5.6.3.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from devices.physics import catheter as cath
+from devices.physics import disturbances as dist
+from devices.physics import fixtures, la_phantom
+from devices.physics.catheter import CatheterParams, CatheterState
+from devices.physics.la_phantom import PhantomParams
+from devices.physics.nodes import PlantNode, _info
+from devices.physics.state import RobotState, frozen, slew_actuators
+from hil.components import Plant, PlantInfo
+from hil.messages import TissueContact
+from hil.node import Context, Node
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class CatheterPlantParams(CatheterParams):
+    """Scenario table of ``ep_catheter``: the catheter, its phantom and fixture."""
+
+    phantom: PhantomParams = field(default_factory=PhantomParams)
+    """The LA simulator wall around the PV ostium."""
+    phantom_enabled: bool = True
+    """False: the tip moves freely (shape-sensing and path-following tests)."""
+    fixture_deg: float | None = None
+    """Hold the bendable section in a rigid groove of this signed angle (0-105°, §5.7.2)."""
+    push_compliance_mm_per_n: float = 25.0
+    """Tip displacement per newton of an external ``push`` (mm/N) (assumed)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.fixture_deg is not None and not abs(self.fixture_deg) <= fixtures.MAX_ANGLE_DEG:
+            raise ValueError(f"fixture_deg must be within ±{fixtures.MAX_ANGLE_DEG}, got "
+                             f"{self.fixture_deg}")
+        if self.push_compliance_mm_per_n < 0:
+            raise ValueError("push_compliance_mm_per_n must be >= 0")
+
+
+@dataclass(frozen=True, eq=False)
+class CatheterPose:
+    """Everything the plant reports for one state."""
+
+    tip_mm: FloatArray
+    tip_rotation: FloatArray
+    backbone_mm: FloatArray
+    curvatures_per_mm: FloatArray
+    segment_lengths_mm: FloatArray
+    contact: la_phantom.Contact
+
+
+class CatheterRobot:
+    """Pure plant model of the catheter (PlantModel protocol of devices.physics.nodes)."""
+
+    actuator_names: tuple[str, ...] = ("knob_rad", "rotation_rad", "insertion_mm")
+
+    def __init__(self, params: CatheterPlantParams, events: tuple[dist.Event, ...] = (),
+                 backbone_points: int = 20) -> None:
+        self.params = params
+        self.events = events
+        self.backbone_points = backbone_points
+        self._memo: tuple[Any, CatheterPose] | None = None
+        self._plans: dict[tuple[float, ...], Any] = {}  # lengths -> backbone sampling plan
+
+    def actuator_limits(self) -> tuple[FloatArray, FloatArray]:
+        """(lower (3,), upper (3,)) limits of [knob rad, rotation rad, insertion mm]."""
+        return frozen(self.params.lower_limits), frozen(self.params.upper_limits)
+
+    def initial_state(self) -> RobotState:
+        """Straight catheter, handle at zero (clamped into the limits), plays centred."""
+        lower, upper = self.actuator_limits()
+        q = np.clip(np.zeros(3), lower, upper)
+        return CatheterState(q, 0.0, distal=np.array([
+            float(cath.tendon_displacement_mm(q[0], self.params.cam_radius_mm)), q[1], q[2]]))
+
+    def step(self, state: RobotState, actuator_command: ArrayLike, dt_s: float) -> RobotState:
+        """Slew the handle, then pass it through the transmission's plays."""
+        q = slew_actuators(state.actuator_position, actuator_command, dt_s,
+                           np.asarray(self.params.max_actuator_speed), self.actuator_limits())
+        prev = getattr(state, "distal", None)
+        if prev is None:
+            prev = np.array([float(cath.tendon_displacement_mm(state.actuator_position[0],
+                                                               self.params.cam_radius_mm)),
+                             state.actuator_position[1], state.actuator_position[2]])
+        return CatheterState(q, state.time_s + dt_s, distal=cath.transmit(self.params, prev, q))
+
+    def tip_bend_rad(self, state: RobotState) -> float:
+        """True tip bend theta_n (rad) in the bending plane (0 when straight)."""
+        pose = self.pose(state)
+        return float(np.sum(pose.curvatures_per_mm * pose.segment_lengths_mm))
+
+    def pose(self, state: RobotState) -> CatheterPose:
+        """Shape, tip pose and contact of ``state`` (memoised for the last state)."""
+        if self._memo is not None and self._memo[0] is state:
+            return self._memo[1]
+        p = self.params
+        distal = getattr(state, "distal", None)
+        if distal is None:
+            distal = cath.transmit(p, np.zeros(3), state.actuator_position)
+        if p.fixture_deg is not None:
+            kappa, lengths = fixtures.groove_segments(p.fixture_deg, p.bendable_length_mm)
+        else:
+            theta = cath.tip_bend_rad(p, float(distal[0]))
+            kappa, lengths = cath.segment_curvatures(p, theta), cath.segment_lengths(p)
+        rot_tip = p.torsion_k * float(distal[1])
+        insertion = float(distal[2])
+        key = tuple(lengths.tolist())
+        plan = self._plans.get(key)
+        if plan is None:
+            plan = self._plans[key] = cath.backbone_plan(p, lengths, self.backbone_points)
+        pts = cath.backbone_mm(p, kappa, lengths, rot_tip, insertion, self.backbone_points, plan)
+        tip = pts[-1].copy()  # Eq. 5.10: the backbone ends at the rigid tip
+        # flow / push displace the distal part (weight (s/L)^2: the sheath holds the base)
+        shift = dist.pulse_displacement_mm(self.events, state.time_s)
+        for ev in self.events:
+            if ev.kind == "push" and ev.active(state.time_s):
+                shift = shift + p.push_compliance_mm_per_n * np.asarray(ev.params["force_n"]) \
+                    * ev.ramp(state.time_s)
+        contact = la_phantom.contact(p.phantom, tip + shift) if p.phantom_enabled else \
+            la_phantom.contact(p.phantom, np.asarray(p.phantom.center_mm))
+        total = shift + contact.correction_mm
+        if np.any(total):
+            w = np.linspace(0.0, 1.0, pts.shape[0]) ** 2
+            pts = pts + w[:, None] * total
+            tip = tip + total
+        c, s = math.cos(rot_tip), math.sin(rot_tip)
+        th = float(np.sum(kappa * lengths))
+        rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        cy, sy = math.cos(th), math.sin(th)
+        ry = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
+        pose = CatheterPose(frozen(tip), frozen(rz @ ry), frozen(pts), frozen(kappa),
+                            frozen(lengths), contact)
+        self._memo = (state, pose)
+        return pose
+
+    def tip_position_mm(self, state: RobotState) -> FloatArray:
+        """Tip position (3,) mm (Eq. 5.10 + flow + wall)."""
+        return self.pose(state).tip_mm
+
+    def tip_rotation(self, state: RobotState) -> FloatArray:
+        """Tip frame (3,3): Rz(K alpha) Ry(theta_n)."""
+        return self.pose(state).tip_rotation
+
+    def backbone_mm(self, state: RobotState, n_points: int = 20) -> FloatArray:
+        """Backbone (n_points, 3) mm: bendable section + rigid tip."""
+        if n_points == self.backbone_points:
+            return self.pose(state).backbone_mm
+        pose = self.pose(state)
+        p = self.params
+        distal = getattr(state, "distal", np.zeros(3))
+        return cath.backbone_mm(p, pose.curvatures_per_mm, pose.segment_lengths_mm,
+                                p.torsion_k * float(distal[1]), float(distal[2]), n_points)
+
+
+class CatheterNode(PlantNode):
+    """Plant node that also emits ``contact`` (TissueContact) every physics step."""
+
+    def __init__(self, name: str, model: CatheterRobot, physics_rate_hz: float) -> None:
+        super().__init__(name, model, physics_rate_hz, model.backbone_points)
+        self.declare_output("contact", TissueContact)
+
+    def _publish(self, ctx: Context) -> None:
+        super()._publish(ctx)
+        model = self.model
+        assert isinstance(model, CatheterRobot)
+        c = model.pose(ctx.state).contact
+        ctx.emit("contact", TissueContact(t_sample_s=ctx.time_s, in_contact=c.in_contact,
+                                          force_n=c.force_n, indentation_mm=c.indentation_mm,
+                                          impedance_ohm=c.impedance_ohm))
+
+
+class CatheterPlant(Plant):
+    """Tendon-driven EP catheter (§5.4-§5.7): knob, rotation, insertion; LA phantom; flow."""
+
+    Params: ClassVar[type] = CatheterPlantParams
+    disturbance_kinds: ClassVar[tuple[str, ...]] = dist.CATHETER_KINDS
+
+    @classmethod
+    def create(cls, name: str, params: Any, physics_rate_hz: float,
+               disturbances: dict[str, list[Any]]) -> tuple[Node, PlantInfo]:
+        events = tuple(dist.parse(disturbances, dist.CATHETER_KINDS))
+        model = CatheterRobot(params, events)
+        info = _info(model, physics_rate_hz)
+        init = tuple(map(float, model.initial_state().actuator_position))
+        info = PlantInfo(info.actuator_names, info.lower_limits, info.upper_limits, init,
+                         physics_rate_hz)
+        return CatheterNode(name, model, physics_rate_hz), info

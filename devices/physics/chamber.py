@@ -1,0 +1,216 @@
+"""Stepper -> syringe -> chamber air volume -> pressure -> elongation (the "native" actuator).
+
+Thesis §4.3.1, §6.3.1, §6.5.1: each chamber's air volume is set by a stepper-driven syringe;
+Eq. 6.41 treats steps -> elongation as linear, which the thesis notes is wrong. Here, per
+chamber i (all pure functions, explicit state, no globals):
+
+* stepper: slews towards the command at ``max_speed`` steps/s, clamped to its limits (saturation);
+* syringe: displaced volume ``v_syr = volume_per_step_mm3 * steps``;
+* tubing/viscoelastic lag: the volume delivered to the chamber follows first order,
+  ``dv/dt = (v_syr - v)/tau``, discretised exactly: ``v' = v_syr + (v - v_syr) exp(-dt/tau)``;
+* isothermal air + saturating elastic chamber: the delivered volume goes partly into
+  elongating the chamber (``A e``) and partly into compressing the air (``V0 p/(p_atm + p)``),
+  with the saturating law ``e = e_max tanh(p/p_s)``::
+
+      v = A e_max tanh(p/p_s) + V0 p/(p_atm + p)            (solved for p >= 0 by Newton)
+
+The FMU in ``devices/physics/fmu/`` implements exactly the same equations and algorithm in C.
+Units: steps, mm, mm^3, kPa (kPa * mm^2 = mN), s.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+NEWTON_MAX_ITER = 60
+NEWTON_RTOL = 1e-7  # on the step: Newton is quadratic, so the result is ~1e-14
+
+
+def _triple(name: str, value: Sequence[float], positive: bool = True) -> None:
+    if len(value) != 3:
+        raise ValueError(f"{name} must have 3 values (one per chamber), got {len(value)}")
+    if any(not math.isfinite(v) for v in value):
+        raise ValueError(f"{name} must be finite, got {list(value)}")
+    if positive and min(value) <= 0:
+        raise ValueError(f"{name} must be > 0, got {list(value)}")
+
+
+@dataclass(frozen=True)
+class ChamberParams:
+    """Syringe + tubing + chamber of each of the three chambers (per-chamber spread).
+
+    Defaults: a 5 mL syringe (bore 12.06 mm) on an M4 lead screw (0.7 mm/rev, 200 steps/rev)
+    gives 0.40 mm^3/step; Ø3 mm Kevlar-constrained chambers (§4.3.1); ~1.5 mL of air in syringe,
+    tube and chamber at rest. The elastic figures (p_s, e_max) are typical of Ecoflex chambers
+    (assumed; the thesis gives none) and differ between chambers (manufacturing spread).
+    """
+
+    syringe_bore_mm: float = 12.06
+    """Syringe inner diameter (mm)."""
+    lead_mm_per_rev: float = 0.7
+    """Lead-screw advance per motor revolution (mm)."""
+    steps_per_rev: float = 200.0
+    """Stepper steps per revolution."""
+    chamber_diameter_mm: float = 3.0
+    """Chamber bore (mm); Kevlar winding keeps it constant, so only length changes."""
+    initial_air_volume_mm3: tuple[float, float, float] = (1500.0, 1450.0, 1560.0)
+    """Air in syringe + tubing + chamber at rest, V0 (mm^3), per chamber (tube lengths differ)."""
+    saturation_pressure_kpa: tuple[float, float, float] = (30.0, 27.0, 33.0)
+    """Gauge pressure scale p_s of e = e_max tanh(p/p_s) (kPa), per chamber."""
+    max_elongation_mm: tuple[float, float, float] = (16.0, 14.5, 17.5)
+    """Elongation e_max the chamber saturates at (mm), per chamber."""
+    time_constant_s: float = 0.15
+    """First-order lag tau of volume delivery (tubing restriction, silicone creep) (s)."""
+    atmospheric_pressure_kpa: float = 101.325
+    """Ambient pressure p_atm (kPa)."""
+
+    def __post_init__(self) -> None:
+        for name in ("syringe_bore_mm", "lead_mm_per_rev", "steps_per_rev",
+                     "chamber_diameter_mm", "atmospheric_pressure_kpa"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not self.time_constant_s >= 0:
+            raise ValueError(f"time_constant_s must be >= 0, got {self.time_constant_s}")
+        _triple("initial_air_volume_mm3", self.initial_air_volume_mm3)
+        _triple("saturation_pressure_kpa", self.saturation_pressure_kpa)
+        _triple("max_elongation_mm", self.max_elongation_mm)
+
+    @property
+    def volume_per_step_mm3(self) -> float:
+        """Syringe volume displaced per step (mm^3/step)."""
+        area = math.pi * self.syringe_bore_mm**2 / 4.0
+        return area * self.lead_mm_per_rev / self.steps_per_rev
+
+    @property
+    def chamber_area_mm2(self) -> float:
+        """Chamber cross-section A (mm^2)."""
+        return math.pi * self.chamber_diameter_mm**2 / 4.0
+
+    def small_signal_steps_per_mm(self) -> FloatArray:
+        """d(steps)/d(elongation) at rest (3,) steps/mm: what alpha of Eq. 6.41 would be."""
+        a, p_atm = self.chamber_area_mm2, self.atmospheric_pressure_kpa
+        out = []
+        for v0, ps, em in zip(self.initial_air_volume_mm3, self.saturation_pressure_kpa,
+                              self.max_elongation_mm, strict=True):
+            dv_dp = a * em / ps + v0 / p_atm
+            out.append(dv_dp / (em / ps) / self.volume_per_step_mm3)
+        return np.array(out)
+
+
+@dataclass(frozen=True, eq=False)
+class ChamberState:
+    """Stepper positions, delivered volumes and gauge pressures, each (3,)."""
+
+    steps: FloatArray
+    volume_mm3: FloatArray
+    pressure_kpa: FloatArray
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "volume_mm3", "pressure_kpa"):
+            value = getattr(self, name)
+            if not (isinstance(value, np.ndarray) and value.dtype == np.float64):
+                value = np.array(value, dtype=float)
+            elif value.flags.writeable:  # copy: the caller may still hold and change it
+                value = value.copy()
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+
+
+def solve_pressure_kpa(volume_mm3: float, area_mm2: float, max_elongation_mm: float,
+                       saturation_kpa: float, initial_air_mm3: float, p_atm_kpa: float,
+                       guess_kpa: float = 0.0) -> float:
+    """Gauge pressure p >= 0 (kPa) with A e_max tanh(p/p_s) + V0 p/(p_atm + p) = v.
+
+    g(p) is increasing and concave, so Newton converges (from below monotonically). The C
+    FMU uses the same iteration; ``v <= 0`` gives 0.
+    """
+    if volume_mm3 <= 0.0:
+        return 0.0
+    ae = area_mm2 * max_elongation_mm
+    if volume_mm3 >= ae + initial_air_mm3:
+        raise ValueError(f"delivered volume {volume_mm3:.6g} mm^3 exceeds what the chamber and "
+                         f"its {initial_air_mm3:.6g} mm^3 of air can take (infinite pressure)")
+    p = max(guess_kpa, 0.0)
+    for _ in range(NEWTON_MAX_ITER):
+        t = math.tanh(p / saturation_kpa)
+        q = p_atm_kpa + p
+        g = ae * t + initial_air_mm3 * p / q - volume_mm3
+        dg = ae * (1.0 - t * t) / saturation_kpa + initial_air_mm3 * p_atm_kpa / (q * q)
+        p_new = max(p - g / dg, 0.0)
+        if abs(p_new - p) <= NEWTON_RTOL * (1.0 + p):
+            return p_new
+        p = p_new
+    return p
+
+
+def elongation_mm(params: ChamberParams, pressure_kpa: ArrayLike) -> FloatArray:
+    """Chamber elongation e = e_max tanh(p/p_s) (3,) mm."""
+    p = np.asarray(pressure_kpa, dtype=float)
+    return np.asarray(params.max_elongation_mm) * np.tanh(p / np.asarray(
+        params.saturation_pressure_kpa))
+
+
+def equilibrium(params: ChamberParams, steps: ArrayLike) -> ChamberState:
+    """Settled state (lag done) for stepper positions (3,) steps."""
+    s = np.asarray(steps, dtype=float)
+    v = params.volume_per_step_mm3 * s
+    p = [_pressure(params, i, float(v[i]), 0.0) for i in range(3)]
+    return ChamberState(s, v, np.array(p))
+
+
+def _pressure(params: ChamberParams, i: int, v: float, guess: float) -> float:
+    return solve_pressure_kpa(v, params.chamber_area_mm2, params.max_elongation_mm[i],
+                              params.saturation_pressure_kpa[i],
+                              params.initial_air_volume_mm3[i],
+                              params.atmospheric_pressure_kpa, guess)
+
+
+def step(params: ChamberParams, state: ChamberState, command_steps: ArrayLike, dt_s: float,
+         max_speed: Sequence[float], lower: Sequence[float], upper: Sequence[float]
+         ) -> ChamberState:
+    """Advance dt_s: slew + clamp the steppers, lag the volume, solve the pressure.
+
+    ``command_steps`` (3,) steps; max_speed steps/s; lower/upper stepper limits (steps).
+    """
+    if not (math.isfinite(dt_s) and dt_s >= 0):
+        raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
+    cmd = (command_steps.tolist() if isinstance(command_steps, np.ndarray)
+           else [float(c) for c in np.asarray(command_steps, dtype=float).ravel()])
+    if len(cmd) != 3 or not all(math.isfinite(c) for c in cmd):
+        raise ValueError(f"actuator_command must be 3 finite values, got {cmd}")
+    tau = params.time_constant_s
+    decay = math.exp(-dt_s / tau) if tau > 0 else 0.0
+    vps = params.volume_per_step_mm3
+    area, p_atm = params.chamber_area_mm2, params.atmospheric_pressure_kpa
+    pos0, vol0, p0 = state.steps.tolist(), state.volume_mm3.tolist(), state.pressure_kpa.tolist()
+    steps, vols, press = [0.0] * 3, [0.0] * 3, [0.0] * 3
+    for i in range(3):
+        pos = pos0[i]
+        d = max_speed[i] * dt_s
+        pos = min(max(pos + min(max(cmd[i] - pos, -d), d), lower[i]), upper[i])
+        v_syr = vps * pos
+        v = v_syr + (vol0[i] - v_syr) * decay
+        steps[i], vols[i] = pos, v
+        press[i] = solve_pressure_kpa(v, area, params.max_elongation_mm[i],
+                                      params.saturation_pressure_kpa[i],
+                                      params.initial_air_volume_mm3[i], p_atm, p0[i])
+    return ChamberState(steps, vols, press)  # type: ignore[arg-type]  # lists: no extra copy
+
+
+def air_work_bound_mj(params: ChamberParams, state: ChamberState) -> FloatArray:
+    """Upper bound of the work done on the air (3,) mJ: p_abs V0 ln(V0/V_gas) (isothermal).
+
+    With V_gas = V0 - (v - A e) the air's compressed volume. Non-negative by construction;
+    tests use it for the energy bounds (the chamber's own elastic energy is on top).
+    """
+    e = elongation_mm(params, state.pressure_kpa)
+    compressed = np.asarray(state.volume_mm3) - params.chamber_area_mm2 * e
+    v0 = np.asarray(params.initial_air_volume_mm3)
+    return params.atmospheric_pressure_kpa * v0 * np.log(v0 / (v0 - compressed)) * 1e-3

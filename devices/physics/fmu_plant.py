@@ -1,0 +1,308 @@
+"""FMI 2.0 co-simulation FMUs as plants and actuators, through ``fmpy.fmi2.FMU2Slave``.
+
+* `FmuSlave`: one FMU instance with inputs/outputs/parameters mapped by variable name,
+  ``doStep`` per physics step; errors name the FMU file and the variable.
+* `FmuChamberActuator`: the stepper -> syringe -> chamber model (``chamber.py``) run as our own
+  FMU (``devices/physics/fmu``), used by ``soft_pneumatic_3ch`` with ``actuator = "fmu:<path>"``
+  (``fmu:builtin`` compiles and uses the shipped source FMU).
+* `FmuPlant` (registry name ``fmu``): any FMU as a plant; actuator commands go to the named
+  inputs, ground truth comes from named outputs.
+
+The FMU instance is the one stateful object in a plant: it lives in the node's state (created by
+``initial_state`` per run, freed by ``finish``), never on the factory.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+import zipfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+from xml.etree import ElementTree
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from devices.physics.chamber import ChamberParams, ChamberState
+from hil.components import Plant, PlantInfo
+from hil.errors import HilError
+from hil.messages import ActuatorCommand, PlantState
+from hil.node import Context, Node
+
+FloatArray = NDArray[np.float64]
+
+
+class FmuError(HilError):
+    """An FMU could not be loaded, instantiated or stepped (message names file and variable)."""
+
+
+def resolve_fmu_path(spec: str) -> Path:
+    """``"builtin"`` -> our compiled actuator FMU (built on first use); else a file path."""
+    if spec == "builtin":
+        from devices.physics.fmu_build import build_fmu
+
+        return build_fmu()
+    path = Path(spec).expanduser()
+    if not path.is_file():
+        raise FmuError(f"FMU file {spec!r} not found (use 'builtin' for the shipped actuator FMU)")
+    return path
+
+
+def fmi_version(path: Path) -> str:
+    """The ``fmiVersion`` attribute of an FMU's modelDescription.xml (FmuError if unreadable)."""
+    try:
+        with zipfile.ZipFile(path) as zf, zf.open("modelDescription.xml") as f:
+            root = ElementTree.parse(f).getroot()
+    except (OSError, KeyError, zipfile.BadZipFile, ElementTree.ParseError) as exc:
+        raise FmuError(f"{path}: not a readable FMU (zip with modelDescription.xml): "
+                       f"{exc}") from None
+    return root.get("fmiVersion", "(missing)")
+
+
+class FmuSlave:
+    """One FMI 2.0 CS instance: ``set_inputs``/``do_step``/``get`` by variable name."""
+
+    def __init__(self, path: str | Path, inputs: Sequence[str], outputs: Sequence[str],
+                 parameters: Mapping[str, float] | None = None, instance_name: str = "plant",
+                 start_time_s: float = 0.0) -> None:
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave
+
+        self.path = Path(path)
+        version = fmi_version(self.path)
+        if version != "2.0":
+            raise FmuError(f"{self.path}: FMI version {version} is not supported "
+                           "(need an FMI 2.0 co-simulation FMU)")
+        try:
+            md = read_model_description(str(self.path))
+        except Exception as exc:  # fmpy raises plain Exceptions for bad archives / XML
+            raise FmuError(f"{self.path}: not a readable FMU: {exc}") from None
+        if md.fmiVersion != "2.0":
+            raise FmuError(f"{self.path}: FMI version {md.fmiVersion} is not supported "
+                           "(need an FMI 2.0 co-simulation FMU)")
+        if md.coSimulation is None:
+            raise FmuError(f"{self.path}: has no co-simulation interface (model exchange only)")
+        self._vr = {v.name: v.valueReference for v in md.modelVariables if v.type == "Real"}
+        known = {v.name: v.causality for v in md.modelVariables}
+
+        def refs(names: Sequence[str], what: str, causalities: tuple[str, ...]) -> list[int]:
+            out = []
+            for n in names:
+                if n not in self._vr:
+                    raise FmuError(f"{self.path}: no Real variable {n!r} ({what}); "
+                                   f"variables: {', '.join(sorted(self._vr))}")
+                if known[n] not in causalities:
+                    raise FmuError(f"{self.path}: variable {n!r} has causality {known[n]!r}, "
+                                   f"expected {' or '.join(causalities)} for {what}")
+                out.append(self._vr[n])
+            return out
+
+        self._in = refs(inputs, "input", ("input",))
+        self._out = refs(outputs, "output", ("output", "local", "parameter",
+                                             "calculatedParameter", "input"))
+        params = dict(parameters or {})
+        self._par = refs(list(params), "parameter", ("parameter", "input"))
+        self._unzip = tempfile.mkdtemp(prefix="hil-fmu-")
+        self.time_s = start_time_s
+        try:
+            extract(str(self.path), self._unzip)
+            self._fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._unzip,
+                                  modelIdentifier=md.coSimulation.modelIdentifier,
+                                  instanceName=instance_name)
+            self._fmu.instantiate()
+        except Exception as exc:
+            shutil.rmtree(self._unzip, ignore_errors=True)
+            raise FmuError(f"{self.path}: instantiation failed: {exc}") from None
+        try:
+            self._fmu.setupExperiment(startTime=start_time_s)
+            self._fmu.enterInitializationMode()
+            if params:
+                self._fmu.setReal(self._par, [float(v) for v in params.values()])
+            self._fmu.exitInitializationMode()
+        except Exception as exc:
+            self.close()
+            raise FmuError(f"{self.path}: initialisation failed: {exc}") from None
+        self._closed = False
+
+    def step(self, inputs: ArrayLike, dt_s: float) -> list[float]:
+        """Set the inputs, ``doStep(t, dt_s)``, return the outputs (in ``outputs`` order)."""
+        fmu = self._fmu
+        if self._in:
+            fmu.setReal(self._in, [float(v) for v in np.asarray(inputs, dtype=float).ravel()])
+        status = fmu.fmi2DoStep(fmu.component, self.time_s, dt_s, 1)
+        if status != 0:
+            raise FmuError(f"{self.path}: fmi2DoStep at t = {self.time_s:.6f} s failed "
+                           f"(status {status})")
+        self.time_s += dt_s
+        return fmu.getReal(self._out)
+
+    def outputs(self) -> list[float]:
+        """Current outputs (in ``outputs`` order) without stepping."""
+        return self._fmu.getReal(self._out)
+
+    def close(self) -> None:
+        """Terminate and free the instance; remove the extracted files (idempotent)."""
+        if getattr(self, "_closed", True) is False:
+            try:
+                self._fmu.terminate()
+            finally:
+                self._fmu.freeInstance()
+        self._closed = True
+        shutil.rmtree(self._unzip, ignore_errors=True)
+
+
+# ------------------------------------------------------------------ chamber actuator FMU
+
+CHAMBER_INPUTS = tuple(f"stepper{i}_command" for i in (1, 2, 3))
+CHAMBER_OUTPUTS = (tuple(f"stepper{i}_steps" for i in (1, 2, 3))
+                   + tuple(f"chamber{i}_volume_mm3" for i in (1, 2, 3))
+                   + tuple(f"chamber{i}_pressure_kpa" for i in (1, 2, 3)))
+
+
+def chamber_fmu_parameters(params: ChamberParams, max_speed: Sequence[float],
+                           lower: Sequence[float], upper: Sequence[float],
+                           initial_steps: Sequence[float]) -> dict[str, float]:
+    """FMU parameter values (by name) equal to the native model's ``params``."""
+    out = {"volume_per_step_mm3": params.volume_per_step_mm3,
+           "chamber_area_mm2": params.chamber_area_mm2,
+           "atmospheric_pressure_kpa": params.atmospheric_pressure_kpa,
+           "time_constant_s": params.time_constant_s}
+    for i in range(3):
+        c, s = f"chamber{i + 1}_", f"stepper{i + 1}_"
+        out[c + "initial_air_volume_mm3"] = params.initial_air_volume_mm3[i]
+        out[c + "saturation_pressure_kpa"] = params.saturation_pressure_kpa[i]
+        out[c + "max_elongation_mm"] = params.max_elongation_mm[i]
+        out[s + "max_speed"] = float(max_speed[i])
+        out[s + "lower_steps"] = float(lower[i])
+        out[s + "upper_steps"] = float(upper[i])
+        out[s + "initial_steps"] = float(initial_steps[i])
+    return out
+
+
+class FmuChamberActuator:
+    """The chamber actuator of ``chamber.py`` computed by the SyringeChamber FMU."""
+
+    def __init__(self, spec: str, params: ChamberParams, max_speed: Sequence[float],
+                 lower: Sequence[float], upper: Sequence[float]) -> None:
+        self.path = resolve_fmu_path(spec)
+        self.params = params
+        self.limits = (tuple(max_speed), tuple(lower), tuple(upper))
+
+    def open(self, initial_steps: Sequence[float]) -> tuple[FmuSlave, ChamberState]:
+        """A new FMU instance at ``initial_steps`` and its settled chamber state."""
+        pars = chamber_fmu_parameters(self.params, *self.limits, initial_steps)
+        slave = FmuSlave(self.path, CHAMBER_INPUTS, CHAMBER_OUTPUTS, pars, "actuator")
+        return slave, _chamber_state(slave.outputs())
+
+    @staticmethod
+    def step(slave: FmuSlave, command_steps: ArrayLike, dt_s: float) -> ChamberState:
+        """One physics step of the FMU."""
+        cmd = np.asarray(command_steps, dtype=float)
+        if cmd.shape != (3,) or not np.all(np.isfinite(cmd)):
+            raise ValueError(f"actuator_command must be 3 finite values, got {cmd.tolist()}")
+        if not (np.isfinite(dt_s) and dt_s >= 0):
+            raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
+        return _chamber_state(slave.step(cmd, dt_s))
+
+
+def _chamber_state(values: Sequence[float]) -> ChamberState:
+    v = np.asarray(values, dtype=float)
+    return ChamberState(v[0:3], v[3:6], v[6:9])
+
+
+# ------------------------------------------------------------------------ generic plant
+
+
+@dataclass(frozen=True)
+class FmuPlantParams:
+    """Scenario table of a plant that is any FMI 2.0 co-simulation FMU."""
+
+    path: str = "builtin"
+    """FMU file (relative to the working directory), or ``builtin`` (our actuator FMU)."""
+    inputs: list[str] = field(default_factory=lambda: list(CHAMBER_INPUTS))
+    """FMU input variables fed by the actuator command, in actuator order."""
+    actuator_outputs: list[str] = field(
+        default_factory=lambda: [f"stepper{i}_steps" for i in (1, 2, 3)])
+    """Outputs reported as actuator positions (same count as ``inputs``)."""
+    tip_outputs: list[str] = field(
+        default_factory=lambda: [f"chamber{i}_elongation_mm" for i in (1, 2, 3)])
+    """Three outputs reported as the tip position x, y, z (mm)."""
+    parameters: dict[str, float] = field(default_factory=dict)
+    """FMU parameter values set before initialisation, by variable name."""
+    lower_limits: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    """Actuator lower limits (actuator units), one per input."""
+    upper_limits: list[float] = field(default_factory=lambda: [1500.0, 1500.0, 1500.0])
+    """Actuator upper limits (actuator units), one per input."""
+
+    def __post_init__(self) -> None:
+        n = len(self.inputs)
+        if len(self.actuator_outputs) != n:
+            raise ValueError(f"actuator_outputs must have {n} names (one per input), got "
+                             f"{len(self.actuator_outputs)}")
+        if len(self.tip_outputs) != 3:
+            raise ValueError(f"tip_outputs must have 3 names (x, y, z), got "
+                             f"{len(self.tip_outputs)}")
+        if len(self.lower_limits) != n or len(self.upper_limits) != n:
+            raise ValueError(f"lower_limits/upper_limits must have {n} values")
+
+
+class FmuPlantNode(Node):
+    """Steps an FMU at the physics rate; emits its outputs as ground truth."""
+
+    def __init__(self, name: str, params: FmuPlantParams, path: Path, rate_hz: float) -> None:
+        super().__init__(name)
+        self.params, self.path, self.dt_s = params, path, 1.0 / rate_hz
+        self.declare_input("actuator_command", ActuatorCommand, required=False)
+        self.declare_output("state", PlantState)
+        self.declare_periodic(self.dt_s, self._step, offset_s=self.dt_s)
+
+    def initial_state(self, rng: np.random.Generator) -> Any:
+        p = self.params
+        slave = FmuSlave(self.path, p.inputs, [*p.actuator_outputs, *p.tip_outputs],
+                         p.parameters, self.name)
+        return {"slave": slave, "outputs": slave.outputs()}
+
+    def start(self, ctx: Context) -> None:
+        self._publish(ctx)
+
+    def finish(self, ctx: Context) -> None:
+        ctx.state["slave"].close()
+
+    def _step(self, ctx: Context) -> None:
+        n = len(self.params.inputs)
+        cmd = ctx.latest("actuator_command")
+        target = (cmd.position if isinstance(cmd, ActuatorCommand)
+                  else np.asarray(ctx.state["outputs"][:n]))
+        target = np.clip(target, self.params.lower_limits, self.params.upper_limits)
+        ctx.state["outputs"] = ctx.state["slave"].step(target, self.dt_s)
+        self._publish(ctx)
+
+    def _publish(self, ctx: Context) -> None:
+        n = len(self.params.inputs)
+        out = np.asarray(ctx.state["outputs"], dtype=float)
+        tip = out[n:n + 3]
+        ctx.emit("state", PlantState(
+            t_sample_s=ctx.time_s, actuator_position=out[:n], tip_position_mm=tip,
+            tip_rotation=np.eye(3), backbone_mm=np.vstack([np.zeros(3), tip])))
+
+
+class FmuPlant(Plant):
+    """Any FMI 2.0 co-simulation FMU as the plant (fmpy ``FMU2Slave``, doStep per physics step)."""
+
+    Params: ClassVar[type] = FmuPlantParams
+
+    @classmethod
+    def create(cls, name: str, params: Any, physics_rate_hz: float,
+               disturbances: dict[str, list[Any]]) -> tuple[Node, PlantInfo]:
+        path = resolve_fmu_path(params.path)
+        probe = FmuSlave(path, params.inputs, [*params.actuator_outputs, *params.tip_outputs],
+                         params.parameters, name)  # fail at assembly, not mid-run
+        init = probe.outputs()[:len(params.inputs)]
+        probe.close()
+        names = tuple(params.inputs)
+        info = PlantInfo(names, tuple(params.lower_limits), tuple(params.upper_limits),
+                         tuple(float(v) for v in init), physics_rate_hz)
+        return FmuPlantNode(name, params, path, physics_rate_hz), info

@@ -1,0 +1,497 @@
+"""Quasi-static discretised soft rod: PCC segments in 3D with bending and torsion under load.
+
+The body of the realistic soft robot (thesis §4.3.1, §6.3.1, §6.6). The backbone is n segments,
+each of constant body-frame curvature/twist ``q_j = (kx, ky, tau)`` (1/mm) over length h; a
+segment is the exact SE(3) exponential of that twist, so the shape is piecewise constant
+curvature (Eq. 3.3-3.8 generalised to 3D with torsion). The free shape ``q0`` comes from the
+chamber lengths (the CC arc of Eq. 3.15-3.19 plus a small fibre-induced twist); loads —
+distributed weight, a tip mass, an external tip force, any gravity direction — bend and twist it.
+
+Equilibrium (Kirchhoff rod, collocated at segment midpoints c_j):
+
+    K (q_j - q0_j) = R_j^T  sum_{loads k distal to c_j} (x_k - c_j) x F_k,   K = diag(EI, EI, GJ)
+
+solved by damped Newton. The residual is exact; the Jacobian treats each segment's perturbation
+as a rotation about its midpoint (accurate to O(segment angle^2)), so iterations converge fast,
+and warm-starting from the previous solution usually needs 1-2 of them. Zero load gives back q0
+exactly, i.e. the CC arc. Units: mm, N, N mm, g, m/s^2, rad.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from hil.errors import HilError
+
+FloatArray = NDArray[np.float64]
+_EZ = np.array([0.0, 0.0, 1.0])
+
+
+class RodSolveError(HilError):
+    """The static solve did not converge (load far beyond what the rod can carry)."""
+
+
+@dataclass(frozen=True)
+class RodParams:
+    """Material, cross-section and mass of the silicone body (Ø13 mm, Ecoflex-class)."""
+
+    n_segments: int = 10
+    """PCC segments of the true body (the controllers' model has one)."""
+    youngs_modulus_mpa: float = 0.3
+    """Effective Young's modulus E (MPa = N/mm^2) of the reinforced body.
+
+    Ecoflex 00-50 alone is ~0.08-0.1 MPa, but the Kevlar-wound chambers, the camera cable in the
+    central cavity and the tip fixture stiffen the body; 0.3 MPa is the value for which the
+    20 g robot of §4.3.1 (Ø13 x 67 mm, tip cap 12 g) hanging at full stroke of one chamber
+    still bends 98°, as the thesis reports (> 90°; ~100° in §6.3.1). Chosen from those figures,
+    not tuned to any tracking result.
+    """
+    poisson_ratio: float = 0.5
+    """Silicone is incompressible: G = E / (2 (1 + nu)) = E/3."""
+    outer_diameter_mm: float = 13.0
+    """Body diameter (mm): 13 (ch. 4) or 19 (ch. 6)."""
+    chamber_diameter_mm: float = 3.0
+    """Bore of each of the three chambers (mm) (hollow in the cross-section)."""
+    cavity_diameter_mm: float = 2.0
+    """Central cable cavity (mm)."""
+    density_g_mm3: float = 1.07e-3
+    """Silicone density (g/mm^3); Ecoflex 00-50 is 1.07 g/cm^3."""
+    tip_mass_g: float = 12.0
+    """Tip cap + camera + LED module (g): 20 g robot minus ~8 g of 67 mm silicone body."""
+    twist_rad_per_mm: float = 1.0e-3
+    """Free twist per mm of summed chamber elongation (rad/mm): helical Kevlar winding turns the
+    body as chambers extend; ~2.6° at full stroke (thesis: twist < 5°)."""
+    tolerance_per_mm: float = 1e-7
+    """Newton stops when the curvature update is below this (1/mm)."""
+    max_iterations: int = 40
+    """Newton iterations per solve (before load continuation is tried)."""
+
+    def __post_init__(self) -> None:
+        if self.n_segments < 1:
+            raise ValueError(f"n_segments must be >= 1, got {self.n_segments}")
+        for name in ("youngs_modulus_mpa", "outer_diameter_mm", "density_g_mm3",
+                     "tolerance_per_mm"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("chamber_diameter_mm", "cavity_diameter_mm", "tip_mass_g"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 0 <= self.poisson_ratio <= 0.5:
+            raise ValueError(f"poisson_ratio must be in [0, 0.5], got {self.poisson_ratio}")
+        if self.max_iterations < 1:
+            raise ValueError(f"max_iterations must be >= 1, got {self.max_iterations}")
+
+    def section(self, chamber_offset_mm: float) -> tuple[float, float, float]:
+        """(EI N mm^2, GJ N mm^2, linear density g/mm) of the hollow cross-section."""
+        r_o, r_c, r_v = (self.outer_diameter_mm / 2, self.chamber_diameter_mm / 2,
+                         self.cavity_diameter_mm / 2)
+        area_c = math.pi * r_c**2
+        # three chambers at 120°: sum of d^2 cos^2 = 3 d^2 / 2 (parallel-axis theorem)
+        inertia = (math.pi * (r_o**4 - r_v**4) / 4
+                   - 3 * (math.pi * r_c**4 / 4) - area_c * 1.5 * chamber_offset_mm**2)
+        if inertia <= 0 or r_o <= max(r_v, chamber_offset_mm + r_c):
+            raise ValueError("rod cross-section is not valid: chambers/cavity do not fit in "
+                             f"outer_diameter_mm = {self.outer_diameter_mm}")
+        area = math.pi * (r_o**2 - r_v**2) - 3 * area_c
+        e = self.youngs_modulus_mpa
+        g = e / (2 * (1 + self.poisson_ratio))
+        return e * inertia, g * 2 * inertia, self.density_g_mm3 * area
+
+
+@dataclass(frozen=True)
+class RodLoad:
+    """External loads: gravity (m/s^2), extra tip mass (g), tip force (N), all in the base frame."""
+
+    gravity_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    tip_mass_g: float = 0.0
+    tip_force_n: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, eq=False)
+class RodSolution:
+    """Equilibrium shape: per-segment curvature q (n,3) 1/mm, midpoints (n,3) mm, tip pose."""
+
+    q: FloatArray
+    midpoints_mm: FloatArray
+    tip_mm: FloatArray
+    tip_rotation: FloatArray
+    segment_length_mm: float
+    iterations: int
+    inverse_jacobian: FloatArray | None = None
+    """Last (Broyden-updated) inverse Jacobian (3n,3n), reused by the next warm start."""
+    free_q: FloatArray | None = None
+    """The free curvature (n,3) this solution was computed for (for the predictor)."""
+    inputs: tuple[Any, ...] = ()
+    """(params, length, offset, load) it was solved for: an unchanged repeat reuses it."""
+
+
+# --------------------------------------------------------------------------- kinematics
+
+
+def _coefficients(theta: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """A = sin t/t, B = (1-cos t)/t^2, C = (t - sin t)/t^3 (entire; series below t = 1e-2)."""
+    t2 = theta * theta
+    ts = np.maximum(theta, 1e-2)
+    sn, cs = np.sin(ts), np.cos(ts)
+    a, b, c = sn / ts, (1 - cs) / ts**2, (ts - sn) / ts**3
+    small = theta < 1e-2
+    if small.any():
+        a = np.where(small, 1 - t2 / 6 + t2 * t2 / 120, a)
+        b = np.where(small, 0.5 - t2 / 24 + t2 * t2 / 720, b)
+        c = np.where(small, 1 / 6 - t2 / 120 + t2 * t2 / 5040, c)
+    return a, b, c
+
+
+def _skew(v: FloatArray) -> FloatArray:
+    """[v]x for v (..., 3) -> (..., 3, 3)."""
+    z = np.zeros(v.shape[:-1])
+    x, y, w = v[..., 0], v[..., 1], v[..., 2]
+    return np.stack([np.stack([z, -w, y], -1), np.stack([w, z, -x], -1),
+                     np.stack([-y, x, z], -1)], -2)
+
+
+# [u]x = u @ _SKEW_BASIS reshaped to (3,3): the Levi-Civita map
+_SKEW_BASIS = np.array([[0, 0, 0, 0, 0, -1, 0, 1, 0], [0, 0, 1, 0, 0, 0, -1, 0, 0],
+                        [0, -1, 0, 1, 0, 0, 0, 0, 0]], dtype=float)
+
+
+def segment_transforms(q: FloatArray, length_mm: float) -> tuple[FloatArray, FloatArray]:
+    """SE(3) exponential of body twists (q (n,3), e_z) over ``length_mm``: R (n,3,3), p (n,3).
+
+    Rodrigues: R = I + A [u]x + B [u]x^2, p = s (e_z + B [u]x e_z + C [u]x^2 e_z), u = q s,
+    with [u]x^2 = u u^T - |u|^2 I.
+    """
+    h = _homogeneous(q, length_mm)
+    return h[:, :3, :3], h[:, :3, 3]
+
+
+def _homogeneous(q: FloatArray, length_mm: float) -> FloatArray:
+    """Segment transforms as homogeneous matrices (n,4,4) (see segment_transforms)."""
+    n = q.shape[0]
+    u = q * length_mm
+    t2 = np.einsum("ij,ij->i", u, u)
+    a, b, c = _coefficients(np.sqrt(t2))
+    sk = (u @ _SKEW_BASIS).reshape(n, 3, 3)
+    out = np.zeros((n, 4, 4))
+    out[:, :3, :3] = (b[:, None] * u)[:, :, None] * u[:, None, :] + a[:, None, None] * sk
+    diag = 1 - b * t2
+    out[:, 0, 0] += diag
+    out[:, 1, 1] += diag
+    out[:, 2, 2] += diag
+    # p/s = e_z + B [u]x e_z + C (u u_z - |u|^2 e_z)
+    pos = b[:, None] * sk[:, :, 2] + (c * u[:, 2])[:, None] * u
+    pos[:, 2] += 1 - c * t2
+    out[:, :3, 3] = length_mm * pos
+    out[:, 3, 3] = 1.0
+    return out
+
+
+def _prefix_products(t: FloatArray) -> FloatArray:
+    """Running products T_0 T_1 ... T_k of homogeneous transforms t (m,4,4) (log-depth scan)."""
+    out = t.copy()
+    shift = 1
+    m = t.shape[0]
+    while shift < m:
+        out[shift:] = out[:-shift] @ out[shift:]
+        shift *= 2
+    return out
+
+
+def forward(q: FloatArray, segment_length_mm: float
+            ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Midpoint frames R (n,3,3), midpoints c (n,3), tip position (3,), tip frame (3,3)."""
+    chain = _forward_full(q, segment_length_mm)  # start->mid_0, ->end_0, ->mid_1 ...
+    mids = chain[0::2]
+    tip = chain[-1]
+    return mids[:, :3, :3], mids[:, :3, 3], tip[:3, 3].copy(), tip[:3, :3].copy()
+
+
+def _forward_full(q: FloatArray, segment_length_mm: float) -> FloatArray:
+    """All 2n half-segment end transforms (2n,4,4): mid_0, end_0, mid_1, end_1, ..."""
+    half = _homogeneous(q, segment_length_mm / 2)
+    ends = _prefix_products(half @ half)  # exp(x h) = exp(x h/2)^2 for a constant twist
+    out = np.empty((2 * q.shape[0], 4, 4))
+    out[1::2] = ends
+    out[0] = half[0]
+    out[2::2] = ends[:-1] @ half[1:]
+    return out
+
+
+def backbone(q: FloatArray, segment_length_mm: float, n_points: int) -> FloatArray:
+    """Backbone points (n_points, 3) mm evenly spaced in arc length, base to tip."""
+    if n_points < 2:
+        raise ValueError(f"n_points must be >= 2, got {n_points}")
+    n = q.shape[0]
+    seg = _homogeneous(q, segment_length_mm)
+    starts = np.concatenate([np.eye(4)[None], _prefix_products(seg)[:-1]])
+    s = np.linspace(0.0, n * segment_length_mm, n_points)
+    idx = np.minimum((s / segment_length_mm).astype(int), n - 1)
+    local = s - idx * segment_length_mm
+    pos = _unit_positions(q[idx], local)
+    return np.einsum("kab,kb->ka", starts[idx, :3, :3], pos) + starts[idx, :3, 3]
+
+
+def _unit_positions(q: FloatArray, length: FloatArray) -> FloatArray:
+    """Position (m,3) after arc length ``length`` (m,) of twist q (m,3) (per-row lengths)."""
+    u = q * length[:, None]
+    t2 = np.einsum("ij,ij->i", u, u)
+    _, b, c = _coefficients(np.sqrt(t2))
+    sk_z = np.stack([u[:, 1], -u[:, 0], np.zeros_like(t2)], -1)  # [u]x e_z
+    pos = b[:, None] * sk_z + (c * u[:, 2])[:, None] * u
+    pos[:, 2] += 1 - c * t2
+    return length[:, None] * pos
+
+
+# ----------------------------------------------------------------------------- statics
+
+
+def _loads(n: int, h: float, rho: float, tip_mass_g: float, load: RodLoad
+           ) -> tuple[FloatArray, FloatArray]:
+    """Point forces (N): one per segment midpoint (n,3) and the tip (3,)."""
+    g = np.asarray(load.gravity_m_s2, dtype=float) * 1e-3  # N per g
+    seg = np.tile(rho * h * g, (n, 1))
+    tip = (tip_mass_g + load.tip_mass_g) * g + np.asarray(load.tip_force_n, dtype=float)
+    return seg, tip
+
+
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Row-wise cross product of (m,3) arrays (faster than np.cross for small m)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
+class _SuffixMasks(dict):  # n -> (n, n+1) matrix U with U[j, k] = 1 for k > j
+    def __missing__(self, n: int) -> FloatArray:
+        self[n] = np.triu(np.ones((n, n + 1)), k=1)
+        return self[n]
+
+
+_SUFFIX = _SuffixMasks()
+
+
+def _moments(mids: FloatArray, tip: FloatArray, f_seg: FloatArray, f_tip: FloatArray
+             ) -> FloatArray:
+    """World moments M (n,3) about each midpoint c_j of the loads strictly distal to it."""
+    n = mids.shape[0]
+    pts = np.concatenate([mids, tip[None]])
+    forces = np.concatenate([f_seg, f_tip[None]])
+    upper = _SUFFIX[n]
+    return upper @ _cross(pts, forces) - _cross(mids, upper @ forces)
+
+
+class _Eval(NamedTuple):
+    """Residual (n,3) at q and the geometry it came from."""
+
+    q: FloatArray
+    resid: FloatArray
+    frames: FloatArray
+    mids: FloatArray
+    tip: FloatArray
+    tip_rotation: FloatArray
+    moments: FloatArray
+    end_frames: FloatArray
+    ends: FloatArray
+
+
+def _evaluate(q: FloatArray, q0: FloatArray, h: float, stiff: FloatArray, f_seg: FloatArray,
+              f_tip: FloatArray) -> _Eval:
+    chain = _forward_full(q, h)
+    frames, mids = chain[0::2, :3, :3], chain[0::2, :3, 3]
+    tip, rtip = chain[-1, :3, 3].copy(), chain[-1, :3, :3].copy()
+    moments = _moments(mids, tip, f_seg, f_tip)
+    m_body = (moments[:, None, :] @ frames)[:, 0, :]  # R_j^T M_j
+    return _Eval(q, stiff * (q - q0) - m_body, frames, mids, tip, rtip, moments,
+                 chain[1::2, :3, :3], chain[1::2, :3, 3])
+
+
+def _jacobian(ev: _Eval, h: float, stiff: FloatArray, f_seg: FloatArray, f_tip: FloatArray
+              ) -> FloatArray:
+    """d(resid)/dq (3n,3n) from world twists of each half segment (exact but for a 1e-7 FD of
+    the half-segment exponential).
+
+    Perturbing q_i moves everything after each of segment i's halves by a world twist (w, v).
+    For a midpoint j after the twist, the moment arm x_k - c_j turns with it:
+    dM_j = (G_j + [M_j]x) w in the frame of c_j; for a twist after c_j, the distal loads D move:
+    dM_j = (G'_D w - [W_D]x v), G' = sum x F^T - tr(.) I, W = sum F (absolute positions).
+    """
+    n = ev.q.shape[0]
+    frames, mids, moments = ev.frames, ev.mids, ev.moments
+    eps = 1e-7
+    rh, ph = segment_transforms(ev.q, h / 2)
+    pert = (ev.q[:, None, :] + eps * np.eye(3)[None]).reshape(3 * n, 3)
+    rp, pp = segment_transforms(pert, h / 2)
+    d_r = (rp.reshape(n, 3, 3, 3) - rh[:, None]) / eps          # (n, k, 3, 3)
+    d_p = (pp.reshape(n, 3, 3) - ph[:, None]) / eps             # (n, k, 3)
+    w_skew = d_r @ np.transpose(rh, (0, 2, 1))[:, None]         # dR R^T
+    w_loc = np.stack([w_skew[..., 2, 1], w_skew[..., 0, 2], w_skew[..., 1, 0]], -1)  # (n,k,3)
+    v_loc = d_p - _cross(w_loc, ph[:, None, :])
+    # frames before each half: segment start (ia) and midpoint (ib)
+    r_start = np.concatenate([np.eye(3)[None], ev.end_frames[:-1]])
+    x_start = np.concatenate([np.zeros((1, 3)), ev.ends[:-1]])
+
+    def world(rot: FloatArray, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        w = np.einsum("iab,ikb->ika", rot, w_loc)
+        v = np.einsum("iab,ikb->ika", rot, v_loc) + _cross(x[:, None, :], w)
+        return w, v                                             # (n, k, 3)
+
+    w_a, v_a = world(r_start, x_start)
+    w_b, v_b = world(frames, mids)
+    pts = np.vstack([mids, ev.tip[None]])
+    forces = np.vstack([f_seg, f_tip[None]])
+    outer = pts[:, :, None] * forces[:, None, :]
+    suf_outer = np.cumsum(outer[::-1], axis=0)[::-1]            # loads k >= index
+    suf_f = np.cumsum(forces[::-1], axis=0)[::-1]
+    eye = np.eye(3)
+
+    def twist_effect(idx0: int, w: FloatArray, v: FloatArray) -> FloatArray:
+        so = suf_outer[idx0:idx0 + n]
+        gp = so - np.trace(so, axis1=1, axis2=2)[:, None, None] * eye
+        wf = suf_f[idx0:idx0 + n]
+        # (G' w - W x v) for every segment i, direction k -> (n, 3(out), 3(k))
+        return (np.einsum("iab,ikb->iak", gp, w) - _cross(wf[:, None, :], v).transpose(0, 2, 1))
+
+    y_a = twist_effect(0, w_a, v_a)     # half a of segment i affects loads k >= i
+    y_b = twist_effect(1, w_b, v_b)     # half b affects loads k > i
+    # G_j from sum_{k > j} (x_k - c_j) F_k^T
+    s = suf_outer[1:] - mids[:, :, None] * suf_f[1:, None, :]
+    g = s - np.trace(s, axis1=1, axis2=2)[:, None, None] * eye
+    rt = np.transpose(frames, (0, 2, 1))
+    a_mat = rt @ (g + _skew(moments))                            # (n,3,3)
+    w_ab = np.transpose(w_a + w_b, (0, 2, 1))                    # (n, 3(out), k)
+    lower = np.einsum("jab,ibc->jiac", a_mat, w_ab)
+    upper = np.einsum("jab,ibc->jiac", rt, y_a + y_b)
+    blocks = np.where(_LOWER_MASK[n], lower, upper)
+    blocks[np.arange(n), np.arange(n)] = a_mat @ np.transpose(w_a, (0, 2, 1)) + rt @ y_b
+    jac = -blocks.transpose(0, 2, 1, 3).reshape(3 * n, 3 * n)
+    jac[np.diag_indices(3 * n)] += np.tile(stiff, n)
+    return jac
+
+
+class _Masks(dict):  # n -> (n,n,1,1) mask of i < j, built on first use
+    def __missing__(self, n: int) -> NDArray[np.bool_]:
+        jj, ii = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+        self[n] = (ii < jj)[:, :, None, None]
+        return self[n]
+
+
+_LOWER_MASK = _Masks()
+
+
+def _newton(q: FloatArray, q0: FloatArray, h: float, stiff: FloatArray, f_seg: FloatArray,
+            f_tip: FloatArray, params: RodParams, inv_jac: FloatArray | None
+            ) -> tuple[_Eval, int, bool, FloatArray | None]:
+    """Damped quasi-Newton from q with an inverse Jacobian (3n,3n).
+
+    A given ``inv_jac`` is reused and kept current by Broyden rank-1 updates along the steps
+    taken (Sherman-Morrison form); it is recomputed when progress slows.
+    """
+    n = q.shape[0]
+    tol = params.tolerance_per_mm
+    ev = _evaluate(q, q0, h, stiff, f_seg, f_tip)
+    err = float(np.max(np.abs(ev.resid / stiff)))
+    for it in range(1, params.max_iterations + 1):
+        if err <= tol:
+            return ev, it - 1, True, inv_jac
+        if inv_jac is None:
+            inv_jac = np.linalg.inv(_jacobian(ev, h, stiff, f_seg, f_tip))
+        step = -(inv_jac @ ev.resid.ravel()).reshape(n, 3)
+        lam = 1.0
+        while True:  # backtracking on the scaled residual
+            trial = _evaluate(ev.q + lam * step, q0, h, stiff, f_seg, f_tip)
+            err_t = float(np.max(np.abs(trial.resid / stiff)))
+            if err_t < err or lam < 1e-3:
+                break
+            lam *= 0.5
+        if lam < 1.0 or err_t > 0.2 * err:
+            inv_jac = None  # slow progress: recompute the Jacobian at the new point
+        else:  # "good" Broyden update of J, applied to J^-1 by Sherman-Morrison
+            dq = (trial.q - ev.q).ravel()
+            hy = inv_jac @ (trial.resid - ev.resid).ravel()
+            denom = float(dq @ hy)
+            if abs(denom) > 1e-300:
+                inv_jac = inv_jac + np.outer(dq - hy, dq @ inv_jac) / denom
+        ev, err = trial, err_t
+    return ev, params.max_iterations, err <= tol, inv_jac
+
+
+def free_curvature(free_q: ArrayLike, n_segments: int) -> FloatArray:
+    """Broadcast a free curvature (3,) or (n,3) to (n,3)."""
+    arr = np.asarray(free_q, dtype=float)
+    if arr.shape == (3,):
+        return np.tile(arr, (n_segments, 1))
+    if arr.shape != (n_segments, 3):
+        raise ValueError(f"free curvature must have shape (3,) or ({n_segments}, 3), "
+                         f"got {arr.shape}")
+    return arr
+
+
+def solve(params: RodParams, free_q: ArrayLike, length_mm: float, chamber_offset_mm: float,
+          load: RodLoad, guess: RodSolution | None = None) -> RodSolution:
+    """Static equilibrium of the rod of total ``length_mm`` with free curvature ``free_q``.
+
+    ``guess`` (the previous solution) warm-starts Newton, reusing its inverse Jacobian; without
+    it, or if the warm start fails, the load is applied in increments (continuation) from the
+    free shape.
+    """
+    n = params.n_segments
+    q0 = free_curvature(free_q, n)
+    if not length_mm > 0:
+        raise ValueError(f"length_mm must be > 0, got {length_mm}")
+    inputs = (params, length_mm, chamber_offset_mm, load)
+    if (guess is not None and guess.inputs == inputs and guess.free_q is not None
+            and float(np.max(np.abs(q0 - guess.free_q))) <= 0.1 * params.tolerance_per_mm):
+        return guess  # same loads and a free shape within a tenth of the tolerance
+    h = length_mm / n
+    ei, gj, rho = _section(params, chamber_offset_mm)
+    stiff = np.array([ei, ei, gj])
+    f_seg, f_tip = _loads(n, h, rho, params.tip_mass_g, load)
+    if not (np.any(f_seg) or np.any(f_tip)):
+        frames, mids, tip, rtip = forward(q0, h)
+        return RodSolution(q0, mids, tip, rtip, h, 0, None, q0, inputs)
+    ok = False
+    total = 0
+    if guess is not None and guess.q.shape == q0.shape:
+        start = guess.q
+        if guess.inverse_jacobian is not None and guess.free_q is not None:
+            # predictor: r(q_prev; q0_new) = -K dq0 (r_prev ~ 0), one step with the old Jacobian
+            dq0 = (stiff * (q0 - guess.free_q)).ravel()
+            start = guess.q + (guess.inverse_jacobian @ dq0).reshape(n, 3)
+        ev, total, ok, jac = _newton(start, q0, h, stiff, f_seg, f_tip, params,
+                                     guess.inverse_jacobian)
+    if not ok:  # continuation in load from the free shape
+        ev = _evaluate(q0, q0, h, stiff, f_seg, f_tip)
+        for frac in (0.25, 0.5, 0.75, 1.0):
+            ev, its, ok, jac = _newton(ev.q, q0, h, stiff, frac * f_seg, frac * f_tip, params,
+                                       None)
+            total += its
+        if not ok:
+            raise RodSolveError(f"soft rod static solve did not converge in {total} Newton "
+                                f"iterations (tip load {np.linalg.norm(f_tip):.3g} N is beyond "
+                                "what the body can carry)")
+    return RodSolution(ev.q, ev.mids, ev.tip, ev.tip_rotation, h, total, jac, q0, inputs)
+
+
+@functools.lru_cache(maxsize=64)
+def _section(params: RodParams, chamber_offset_mm: float) -> tuple[float, float, float]:
+    return params.section(chamber_offset_mm)
+
+
+def potential_energy_mj(params: RodParams, sol: RodSolution, free_q: ArrayLike,
+                        chamber_offset_mm: float, load: RodLoad) -> tuple[float, float]:
+    """(elastic energy >= 0, load potential) in mJ (N mm) of a shape, for energy tests."""
+    n = params.n_segments
+    ei, gj, rho = params.section(chamber_offset_mm)
+    dq = sol.q - free_curvature(free_q, n)
+    elastic = 0.5 * sol.segment_length_mm * float(np.sum(dq * dq * np.array([ei, ei, gj])))
+    f_seg, f_tip = _loads(n, sol.segment_length_mm, rho, params.tip_mass_g, load)
+    work = float(np.sum(f_seg * sol.midpoints_mm) + f_tip @ sol.tip_mm)
+    return elastic, -work
