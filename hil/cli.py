@@ -44,6 +44,7 @@ def _parser() -> argparse.ArgumentParser:
                      help="override any scenario value, e.g. --set controller.kp=0.5")
     run.add_argument("--json", help="write metrics JSON here")
     run.add_argument("--trace", help="write the per-control-step trace (.csv or .parquet)")
+    run.add_argument("--plot", help="write a PNG: path vs tip, tracking error, actuators")
     mode = run.add_mutually_exclusive_group()
     mode.add_argument("--fast", action="store_true", help="simulated time, as fast as possible "
                       "(default)")
@@ -98,6 +99,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
             stem = Path(trace_path)
             write_trace(stem.with_name(f"{stem.stem}.{name}{stem.suffix}"), r.table)
         console.print(f"trace -> {trace_path} (+ reference polyline {trace_path}.path.csv)")
+    plot_path = args.plot or sc.outputs.plot
+    if plot_path:
+        from hil.plots import plot_run
+
+        plot_run(plot_path, f"{sc.name} (seed {sc.seed})", result.path_mm,
+                 {"this run": result.table} | {n: r.table for n, r in results.items()})
+        console.print(f"plot -> {plot_path}")
     return 0
 
 

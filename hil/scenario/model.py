@@ -79,6 +79,7 @@ class OutputsSpec:
 
     json: str = ""
     trace: str = ""
+    plot: str = ""
 
 
 @dataclass(frozen=True)

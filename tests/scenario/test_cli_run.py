@@ -165,3 +165,9 @@ def test_parquet_trace_round_trip(tmp_path: Path) -> None:
     assert main(["run", SQUARE, "--set", "duration_s=2", "--trace", str(pq)]) == 0
     table = read_trace(pq)
     assert len(table["t_s"]) == 40 and "gt.tip_position_mm[2]" in table
+
+
+def test_plot_is_written(tmp_path: Path) -> None:
+    png = tmp_path / "run.png"
+    assert main(["run", SQUARE, "--set", "duration_s=3", "--plot", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
