@@ -60,8 +60,12 @@ class Plant:
 
     @classmethod
     def create(cls, name: str, params: Any, physics_rate_hz: float,
-               disturbances: dict[str, list[Any]]) -> tuple[Node, PlantInfo]:
-        """Build the plant node and describe its actuators."""
+               disturbances: dict[str, list[Any]],
+               scenario_dir: str = ".") -> tuple[Node, PlantInfo]:
+        """Build the plant node and describe its actuators.
+
+        Relative file paths in ``params`` (e.g. an FMU) resolve from ``scenario_dir``.
+        """
         raise NotImplementedError
 
 

@@ -193,7 +193,8 @@ class CatheterPlant(Plant):
 
     @classmethod
     def create(cls, name: str, params: Any, physics_rate_hz: float,
-               disturbances: dict[str, list[Any]]) -> tuple[Node, PlantInfo]:
+               disturbances: dict[str, list[Any]],
+               scenario_dir: str = ".") -> tuple[Node, PlantInfo]:
         events = tuple(dist.parse(disturbances, dist.CATHETER_KINDS))
         model = CatheterRobot(params, events)
         info = _info(model, physics_rate_hz)

@@ -14,6 +14,7 @@ The FMU instance is the one stateful object in a plant: it lives in the node's s
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 import tempfile
 import zipfile
@@ -37,6 +38,13 @@ FloatArray = NDArray[np.float64]
 
 class FmuError(HilError):
     """An FMU could not be loaded, instantiated or stepped (message names file and variable)."""
+
+
+def relative_to(spec: str, base_dir: str) -> str:
+    """An FMU spec with a relative file path made relative to ``base_dir`` (the scenario's)."""
+    if spec == "builtin" or Path(spec).expanduser().is_absolute():
+        return spec
+    return str(Path(base_dir) / spec)
 
 
 def resolve_fmu_path(spec: str) -> Path:
@@ -296,7 +304,9 @@ class FmuPlant(Plant):
 
     @classmethod
     def create(cls, name: str, params: Any, physics_rate_hz: float,
-               disturbances: dict[str, list[Any]]) -> tuple[Node, PlantInfo]:
+               disturbances: dict[str, list[Any]],
+               scenario_dir: str = ".") -> tuple[Node, PlantInfo]:
+        params = dataclasses.replace(params, path=relative_to(params.path, scenario_dir))
         path = resolve_fmu_path(params.path)
         probe = FmuSlave(path, params.inputs, [*params.actuator_outputs, *params.tip_outputs],
                          params.parameters, name)  # fail at assembly, not mid-run

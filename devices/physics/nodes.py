@@ -7,6 +7,7 @@ factories (``continuum_hil.plants``) build these from their scenario ``Params``.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, Protocol
 
 import numpy as np
@@ -97,7 +98,8 @@ class TendonPlanarPlant(Plant):
 
     @classmethod
     def create(cls, name: str, params: Any, physics_rate_hz: float,
-               disturbances: dict[str, list[Any]]) -> tuple[Node, PlantInfo]:
+               disturbances: dict[str, list[Any]],
+               scenario_dir: str = ".") -> tuple[Node, PlantInfo]:
         model = TendonPlanarRobot(params)
         return PlantNode(name, model, physics_rate_hz), _info(model, physics_rate_hz)
 
@@ -114,11 +116,17 @@ class Pneumatic3ChamberPlant(Plant):
 
     @classmethod
     def create(cls, name: str, params: Any, physics_rate_hz: float,
-               disturbances: dict[str, list[Any]]) -> tuple[Node, PlantInfo]:
+               disturbances: dict[str, list[Any]],
+               scenario_dir: str = ".") -> tuple[Node, PlantInfo]:
         events = dist.parse(disturbances, dist.SOFT_ROBOT_KINDS)
         if events and params.body != "rod":
             kinds = sorted({e.kind for e in events})
             raise HilError(f"plant: disturbances {', '.join(kinds)} load the body, which the "
                            "CC body ignores; set plant.body = \"rod\"")
+        if params.actuator.startswith("fmu:"):
+            from devices.physics.fmu_plant import relative_to
+
+            fmu = relative_to(params.actuator.removeprefix("fmu:"), scenario_dir)
+            params = dataclasses.replace(params, actuator=f"fmu:{fmu}")
         model = Pneumatic3ChamberRobot(params, events)
         return PlantNode(name, model, physics_rate_hz), _info(model, physics_rate_hz)

@@ -76,10 +76,12 @@ def _assemble(sc: Scenario) -> Assembly:
 
     plant_cls = registry.load("plants", sc.plant.type)
     claimed |= set(getattr(plant_cls, "disturbance_kinds", ()))
-    plant_node, info = plant_cls.create("plant", sc.plant.params, sc.physics_rate_hz, disturbances)
+    scenario_dir = str(Path(sc.file).parent) if sc.file else "."
+    plant_node, info = plant_cls.create("plant", sc.plant.params, sc.physics_rate_hz, disturbances,
+                                        scenario_dir=scenario_dir)
     b.add(plant_node)
     ctx = AssemblyContext(b, "plant.state", info.actuator_names, sc.seed, disturbances,
-                          str(Path(sc.file).parent) if sc.file else ".", plant=info)
+                          scenario_dir, plant=info)
 
     taps: dict[str, str] = {}  # trace column prefix -> output path
     actuator: dict[str, str] = {}

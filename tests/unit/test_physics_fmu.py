@@ -178,3 +178,34 @@ def test_generic_fmu_plant_runs_in_a_scenario(fmu_path: Path) -> None:
     result = run_scenario(validate_scenario(sc))
     assert result.metrics["control_steps"] > 10
     assert math.isfinite(result.metrics["tracking_error_mean_mm"])
+
+
+def test_relative_fmu_path_resolves_from_the_scenario_file(fmu_path: Path, tmp_path: Path,
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    import shutil
+    import tomllib
+
+    (tmp_path / "models").mkdir()
+    shutil.copy(fmu_path, tmp_path / "models" / "chamber.fmu")
+    scenario = tmp_path / "s.toml"
+    scenario.write_text("""
+name = "rel-fmu"
+duration_s = 0.5
+[plant]
+type = "soft_pneumatic_3ch"
+body = "rod"
+actuator = "fmu:models/chamber.fmu"
+[controller]
+type = "cc_model"
+model = "pneumatic_3ch"
+length_mm = 90.0
+[reference]
+path = "circle"
+plane = "xy"
+""")
+    assert tomllib.loads(scenario.read_text())["plant"]["actuator"].startswith("fmu:models")
+    monkeypatch.chdir(tmp_path / "models")  # not where the scenario is
+    from hil.scenario import load
+
+    result = run_scenario(load(str(scenario)))
+    assert result.metrics["control_steps"] >= 9
