@@ -62,6 +62,14 @@ def test_metrics_recomputed_from_trace_equal_json(tmp_path: Path) -> None:
     assert np.mean(err) == pytest.approx(expected["tracking_error_mean_mm"], rel=1e-12)
     dev = polyline_distance(gt, path_mm, closed=True)
     assert np.max(dev) == pytest.approx(expected["path_deviation_max_mm"], rel=1e-12)
+    # issue 5: the same seed on the realistic plant: the CC model is wrong, by a measured amount,
+    # and the loop still converges
+    realistic = json.loads(js.read_text())["comparisons"]["realistic_plant"]["metrics"]
+    assert realistic["tracking_error_mean_mm"] > 1.5 * expected["tracking_error_mean_mm"]
+    assert realistic["tracking_error_max_mm"] < 1.0
+    again_variant = metrics.compute(read_trace(tmp_path / "trace.realistic_plant.csv"), path_mm,
+                                    True, sc.metrics)
+    assert again_variant == realistic
 
 
 def _write(tmp_path: Path, text: str) -> str:
