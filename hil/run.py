@@ -35,12 +35,21 @@ class RunResult:
         """Deterministic JSON: same scenario + seed => same bytes."""
         doc = {"scenario": self.scenario.name, "seed": self.seed, "metrics": self.metrics,
                "comparisons": self.comparisons}
-        return json.dumps(doc, indent=2, sort_keys=True) + "\n"
+        return json.dumps(_finite(doc), indent=2, sort_keys=True, allow_nan=False) + "\n"
 
     def write_json(self, path: str | Path) -> None:
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
         p.write_text(self.to_json())
+
+
+def _finite(value: Any) -> Any:
+    """NaN / inf -> null, so the JSON stays standard (a metric that could not be computed)."""
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
 
 
 def run_scenario(sc: Scenario, *, realtime: bool = False,
