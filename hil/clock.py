@@ -117,8 +117,6 @@ class WallClock(Clock):
         super().__init__()
         self._inbox: queue.SimpleQueue[Callback] = queue.SimpleQueue()
         self._t0 = time.perf_counter()
-        #: Unix time (s) of t = 0, to map device timestamps onto the run clock.
-        self.epoch_unix_s = time.time()
         self.max_lateness_s = 0.0
 
     def _wall_ns(self) -> int:
@@ -130,7 +128,6 @@ class WallClock(Clock):
 
     def run(self, until_s: float, progress: Callable[[float], None] | None = None) -> None:
         self._t0 = time.perf_counter()
-        self.epoch_unix_s = time.time()
         until_ns = to_ns(until_s)
         while not self._stopped:
             wall = self._wall_ns()

@@ -85,7 +85,7 @@ class TipCamera(Device):
         if isinstance(params, dict):  # tolerate a plain table
             params = TipCameraParams(**params)
         b = ctx.builder
-        b.add(CameraDriverNode(name))
+        b.add(CameraDriverNode(name, device_clock="graph" if params.link == "memory" else "utc"))
         if params.link == "memory":
             emulator = CameraEmulator(params.config(ctx.disturbances))
             b.add(CameraEmulatorNode(f"{name}_emulator", emulator))

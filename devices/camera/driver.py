@@ -48,6 +48,9 @@ class CameraDriver:
     """Stateful stream decoder. ``feed(bytes, t_arrival_s)`` returns decoded frames."""
 
     def __init__(self, boundary: str = codec.BOUNDARY) -> None:
+        #: device clock minus graph clock (s): 0 when X-Timestamp is graph time (our emulator in
+        #: simulated time); set at start when it is Unix time (a real server, ``hil serve``)
+        self.clock_offset_s = 0.0
         self.parser = codec.StreamParser(boundary)
         self.stats = CameraDriverStats()
         self._last_digest = b""
@@ -109,5 +112,6 @@ class CameraDriver:
         st.last_counter = max(st.last_counter, counter)
         st.last_t_sample_s = part.t_sample_s
         st.frames += 1
-        return CameraFrame(t_sample_s=part.t_sample_s, t_arrival_s=t_arrival_s, image=image,
+        return CameraFrame(t_sample_s=part.t_sample_s - self.clock_offset_s,
+                           t_arrival_s=t_arrival_s, image=image,
                            frame_counter=counter)

@@ -9,6 +9,9 @@ All state lives in the contexts; noise and drops come from ``ctx.rng``.
 
 from __future__ import annotations
 
+import time
+from typing import Literal
+
 import numpy as np
 
 from devices.camera import codec
@@ -58,16 +61,27 @@ class CameraEmulatorNode(Node):
 
 
 class CameraDriverNode(Node):
-    """Tip-camera driver: MJPEG stream bytes -> CameraFrame (BGR image, counter, sample time)."""
+    """Tip-camera driver: MJPEG stream bytes -> CameraFrame (BGR image, counter, sample time).
 
-    def __init__(self, name: str, boundary: str = codec.BOUNDARY) -> None:
+    ``device_clock = "utc"``: X-Timestamp is Unix time (a real camera server or ``hil serve
+    camera``), mapped to graph time with the offset taken at start, as the FBG driver does;
+    ``"graph"``: it already is graph time (our emulator in simulated time).
+    """
+
+    def __init__(self, name: str, boundary: str = codec.BOUNDARY,
+                 device_clock: Literal["graph", "utc"] = "graph") -> None:
         super().__init__(name)
         self.boundary = boundary
+        self.device_clock = device_clock
         self.declare_output("frames", CameraFrame)
         self.declare_link("wire", self._on_wire)
 
     def initial_state(self, rng: np.random.Generator) -> CameraDriver:
         return CameraDriver(self.boundary)
+
+    def start(self, ctx: Context) -> None:
+        if self.device_clock == "utc":
+            ctx.state.clock_offset_s = time.time() - ctx.time_s
 
     def _on_wire(self, ctx: Context, data: bytes) -> None:
         for frame in ctx.state.feed(data, ctx.time_s):

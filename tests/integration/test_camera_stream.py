@@ -65,7 +65,7 @@ class Recorder(Node):
         return []
 
     def _on(self, ctx: Context, msg: Any) -> None:
-        ctx.state.append((msg.frame_counter, msg.t_sample_s, time.time(), msg.image.shape))
+        ctx.state.append((msg.frame_counter, msg.t_sample_s, ctx.time_s, msg.image.shape))
 
 
 def run_driver(url: str, seconds: float) -> tuple[list[Any], Any, HttpStreamLink]:
@@ -117,7 +117,7 @@ def test_driver_reads_counters_and_timestamps_over_http() -> None:
     assert np.all(np.diff(stamps) > 0)
     period = np.median(np.diff(stamps) / np.diff(counters))
     assert period == pytest.approx(1 / 30, rel=0.1)  # X-Timestamp: capture times at 30 fps
-    latency = np.array([f[2] for f in frames]) - stamps  # same host: Unix time both sides
+    latency = np.array([f[2] for f in frames]) - stamps  # both on the run clock (driver maps UTC)
     assert 0 < np.median(latency) < 0.2
     assert frames[0][3] == (400, 400, 3)
     assert (stats.connects, stats.reconnects, stats.errors) == (1, 0, 0)

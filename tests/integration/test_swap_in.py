@@ -59,6 +59,12 @@ def test_camera_over_http(tmp_path: Path) -> None:
         table = _run(tmp_path, f'[devices.camera]\ntype = "tip_camera"\nlink = "{url}"\n')
     counters = _late(table, "dev.camera.frames.frame_counter")
     assert len(counters) > 5 and counters[-1] > counters[0]
+    # the server's Unix-time stamps are mapped onto the run clock: sampled shortly before now
+    age = _late(table, "t_s") - _late(table, "dev.camera.frames.t_sample_s")
+    assert np.all((age > -0.01) & (age < 0.5))
+    # the server's Unix-time stamps are mapped onto the run clock: sampled shortly before now
+    age = table["t_s"] - table["dev.camera.frames.t_sample_s"]
+    assert np.all((age[table["t_s"] > 0.75] > -0.01) & (age[table["t_s"] > 0.75] < 0.5))
 
 
 def test_drives_over_the_socketcand_hub(tmp_path: Path) -> None:
