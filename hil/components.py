@@ -51,6 +51,19 @@ class AssemblyContext:
     scenario_dir: str
     plant: PlantInfo | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    #: Outputs added so far, by scenario name: ``"fbg.peaks"`` -> ``"fbg.peaks"`` (node.port),
+    #: ``"em.sensor0"``, ``"tip_from_fbg.pose"``... Estimators and fusers find their inputs here.
+    outputs: dict[str, str] = field(default_factory=dict)
+
+    def output(self, name: str, wanted_by: str) -> str:
+        """The node.port of a named output; HilError naming who wanted it and what exists."""
+        if name not in self.outputs:
+            from hil.errors import HilError
+            from hil.registry import unknown_name_hint
+
+            raise HilError(f"{wanted_by}: no output {name!r} in this scenario"
+                           f"{unknown_name_hint(name, sorted(self.outputs))}")
+        return self.outputs[name]
 
 
 class Plant:
@@ -66,6 +79,22 @@ class Plant:
 
         Relative file paths in ``params`` (e.g. an FMU) resolve from ``scenario_dir``.
         """
+        raise NotImplementedError
+
+
+class Estimator:
+    """Base of an estimator or fuser factory (``continuum_hil.estimators`` / ``.fusers``).
+
+    ``add`` finds its inputs with ``ctx.output(name, ...)``, adds its node(s) and returns
+    ``{output name: node.port}``; the assembler records them as ``<name>.<output>`` so that
+    later components, the controller's ``feedback`` and the trace (``est.*``) can use them.
+    """
+
+    Params: ClassVar[type] = NoParams
+    disturbance_kinds: ClassVar[tuple[str, ...]] = ()
+
+    @classmethod
+    def add(cls, name: str, params: Any, ctx: AssemblyContext) -> dict[str, str]:
         raise NotImplementedError
 
 

@@ -90,6 +90,7 @@ def _assemble(sc: Scenario) -> Assembly:
         dev = registry.load("devices", spec.type)
         claimed |= set(getattr(dev, "disturbance_kinds", ()))
         outputs = dev.add(name, spec.params, ctx)
+        ctx.outputs.update({f"{name}.{out}": path for out, path in outputs.items()})
         if getattr(dev, "role", "sensor") == "actuator":
             if actuator:
                 raise ScenarioError(sc.file, f"devices.{name}", "at most one actuator device")
@@ -101,8 +102,9 @@ def _assemble(sc: Scenario) -> Assembly:
         for name, spec in table.items():
             comp = registry.load(kind, spec.type)
             claimed |= set(getattr(comp, "disturbance_kinds", ()))
-            taps |= {f"est.{name}.{out}": path
-                     for out, path in comp.add(name, spec.params, ctx).items()}
+            outputs = comp.add(name, spec.params, ctx)
+            ctx.outputs.update({f"{name}.{out}": path for out, path in outputs.items()})
+            taps |= {f"est.{name}.{out}": path for out, path in outputs.items()}
 
     path_mm, closed = reference_path(sc)
     b.add(ReferenceNode("reference", path_mm, closed, sc.reference))
@@ -112,7 +114,8 @@ def _assemble(sc: Scenario) -> Assembly:
     ctrl_cls = registry.load("controllers", sc.controller.type)
     claimed |= set(getattr(ctrl_cls, "disturbance_kinds", ()))
     b.add(ctrl_cls.create("controller", sc.controller.params, ctx))
-    feedback = "ground_truth.pose" if sc.feedback == "ground_truth" else sc.feedback
+    feedback = "ground_truth.pose" if sc.feedback == "ground_truth" else \
+        ctx.outputs.get(sc.feedback, sc.feedback)
     b.connect(feedback, "controller.feedback")
     b.connect("reference.target", "controller.target")
     if actuator:  # commands reach the plant through the drives' bytes (the link closes the loop)

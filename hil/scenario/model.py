@@ -120,7 +120,8 @@ class ScenarioHeader:
     actuation_delay_s: float = -1.0
     """Delay of the controller's command reaching the plant (s); -1 = one physics step."""
     feedback: str = "ground_truth"
-    """What the controller sees: "ground_truth" or "NODE.PORT" of an estimator / fuser / device."""
+    """What the controller sees: "ground_truth", or an output of an estimator / fuser / device
+    by scenario name ("fusion.pose") or node path ("NODE.PORT"); its type must be a TipPose."""
 
     def __post_init__(self) -> None:
         if not self.duration_s > 0:
