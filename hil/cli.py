@@ -191,6 +191,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``hil`` console script."""
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
+        # pass-through commands take their own options (argparse would claim them)
+        if argv and argv[0] in registry.names("commands"):
+            return _plugin("commands", argv[0], argv[1:])
+        if argv and argv[0] == "serve":
+            return _plugin("serve", argv[1] if len(argv) > 1 else None, argv[2:])
         args = _parser().parse_args(argv)
         if args.command == "run":
             return _cmd_run(args)

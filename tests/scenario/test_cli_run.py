@@ -179,3 +179,14 @@ def test_plot_is_written(tmp_path: Path) -> None:
     png = tmp_path / "run.png"
     assert main(["run", SQUARE, "--set", "duration_s=3", "--plot", str(png)]) == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
+def test_plugin_commands_take_their_own_options() -> None:
+    """`hil can-hub --port 0` and `hil serve camera --port 0` print where to connect."""
+    from hil.process import served, stop_process
+
+    for args, prefix in ((["can-hub", "--port", "0"], "127.0.0.1:"),
+                         (["serve", "camera", "--port", "0"], "http://127.0.0.1:")):
+        with served("hil.cli", *args, deadline_s=20) as (proc, line):
+            assert line.startswith(prefix), line
+            assert stop_process(proc) == 0  # SIGTERM is a clean stop
