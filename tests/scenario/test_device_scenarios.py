@@ -66,3 +66,28 @@ rate_hz = 5.0
     wl = table["dev.fbg.peaks.wavelength_nm[0]"][late]
     assert np.all((wl > 1500) & (wl < 1600))
     assert table["dev.camera.frames.frame_counter"][late].max() >= 5
+
+
+def test_bit_reproducible_across_processes(tmp_path: Path) -> None:
+    """Same scenario + seed in two processes (different hash seeds): identical trace bytes."""
+    import os
+    import subprocess
+    import sys
+
+    text = CIRCLE.split("[variants.")[0].replace("[reference]", '''
+[devices.em]
+type = "ndi_aurora"
+
+[devices.fbg]
+type = "fbg_interrogator"
+rate_hz = 500.0
+
+[reference]''')
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    for k in (1, 2):
+        env = os.environ | {"PYTHONHASHSEED": str(k)}
+        subprocess.run([sys.executable, "-m", "hil.cli", "run", str(path), "--set",
+                        "duration_s=1.5", "--trace", str(tmp_path / f"t{k}.csv")],
+                       check=True, capture_output=True, timeout=120, env=env)
+    assert (tmp_path / "t1.csv").read_bytes() == (tmp_path / "t2.csv").read_bytes()
