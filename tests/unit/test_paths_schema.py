@@ -101,3 +101,23 @@ def test_schema_converts_and_rejects() -> None:
             parse_dataclass(Outer, data, "", "f.toml")
         assert needle in str(err.value)
         assert str(err.value).startswith("f.toml: ")
+
+
+def test_reach_times_and_waypoint_metrics() -> None:
+    from hil.metrics import compute, reach_times
+    from hil.scenario.model import MetricsSpec
+
+    t = np.arange(10) * 0.5
+    index = np.array([0, 0, 0, 0, 1, 1, 1, 2, 2, 2], dtype=float)
+    err = np.array([3, 2, 0.5, 0.1, 4, 0.9, 0.2, 5, 4, 3], dtype=float)
+    reached, total = reach_times(t, index, err, tolerance_mm=1.0)
+    assert (reached, total) == ([1.0, 0.5], 3)  # target 2 is never reached
+    table = {"t_s": t, "target.index": index, "target.cycle": np.zeros(10)}
+    for i in range(3):
+        table[f"gt.tip_position_mm[{i}]"] = err if i == 0 else np.zeros(10)
+        table[f"target.position_mm[{i}]"] = np.zeros(10)
+    m = compute(table, np.array([[0.0, 0, 0], [1, 0, 0]]), False,
+                MetricsSpec(reach_tolerance_mm=1.0))
+    assert (m["targets_total"], m["targets_reached"], m["reach_time_mean_s"]) == (3, 2, 0.75)
+    assert m["tracking_error_max_mm"] == 5.0
+    assert m["tracking_error_rmse_mm"] == pytest.approx(np.sqrt(np.mean(err**2)))
