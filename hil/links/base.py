@@ -75,7 +75,11 @@ def open_link(address: LinkAddress, post: Post) -> Link:
     """
     from hil import registry
 
-    factory = registry.load("links", address.scheme, what=f"link scheme in {address.url!r}")
+    known = registry.names("links")
+    if address.scheme not in known:
+        hint = registry.unknown_name_hint(address.scheme, known + ["memory"])
+        raise LinkError(f"link address {address.url!r}: unknown scheme {address.scheme!r}{hint}")
+    factory = registry.load("links", address.scheme)
     link = factory(address, post)
     if not isinstance(link, Link):
         raise LinkError(f"link scheme {address.scheme!r} did not produce a Link")

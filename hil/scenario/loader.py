@@ -178,6 +178,8 @@ def load(path_or_name: str, overrides: list[str] | None = None) -> Scenario:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise HilError(f"scenario file {path} does not exist") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise HilError(f"scenario {path}: cannot read it as a TOML file ({exc})") from None
     except tomllib.TOMLDecodeError as exc:
         raise HilError(f"{path}: not valid TOML ({exc})") from None
     apply_overrides(data, overrides or [])

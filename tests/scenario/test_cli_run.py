@@ -190,3 +190,16 @@ def test_plugin_commands_take_their_own_options() -> None:
         with served("hil.cli", *args, deadline_s=20) as (proc, line):
             assert line.startswith(prefix), line
             assert stop_process(proc) == 0  # SIGTERM is a clean stop
+
+
+def test_unreadable_scenario_and_unknown_link_scheme(tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", str(tmp_path)]) == 2  # a directory
+    bad = tmp_path / "link.toml"
+    bad.write_text(GOOD.replace("[reference]", '[devices.fbg]\ntype = "fbg_interrogator"\n'
+                                               'link = "udpp://127.0.0.1:5"\n\n[reference]'))
+    assert main(["run", str(bad), "--realtime", "--set", "duration_s=0.1"]) == 2
+    err = " ".join(capsys.readouterr().err.split())
+    assert "cannot read it as a TOML file" in err
+    assert "unknown scheme 'udpp' (did you mean 'udp'?)" in err
+    assert "Traceback" not in err
