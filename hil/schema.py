@@ -118,7 +118,7 @@ def parse_dataclass(cls: type[T], data: dict[str, Any], key: str = "", file: str
     try:
         return cls(**kwargs)
     except (ValueError, TypeError) as exc:
-        raise ScenarioError(file, key or "(top level)", str(exc)) from None
+        raise ScenarioError(file, key or "(top level)", f"valid values ({exc})") from None
 
 
 def field_docs(cls: type) -> list[tuple[str, str, str]]:

@@ -16,7 +16,7 @@ intensity, radius_px, period_s).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 from devices.camera import codec
 from devices.camera.emulator import CameraConfig, CameraEmulator, CameraFaults, parse_disturbances
@@ -41,7 +41,7 @@ class TipCameraParams(DeviceParams):
 
     rate_hz: float = 30.0
     latency_s: float = 1e-3  # loopback HTTP delivery of one ~30 kB part
-    scene: str = "lego"
+    scene: Literal["lego", "liver"] = "lego"
     width_px: int = 400
     height_px: int = 400
     fov_diag_deg: float = 90.0

@@ -69,6 +69,11 @@ class NdiAuroraParams(DeviceParams):
     reply_latency_s: float = 0.0
     reply_jitter_s: float = 0.0
 
+    def __post_init__(self) -> None:
+        if not 1 <= self.n_sensors <= 4:
+            raise ValueError(f"n_sensors must be 1..4 (an Aurora SCU has 4 tool ports), "
+                             f"got {self.n_sensors}")
+
     def config(self) -> AuroraConfig:
         offsets = tuple((self.sensor_offset_mm[0], self.sensor_offset_mm[1],
                          self.sensor_offset_mm[2] - 8.0 * k) for k in range(self.n_sensors))

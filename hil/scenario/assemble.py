@@ -63,7 +63,7 @@ def assemble(sc: Scenario) -> Assembly:
         return _assemble(sc)
     except ScenarioError:
         raise
-    except HilError as exc:
+    except (HilError, ValueError) as exc:
         raise HilError(f"{sc.file or 'scenario'}: {exc}") from None
 
 

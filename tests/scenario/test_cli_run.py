@@ -203,3 +203,17 @@ def test_unreadable_scenario_and_unknown_link_scheme(tmp_path: Path,
     assert "cannot read it as a TOML file" in err
     assert "unknown scheme 'udpp' (did you mean 'udp'?)" in err
     assert "Traceback" not in err
+
+
+@pytest.mark.parametrize(("device", "needle"), [
+    ('type = "tip_camera"\nscene = "lgo"', "devices.d.scene': expected one of 'lego', 'liver'"),
+    ('type = "ndi_aurora"\nn_sensors = 7', "n_sensors must be 1..4"),
+    ('type = "fbg_interrogator"\nrate_hz = 9000.0', "scan rate must be in"),
+    ('type = "cia402_drives"\nsteps_per_unit = [1.0, 2.0]', "steps_per_unit needs 3 values"),
+])
+def test_bad_device_parameters_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                      device: str, needle: str) -> None:
+    path = _write(tmp_path, GOOD.replace("[reference]", f"[devices.d]\n{device}\n\n[reference]"))
+    assert main(["validate", path]) == 2
+    err = " ".join(capsys.readouterr().err.split())
+    assert needle in err and "bad.toml" in err and "Traceback" not in err
