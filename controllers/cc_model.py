@@ -26,6 +26,12 @@ from hil.errors import HilError
 from hil.messages import ActuatorCommand, ActuatorState, Target, TipPose
 from hil.node import Context, Node
 
+#: The actuator space each CC model is written in (the plant's ``actuator_names``).
+MODEL_ACTUATORS = {
+    "tendon_planar": ("insertion_mm", "rotation_rad", "tendon_mm"),
+    "pneumatic_3ch": ("stepper1_steps", "stepper2_steps", "stepper3_steps"),
+}
+
 
 @dataclass(frozen=True)
 class CCModelParams:
@@ -117,6 +123,15 @@ class CCModelController(Controller):
     def create(cls, name: str, params: Any, ctx: AssemblyContext) -> Node:
         if ctx.plant is None:
             raise HilError("the cc_model controller needs a plant")
+        expected = MODEL_ACTUATORS[params.model]
+        # a known plant in another model's actuator space would be driven with garbage; a plant
+        # of our own naming (e.g. an FMU's inputs) is the user's call, if the count fits
+        other = ctx.plant.actuator_names in MODEL_ACTUATORS.values()
+        if (other and ctx.plant.actuator_names != expected) or \
+                len(ctx.plant.actuator_names) != len(expected):
+            raise HilError(f"controller.model {params.model!r} drives the actuators "
+                           f"{', '.join(expected)}, but the plant has "
+                           f"{', '.join(ctx.plant.actuator_names)}: choose the model of this plant")
         n = len(ctx.plant.actuator_names)
         if params.max_step and len(params.max_step) != n:
             raise HilError(f"controller.max_step: expected {n} values (one per actuator: "

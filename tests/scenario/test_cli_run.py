@@ -89,6 +89,8 @@ GOOD = (ROOT / "scenarios" / "ch3-cc-square.toml").read_text()
     (('plane = "xz"', 'plane = "xq"'), ["reference.plane", "one of 'xy', 'xz', 'yz'"]),
     (("max_step = [0.5, 0.05, 0.1]", "max_step = [0.5, 0.05]"),
      ["controller.max_step", "3 values"]),
+    (('model = "tendon_planar"', 'model = "pneumatic_3ch"'),
+     ["controller.model 'pneumatic_3ch' drives the actuators stepper1_steps"]),
 ])
 def test_user_errors_exit_2_naming_the_key(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                            mutation: tuple[str, str], needles: list[str]) -> None:
