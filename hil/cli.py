@@ -52,7 +52,10 @@ def _parser() -> argparse.ArgumentParser:
     val = sub.add_parser("validate", help="check a scenario (schema and graph) without running")
     val.add_argument("scenario")
     val.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-    sub.add_parser("list", help="registered plants, devices, estimators, fusers, controllers")
+    lst = sub.add_parser("list", help="registered plants, devices, estimators, fusers, "
+                         "controllers")
+    lst.add_argument("--params", metavar="TYPE", help="show the scenario keys of one component "
+                     "type (e.g. tendon_planar, cc_model, ndi_aurora)")
     for name, helptext in (("serve", "run one device emulator as its own process"),
                            ("bench", "run benchmarks (e.g. hil bench devices)")):
         sp = sub.add_parser(name, help=helptext, add_help=False)
@@ -142,9 +145,34 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_params(type_name: str) -> int:
+    """The scenario keys of one registered component: name, type, default."""
+    from hil.schema import field_docs
+
+    kinds = [k for k in ("plants", "devices", "estimators", "fusers", "controllers")
+             if type_name in registry.names(k)]
+    if not kinds:
+        known = sorted({n for k in registry.KINDS if k != "links" for n in registry.names(k)})
+        raise UserError(f"hil list --params: no component type {type_name!r}"
+                        f"{registry.unknown_name_hint(type_name, known)}")
+    factory = registry.load(kinds[0], type_name)
+    table = Table(title=f"{type_name} ({kinds[0][:-1]}): keys of its scenario table",
+                  title_justify="left")
+    for col in ("key", "type", "default"):
+        table.add_column(col)
+    table.add_row("type", "a string", repr(type_name))
+    for name, hint, default in field_docs(factory.Params):
+        table.add_row(name, hint, default)
+    out.print(table)
+    return 0
+
+
 def _cmd_list(args: argparse.Namespace) -> int:
     from hil.paths import BUILTIN
     from hil.scenario.loader import scenario_dirs
+
+    if args.params:
+        return _cmd_params(args.params)
 
     for kind, title in registry.KINDS.items():
         table = Table(title=title, show_header=False, title_justify="left")

@@ -26,7 +26,8 @@ def _type_name(hint: Any) -> str:
     if origin in (list, tuple):
         args = get_args(hint)
         n = f"{len(args)} " if origin is tuple and len(args) > 1 and args[1] is not Ellipsis else ""
-        return f"a list of {n}{_type_name(args[0])}"
+        plural = {bool: "true/false values", int: "integers", float: "numbers", str: "strings"}
+        return f"a list of {n}{plural.get(args[0], 'values')}"
     if origin is dict:
         return f"a table of {_type_name(get_args(hint)[1])}"
     if origin in (types.UnionType, typing.Union):
@@ -126,6 +127,14 @@ def field_docs(cls: type) -> list[tuple[str, str, str]]:
     hints = get_type_hints(cls)
     out = []
     for f in dataclasses.fields(cls):
-        default = "" if f.default is dataclasses.MISSING else repr(f.default)
-        out.append((f.name, _type_name(hints[f.name]), default))
+        if f.default is not dataclasses.MISSING:
+            value = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            value = f.default_factory()
+        else:
+            out.append((f.name, _type_name(hints[f.name]), "(required)"))
+            continue
+        shown = "(table)" if dataclasses.is_dataclass(value) else \
+            repr(list(value)) if isinstance(value, tuple) else repr(value)
+        out.append((f.name, _type_name(hints[f.name]), shown))
     return out

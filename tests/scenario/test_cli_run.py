@@ -219,3 +219,10 @@ def test_bad_device_parameters_exit_2(tmp_path: Path, capsys: pytest.CaptureFixt
     assert main(["validate", path]) == 2
     err = " ".join(capsys.readouterr().err.split())
     assert needle in err and "bad.toml" in err and "Traceback" not in err
+
+
+def test_list_params_shows_the_scenario_keys(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["list", "--params", "cc_model"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "kp" in text and "a number" in text and "a list of 3 numbers" in text
+    assert main(["list", "--params", "cc_modle"]) == 2
