@@ -88,8 +88,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
                              {n: r.metrics for n, r in results.items()}))
     wall = result.wall_s + sum(r.wall_s for r in results.values())
     n_runs = 1 + len(results)
-    console.print(f"wall time {wall:.2f} s for {n_runs} x {sc.duration_s:g} s simulated "
-                  f"({n_runs * sc.duration_s / max(wall, 1e-9):.1f}x real time)")
+    if args.realtime:
+        late = max([result.max_lateness_s, *(r.max_lateness_s for r in results.values())])
+        console.print(f"real time: {wall:.2f} s wall for {n_runs} x {sc.duration_s:g} s; events "
+                      f"ran at most {late * 1e3:.2f} ms late")
+    else:
+        console.print(f"wall time {wall:.2f} s for {n_runs} x {sc.duration_s:g} s simulated "
+                      f"({n_runs * sc.duration_s / max(wall, 1e-9):.1f}x real time)")
     json_path = args.json or sc.outputs.json
     if json_path:
         result.write_json(json_path)

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from hil import metrics
+from hil.clock import WallClock
 from hil.runtime import Runtime, make_clock
 from hil.scenario.assemble import RECORDER, Assembly, assemble
 from hil.scenario.model import Scenario
@@ -30,6 +31,8 @@ class RunResult:
     path_mm: np.ndarray
     wall_s: float
     realtime: bool
+    max_lateness_s: float = 0.0
+    """Real time only: the latest any event ran after its due time (terminal only)."""
 
     def to_json(self) -> str:
         """Deterministic JSON: same scenario + seed => same bytes."""
@@ -57,13 +60,15 @@ def run_scenario(sc: Scenario, *, realtime: bool = False,
                  assembly: Assembly | None = None) -> RunResult:
     """Assemble (unless given) and run ``sc`` with its seed; return the trace and metrics."""
     assembly = assembly or assemble(sc)
-    runtime = Runtime(assembly.graph, make_clock(realtime), sc.seed)
+    clock = make_clock(realtime)
+    runtime = Runtime(assembly.graph, clock, sc.seed)
     t0 = time.perf_counter()
     runtime.run(sc.duration_s, progress)
     wall = time.perf_counter() - t0
     table = rows_to_table(runtime.contexts[RECORDER].state)
     scores = metrics.compute(table, assembly.path_mm, assembly.closed, sc.metrics) if table else {}
-    return RunResult(sc, sc.seed, table, scores, {}, assembly.path_mm, wall, realtime)
+    lateness = clock.max_lateness_s if isinstance(clock, WallClock) else 0.0
+    return RunResult(sc, sc.seed, table, scores, {}, assembly.path_mm, wall, realtime, lateness)
 
 
 def relative_change_pct(main: dict[str, float], other: dict[str, float]) -> dict[str, float]:
