@@ -31,6 +31,8 @@ MODEL_ACTUATORS = {
     "tendon_planar": ("insertion_mm", "rotation_rad", "tendon_mm"),
     "pneumatic_3ch": ("stepper1_steps", "stepper2_steps", "stepper3_steps"),
 }
+#: Actuator spaces of our plants; a plant named otherwise (e.g. an FMU's inputs) is trusted.
+KNOWN_SPACES = {*MODEL_ACTUATORS.values(), ("knob_rad", "rotation_rad", "insertion_mm")}
 
 
 @dataclass(frozen=True)
@@ -126,7 +128,7 @@ class CCModelController(Controller):
         expected = MODEL_ACTUATORS[params.model]
         # a known plant in another model's actuator space would be driven with garbage; a plant
         # of our own naming (e.g. an FMU's inputs) is the user's call, if the count fits
-        other = ctx.plant.actuator_names in MODEL_ACTUATORS.values()
+        other = ctx.plant.actuator_names in KNOWN_SPACES
         if (other and ctx.plant.actuator_names != expected) or \
                 len(ctx.plant.actuator_names) != len(expected):
             raise HilError(f"controller.model {params.model!r} drives the actuators "
