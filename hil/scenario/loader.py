@@ -6,6 +6,7 @@ Errors are `ScenarioError`s naming the file, the key path and what was expected.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -132,13 +133,7 @@ def validate(data: dict[str, Any], file: str = "") -> Scenario:
             raise ScenarioError(file, required, "a table with a 'type' key (required)")
     fusion = data.get("fusion")
     return Scenario(
-        name=header.name,
-        duration_s=header.duration_s,
-        description=header.description,
-        seed=header.seed,
-        physics_rate_hz=header.physics_rate_hz,
-        actuation_delay_s=header.actuation_delay_s,
-        feedback=header.feedback,
+        **{f.name: getattr(header, f.name) for f in dataclasses.fields(header)},
         file=file,
         plant=_component("plants", "plant", data["plant"], file),
         controller=_component("controllers", "controller", data["controller"], file),

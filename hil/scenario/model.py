@@ -82,33 +82,7 @@ class OutputsSpec:
     plot: str = ""
 
 
-@dataclass(frozen=True)
-class Scenario:
-    """A validated scenario."""
-
-    name: str
-    duration_s: float
-    plant: ComponentSpec
-    controller: ComponentSpec
-    file: str = ""
-    description: str = ""
-    seed: int = 0
-    physics_rate_hz: float = 1000.0
-    actuation_delay_s: float = -1.0
-    feedback: str = "ground_truth"
-    devices: dict[str, ComponentSpec] = field(default_factory=dict)
-    estimators: dict[str, ComponentSpec] = field(default_factory=dict)
-    fusion: ComponentSpec | None = None
-    disturbances: tuple[Disturbance, ...] = ()
-    reference: ReferenceSpec = field(default_factory=ReferenceSpec)
-    metrics: MetricsSpec = field(default_factory=MetricsSpec)
-    outputs: OutputsSpec = field(default_factory=OutputsSpec)
-    variants: dict[str, Scenario] = field(default_factory=dict)
-    """Comparison runs: the same scenario and seed with some keys overridden (baseline vs
-    proposed). Written under ``comparisons`` in the JSON."""
-
-
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class ScenarioHeader:
     """The plain top-level keys (schema for the part that is not a component table)."""
 
@@ -128,3 +102,22 @@ class ScenarioHeader:
             raise ValueError(f"duration_s must be > 0, got {self.duration_s}")
         if not self.physics_rate_hz > 0:
             raise ValueError(f"physics_rate_hz must be > 0, got {self.physics_rate_hz}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Scenario(ScenarioHeader):
+    """A validated scenario: the header keys plus its component tables."""
+
+    plant: ComponentSpec
+    controller: ComponentSpec
+    file: str = ""
+    devices: dict[str, ComponentSpec] = field(default_factory=dict)
+    estimators: dict[str, ComponentSpec] = field(default_factory=dict)
+    fusion: ComponentSpec | None = None
+    disturbances: tuple[Disturbance, ...] = ()
+    reference: ReferenceSpec = field(default_factory=ReferenceSpec)
+    metrics: MetricsSpec = field(default_factory=MetricsSpec)
+    outputs: OutputsSpec = field(default_factory=OutputsSpec)
+    variants: dict[str, Scenario] = field(default_factory=dict)
+    """Comparison runs: the same scenario and seed with some keys overridden (baseline vs
+    proposed). Written under ``comparisons`` in the JSON."""
