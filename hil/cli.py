@@ -206,17 +206,16 @@ def _plugin(group: str, name: str | None, args: list[str]) -> int:
     return int(registry.load(group, name, what=f"hil {group} target")(args) or 0)
 
 
-def _cmd_bench(args: argparse.Namespace) -> int:
+def _cmd_bench(target: str | None, args: list[str]) -> int:
     known = registry.names("bench")
-    chosen = [n for n in known if args.target and (n == args.target
-                                                     or n.startswith(f"{args.target}."))]
+    chosen = [n for n in known if target and (n == target or n.startswith(f"{target}."))]
     if not chosen:
-        raise UserError(f"hil bench {args.target or ''}: expected a group or name; known: "
+        raise UserError(f"hil bench {target or ''}: expected a group or name; known: "
                         f"{', '.join(sorted({n.split('.')[0] for n in known} | set(known)))}")
     status = 0
     for name in chosen:
         console.rule(f"bench {name}")
-        status |= int(registry.load("bench", name)(list(args.args)) or 0)
+        status |= int(registry.load("bench", name)(args) or 0)
     return status
 
 
@@ -224,23 +223,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``hil`` console script."""
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
-        # pass-through commands take their own options (argparse would claim them)
+        # pass-through commands take their own options (argparse's REMAINDER would claim them);
+        # they are still declared in the parser so that `hil --help` lists them
         if argv and argv[0] in registry.names("commands"):
             return _plugin("commands", argv[0], argv[1:])
-        if argv and argv[0] == "serve":
-            return _plugin("serve", argv[1] if len(argv) > 1 else None, argv[2:])
+        if argv and argv[0] in ("serve", "bench"):
+            target = argv[1] if len(argv) > 1 else None
+            if argv[0] == "serve":
+                return _plugin("serve", target, argv[2:])
+            return _cmd_bench(target, argv[2:])
         args = _parser().parse_args(argv)
         if args.command == "run":
             return _cmd_run(args)
         if args.command == "validate":
             return _cmd_validate(args)
-        if args.command == "list":
-            return _cmd_list(args)
-        if args.command == "serve":
-            return _plugin("serve", args.target, list(args.args))
-        if args.command == "bench":
-            return _cmd_bench(args)
-        return _plugin("commands", args.command, list(args.args))
+        return _cmd_list(args)
     except HilError as exc:
         console.print(f"[red]error:[/] {exc}", highlight=False, markup=True, soft_wrap=True)
         return 2

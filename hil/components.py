@@ -50,7 +50,6 @@ class AssemblyContext:
     disturbances: dict[str, list[Any]]
     scenario_dir: str
     plant: PlantInfo | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
     #: Outputs added so far, by scenario name: ``"fbg.peaks"`` -> ``"fbg.peaks"`` (node.port),
     #: ``"em.sensor0"``, ``"tip_from_fbg.pose"``... Estimators and fusers find their inputs here.
     outputs: dict[str, str] = field(default_factory=dict)

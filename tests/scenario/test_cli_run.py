@@ -226,3 +226,10 @@ def test_list_params_shows_the_scenario_keys(capsys: pytest.CaptureFixture[str])
     text = " ".join(capsys.readouterr().out.split())
     assert "kp" in text and "a number" in text and "a list of 3 numbers" in text
     assert main(["list", "--params", "cc_modle"]) == 2
+
+
+def test_bench_and_serve_name_what_exists(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "nope", "--x"]) == 2
+    assert main(["serve", "nope", "--port", "0"]) == 2
+    err = " ".join(capsys.readouterr().err.split())
+    assert "known: devices" in err and "known: camera, em-tracker, fbg, stepper" in err
