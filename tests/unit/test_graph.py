@@ -8,7 +8,7 @@ import pytest
 from hil.clock import SimClock
 from hil.errors import GraphError
 from hil.graph import GraphBuilder
-from hil.messages import ActuatorCommand, Target, TipPose
+from hil.messages import ActuatorCommand, PoseEstimate, TipPose
 from hil.node import Context, Node
 from hil.runtime import Runtime
 
@@ -112,17 +112,24 @@ def test_delivery_with_delay_stamps_arrival() -> None:
         assert t == pytest.approx(value + 0.025)
 
 
-def test_subtype_feeds_base_type() -> None:
-    class PoseSub(TipPose):
-        pass
+def test_subtype_feeds_base_type_but_not_the_reverse() -> None:
+    class EstimateSource(Node):
+        def __init__(self, name: str) -> None:
+            super().__init__(name)
+            self.declare_output("pose", PoseEstimate)
 
-    b = GraphBuilder()
-    b.add(Source("src"))
-    b.add(Sink("sink", TipPose))
-    b.connect("src.pose", "sink.pose")
-    b.build()
-    assert issubclass(PoseSub, TipPose)
-    assert not issubclass(Target, TipPose)
+    ok = GraphBuilder()
+    ok.add(EstimateSource("est"))
+    ok.add(Sink("sink", TipPose))
+    ok.connect("est.pose", "sink.pose")
+    ok.build()  # a PoseEstimate is a TipPose
+    bad = GraphBuilder()
+    bad.add(Source("src"))
+    bad.add(Sink("sink", PoseEstimate))
+    bad.connect("src.pose", "sink.pose")
+    with pytest.raises(GraphError, match=r"src\.pose \(TipPose\) cannot feed sink\.pose "
+                                         r"\(PoseEstimate\)"):
+        bad.build()
 
 
 def test_loop_through_a_non_feedthrough_input_is_legal() -> None:
