@@ -2,8 +2,10 @@
 
 `GraphBuilder` collects nodes, typed connections and link bindings. `build()` rejects:
 mismatched port types (naming both ends), unconnected required inputs, inputs fed twice,
-unbound link endpoints, and cycles whose every connection has zero delay (a loop must close
-through a delay or a link, as a real plant/controller loop closes through time).
+unbound link endpoints, reactions to or delays on sampled outputs, and cycles whose every
+connection has zero delay (a loop must close through a delay or a link, as a real
+plant/controller loop closes through time). Sampled outputs emit no events, so they close no
+event loop; a loop of sampled reads is caught when it is first evaluated.
 """
 
 from __future__ import annotations
@@ -124,6 +126,7 @@ class GraphBuilder:
     # -- validation ------------------------------------------------------------------------
     def build(self) -> Graph:
         self._check_types()
+        self._check_sampled()
         self._check_inputs()
         self._check_links()
         self._check_cycles()
@@ -135,6 +138,19 @@ class GraphBuilder:
             if not issubclass(c.src.msg_type, c.dst.msg_type):
                 raise GraphError(f"port type mismatch: {_port_txt(c.src)} cannot feed "
                                  f"{_port_txt(c.dst)}")
+
+    def _check_sampled(self) -> None:
+        """A sampled output is read, never delivered: no reactions to it and no delays."""
+        for c in self._connections:
+            if not c.src.sampled:
+                continue
+            if c.dst.on_message is not None:
+                raise GraphError(f"{c.dst.path} reacts to each message, but {c.src.path} is "
+                                 "sampled (computed when read): read it with ctx.latest() from "
+                                 "a periodic update instead")
+            if c.delay_s:
+                raise GraphError(f"connection {c.src.path} -> {c.dst.path}: a sampled output is "
+                                 "read at the reader's time; it cannot have a delay_s")
 
     def _check_inputs(self) -> None:
         fed: dict[str, Connection] = {}
@@ -164,7 +180,7 @@ class GraphBuilder:
         """Reject a cycle of zero-delay connections into feedthrough inputs (depth-first search)."""
         edges: dict[str, list[Connection]] = {n: [] for n in self._nodes}
         for c in self._connections:
-            if c.delay_s == 0 and c.dst.feedthrough:
+            if c.delay_s == 0 and c.dst.feedthrough and not c.src.sampled:
                 edges[c.src.node].append(c)
         color: dict[str, int] = dict.fromkeys(self._nodes, 0)
         stack: list[Connection] = []

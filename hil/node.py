@@ -22,6 +22,8 @@ if TYPE_CHECKING:
 MessageHandler = Callable[["Context", Message], None]
 PeriodicHandler = Callable[["Context"], None]
 BytesHandler = Callable[["Context", bytes], None]
+#: Computes a sampled output from the node's context at the current time (Drake's calc).
+SampleHandler = Callable[["Context"], Message]
 
 
 @dataclass(frozen=True)
@@ -46,11 +48,22 @@ class InputPort:
 
 @dataclass(frozen=True)
 class OutputPort:
-    """A typed output port."""
+    """A typed output port: pushed (``ctx.emit``) or sampled (``calc`` set).
+
+    A sampled output is Drake's output port with a calc function: nothing is emitted; a
+    consumer that reads its input (``ctx.latest``) evaluates ``calc`` at the current time. The
+    plant's ground truth is one, so a 1 kHz physics step costs only what is read, at the
+    readers' rates.
+    """
 
     node: str
     name: str
     msg_type: type[Message]
+    calc: SampleHandler | None = None
+
+    @property
+    def sampled(self) -> bool:
+        return self.calc is not None
 
     @property
     def path(self) -> str:
@@ -109,10 +122,11 @@ class Node:
         self.inputs[name] = port
         return port
 
-    def declare_output(self, name: str, msg_type: type[Message]) -> OutputPort:
-        """Declare a typed output."""
+    def declare_output(self, name: str, msg_type: type[Message], *,
+                       calc: SampleHandler | None = None) -> OutputPort:
+        """Declare a typed output; with ``calc`` it is sampled (computed when a reader reads)."""
         self._check_new(name, self.outputs)
-        port = OutputPort(self.name, name, msg_type)
+        port = OutputPort(self.name, name, msg_type, calc)
         self.outputs[name] = port
         return port
 
@@ -168,6 +182,11 @@ class Context:
         self.rng = rng
         self._runtime = runtime
         self._latest: dict[str, Message] = {}
+        #: Inputs fed by sampled outputs: read = evaluate the source now.
+        self._sampled: dict[str, OutputPort] = {}
+        #: Bumped whenever something may have changed this node's state (cache key of its
+        #: sampled outputs).
+        self.version = 0
         self.state: Any = node.initial_state(rng)
 
     @property
@@ -175,8 +194,19 @@ class Context:
         """Current time (simulated seconds, or wall seconds since start)."""
         return self._runtime.clock.now_s
 
+    @property
+    def time_ns(self) -> int:
+        """Current time in integer nanoseconds (the scheduler's own unit)."""
+        return self._runtime.clock.now_ns
+
     def latest(self, port: str) -> Message | None:
-        """The most recent message on an input port, or None before the first one."""
+        """The most recent message on an input port, or None before the first one.
+
+        An input fed by a sampled output returns the source's value now.
+        """
+        src = self._sampled.get(port)
+        if src is not None:
+            return self._runtime.sample(src)
         if port not in self.node.inputs:
             raise KeyError(f"{self.node.name} has no input '{port}'")
         return self._latest.get(port)
@@ -188,6 +218,8 @@ class Context:
             raise KeyError(f"{self.node.name} has no output '{port}'")
         if not isinstance(msg, out.msg_type):
             raise TypeError(f"{out.path} expects {out.msg_type.__name__}, got {type(msg).__name__}")
+        if out.calc is not None:
+            raise TypeError(f"{out.path} is a sampled output: it is computed when read, not emitted")
         self._runtime.publish(out, msg)
 
     def send(self, endpoint: str, data: bytes) -> None:
@@ -200,9 +232,10 @@ class Context:
 
     def schedule(self, delay_s: float, handler: PeriodicHandler) -> None:
         """Run ``handler(ctx)`` once, ``delay_s`` seconds from now (timeouts, replies)."""
-        self._runtime.clock.call_later(delay_s, lambda: handler(self))
+        self._runtime.clock.call_later(delay_s, self._runtime.wrap(self, "scheduled", handler))
 
     def _deliver(self, port: InputPort, msg: Message) -> None:
+        self.version += 1
         self._latest[port.name] = msg
         if port.on_message is not None:
             port.on_message(self, msg)

@@ -54,17 +54,18 @@ class ReferenceNode(Node):
 
 
 class GroundTruthPose(Node):
-    """A perfect tip-pose sensor: forwards the plant's ground-truth pose as a TipPose."""
+    """A perfect tip-pose sensor: the plant's ground-truth pose as a TipPose, sampled."""
 
     def __init__(self, name: str) -> None:
         super().__init__(name)
-        self.declare_input("plant", PlantState, on_message=self._on_state)
-        self.declare_output("pose", TipPose)
+        self.declare_input("plant", PlantState)
+        self.declare_output("pose", TipPose, calc=self._pose)
 
-    def _on_state(self, ctx: Context, msg: Message) -> None:
+    def _pose(self, ctx: Context) -> TipPose:
+        msg = ctx.latest("plant")
         assert isinstance(msg, PlantState)
-        ctx.emit("pose", TipPose(t_sample_s=msg.t_sample_s, position_mm=msg.tip_position_mm,
-                                 rotation=msg.tip_rotation))
+        return TipPose(t_sample_s=msg.t_sample_s, t_arrival_s=msg.t_arrival_s,
+                       position_mm=msg.tip_position_mm, rotation=msg.tip_rotation)
 
 
 class TraceRecorder(Node):

@@ -169,20 +169,20 @@ class CatheterRobot:
 
 
 class CatheterNode(PlantNode):
-    """Plant node that also emits ``contact`` (TissueContact) every physics step."""
+    """Plant node that also offers ``contact`` (TissueContact), sampled like ``state``."""
 
     def __init__(self, name: str, model: CatheterRobot, physics_rate_hz: float) -> None:
         super().__init__(name, model, physics_rate_hz, model.backbone_points)
-        self.declare_output("contact", TissueContact)
+        self.declare_output("contact", TissueContact, calc=self._contact)
 
-    def _publish(self, ctx: Context) -> None:
-        super()._publish(ctx)
+    def _contact(self, ctx: Context) -> TissueContact:
         model = self.model
         assert isinstance(model, CatheterRobot)
-        c = model.pose(ctx.state).contact
-        ctx.emit("contact", TissueContact(t_sample_s=ctx.time_s, in_contact=c.in_contact,
-                                          force_n=c.force_n, indentation_mm=c.indentation_mm,
-                                          impedance_ohm=c.impedance_ohm))
+        state = self._sample(ctx)  # advances to now; the same physics instant as ``state``
+        c = model.pose(ctx.state.model_state).contact
+        return TissueContact(t_sample_s=state.t_sample_s, t_arrival_s=state.t_sample_s,
+                             in_contact=c.in_contact, force_n=c.force_n,
+                             indentation_mm=c.indentation_mm, impedance_ohm=c.impedance_ohm)
 
 
 class CatheterPlant(Plant):

@@ -30,7 +30,8 @@ from numpy.typing import ArrayLike, NDArray
 from devices.physics.chamber import ChamberParams, ChamberState
 from hil.components import Plant, PlantInfo
 from hil.errors import HilError
-from hil.messages import ActuatorCommand, PlantState
+from hil.clock import to_ns
+from hil.messages import ActuatorCommand, Message, PlantState
 from hil.node import Context, Node
 
 FloatArray = NDArray[np.float64]
@@ -258,43 +259,52 @@ class FmuPlantParams:
 
 
 class FmuPlantNode(Node):
-    """Steps an FMU at the physics rate; emits its outputs as ground truth."""
+    """An FMU stepped at the physics rate, lazily (like `PlantNode`); outputs are ground truth.
+
+    ``doStep`` k runs at t = k / rate when a set-point arrives or a reader samples ``state``.
+    """
 
     def __init__(self, name: str, params: FmuPlantParams, path: Path, rate_hz: float) -> None:
         super().__init__(name)
         self.params, self.path, self.dt_s = params, path, 1.0 / rate_hz
-        self.declare_input("actuator_command", ActuatorCommand, required=False)
-        self.declare_output("state", PlantState)
-        self.declare_periodic(self.dt_s, self._step, offset_s=self.dt_s)
+        self.dt_ns = to_ns(self.dt_s)
+        self.declare_input("actuator_command", ActuatorCommand, required=False,
+                           on_message=self._on_command, feedthrough=False)
+        self.declare_output("state", PlantState, calc=self._sample)
 
     def initial_state(self, rng: np.random.Generator) -> Any:
         p = self.params
         slave = FmuSlave(self.path, p.inputs, [*p.actuator_outputs, *p.tip_outputs],
                          p.parameters, self.name)
-        return {"slave": slave, "outputs": slave.outputs()}
-
-    def start(self, ctx: Context) -> None:
-        self._publish(ctx)
+        outputs = slave.outputs()
+        return {"slave": slave, "outputs": outputs, "steps": 0,
+                "target": np.asarray(outputs[:len(p.inputs)], dtype=float)}
 
     def finish(self, ctx: Context) -> None:
         ctx.state["slave"].close()
 
-    def _step(self, ctx: Context) -> None:
-        n = len(self.params.inputs)
-        cmd = ctx.latest("actuator_command")
-        target = (cmd.position if isinstance(cmd, ActuatorCommand)
-                  else np.asarray(ctx.state["outputs"][:n]))
-        target = np.clip(target, self.params.lower_limits, self.params.upper_limits)
-        ctx.state["outputs"] = ctx.state["slave"].step(target, self.dt_s)
-        self._publish(ctx)
+    def _advance(self, ctx: Context) -> None:
+        st = ctx.state
+        due = ctx.time_ns // self.dt_ns
+        for _ in range(due - st["steps"]):
+            st["outputs"] = st["slave"].step(st["target"], self.dt_s)
+        st["steps"] = max(st["steps"], due)
 
-    def _publish(self, ctx: Context) -> None:
+    def _on_command(self, ctx: Context, msg: Message) -> None:
+        self._advance(ctx)
+        assert isinstance(msg, ActuatorCommand)
+        ctx.state["target"] = np.clip(msg.position, self.params.lower_limits,
+                                      self.params.upper_limits)
+
+    def _sample(self, ctx: Context) -> PlantState:
+        self._advance(ctx)
         n = len(self.params.inputs)
         out = np.asarray(ctx.state["outputs"], dtype=float)
         tip = out[n:n + 3]
-        ctx.emit("state", PlantState(
-            t_sample_s=ctx.time_s, actuator_position=out[:n], tip_position_mm=tip,
-            tip_rotation=np.eye(3), backbone_mm=np.vstack([np.zeros(3), tip])))
+        t = ctx.state["steps"] * self.dt_s
+        return PlantState(
+            t_sample_s=t, t_arrival_s=t, actuator_position=out[:n], tip_position_mm=tip,
+            tip_rotation=np.eye(3), backbone_mm=np.vstack([np.zeros(3), tip]))
 
 
 class FmuPlant(Plant):

@@ -1,13 +1,15 @@
 """Plant nodes: wrap a pure plant model (explicit state, ``step``) as a graph node.
 
-The node steps the model at the physics rate with the latest actuator command and publishes
-ground truth (`PlantState`): actuator positions, tip pose and backbone. Registered plant
+The node advances the model at the physics rate with the latest actuator set-point, lazily,
+and offers ground truth (`PlantState`: actuator positions, tip pose and backbone) as a sampled
+output that readers evaluate at their own rates. Registered plant
 factories (``continuum_hil.plants``) build these from their scenario ``Params``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
@@ -19,7 +21,8 @@ from devices.physics.state import RobotState
 from devices.physics.tendon_planar import TendonPlanarParams, TendonPlanarRobot
 from hil.components import Plant, PlantInfo
 from hil.errors import HilError
-from hil.messages import ActuatorCommand, ActuatorState, PlantState
+from hil.clock import NS_PER_S, to_ns
+from hil.messages import ActuatorCommand, ActuatorState, Message, PlantState
 from hil.node import Context, Node
 
 
@@ -36,50 +39,96 @@ class PlantModel(Protocol):
     def backbone_mm(self, state: RobotState, n_points: int = 20) -> NDArray[np.float64]: ...
 
 
+@dataclass(eq=False)
+class PlantRun:
+    """The plant node's run-time state: the model state, steps done, the held set-point."""
+
+    model_state: RobotState
+    steps_done: int = 0
+    target: NDArray[np.float64] | None = None
+    """Latest actuator set-point (command, or the drives' positions); None holds still."""
+    published: tuple[RobotState, PlantState] | None = None
+    """The last ground truth built, for the model state it was built from."""
+
+
+def advance_model(model: PlantModel, state: RobotState, command: ArrayLike, n_steps: int,
+                  dt_s: float) -> RobotState:
+    """``n_steps`` physics steps with a held command: the model's ``advance`` when it has one."""
+    fast = getattr(model, "advance", None)
+    if fast is not None:
+        return fast(state, command, n_steps, dt_s)  # type: ignore[no-any-return]
+    for _ in range(n_steps):
+        state = model.step(state, command, dt_s)
+    return state
+
+
 class PlantNode(Node):
-    """Steps a plant model at ``physics_rate_hz``; emits ground truth after every step."""
+    """A plant model advanced lazily at ``physics_rate_hz``; ground truth is a sampled output.
+
+    Physics step k happens at t = k / physics_rate_hz, but only when someone needs it: when an
+    actuator input arrives (the steps up to now run with the previous set-point, then the new
+    one is held), or when a reader samples ``state`` (the steps up to now run, then the
+    outputs are evaluated). The step sequence is the same as stepping every 1/rate; a 1 kHz
+    plant read at 20 Hz costs 20 output evaluations per second, not 1000 publishes.
+    """
 
     def __init__(self, name: str, model: PlantModel, physics_rate_hz: float,
                  backbone_points: int = 20) -> None:
         super().__init__(name)
         self.model = model
         self.dt_s = 1.0 / physics_rate_hz
+        self.dt_ns = to_ns(self.dt_s)
+        if self.dt_ns <= 0:
+            raise ValueError(f"physics_rate_hz {physics_rate_hz} gives a step under 1 ns")
         self.backbone_points = backbone_points
-        self.declare_input("actuator_command", ActuatorCommand, required=False)
+        self.declare_input("actuator_command", ActuatorCommand, required=False,
+                           on_message=self._on_setpoint, feedthrough=False)
         # when drives are emulated, the plant follows their measured rotor positions
-        self.declare_input("actuator_position", ActuatorState, required=False)
-        self.declare_output("state", PlantState)
-        self.declare_periodic(self.dt_s, self._step, offset_s=self.dt_s)
+        self.declare_input("actuator_position", ActuatorState, required=False,
+                           on_message=self._on_setpoint, feedthrough=False)
+        self.declare_output("state", PlantState, calc=self._sample)
 
     def initial_state(self, rng: np.random.Generator) -> Any:
-        return self.model.initial_state()
-
-    def start(self, ctx: Context) -> None:
-        self._publish(ctx)
+        return PlantRun(self.model.initial_state())
 
     def finish(self, ctx: Context) -> None:
         close = getattr(self.model, "close", None)
         if close is not None:
-            close(ctx.state)  # frees an FMU actuator instance
+            close(ctx.state.model_state)  # frees an FMU actuator instance
 
-    def _step(self, ctx: Context) -> None:
-        state: RobotState = ctx.state
+    def advance(self, ctx: Context) -> RobotState:
+        """Run the physics steps due by now with the held set-point; the model state now."""
+        run: PlantRun = ctx.state
+        due = ctx.time_ns // self.dt_ns
+        n = due - run.steps_done
+        if n > 0:
+            target = run.target if run.target is not None else run.model_state.actuator_position
+            run.model_state = advance_model(self.model, run.model_state, target, n, self.dt_s)
+            run.steps_done = due
+        return run.model_state
+
+    def _on_setpoint(self, ctx: Context, msg: Message) -> None:
+        self.advance(ctx)  # steps up to now still use the previous set-point
         drives = ctx.latest("actuator_position")
-        cmd = drives if drives is not None else ctx.latest("actuator_command")
-        target = cmd.position if isinstance(cmd, ActuatorCommand | ActuatorState) \
-            else state.actuator_position
-        ctx.state = self.model.step(state, target, self.dt_s)
-        self._publish(ctx)
+        cmd = drives if drives is not None else msg
+        assert isinstance(cmd, ActuatorCommand | ActuatorState)
+        ctx.state.target = cmd.position
 
-    def _publish(self, ctx: Context) -> None:
-        s = ctx.state
-        ctx.emit("state", PlantState(
-            t_sample_s=ctx.time_s,
+    def _sample(self, ctx: Context) -> PlantState:
+        s = self.advance(ctx)
+        run: PlantRun = ctx.state
+        if run.published is not None and run.published[0] is s:
+            return run.published[1]
+        t = run.steps_done * self.dt_ns / NS_PER_S  # when the physics was last stepped
+        msg = PlantState(
+            t_sample_s=t, t_arrival_s=t,
             actuator_position=s.actuator_position,
             tip_position_mm=self.model.tip_position_mm(s),
             tip_rotation=self.model.tip_rotation(s),
             backbone_mm=self.model.backbone_mm(s, self.backbone_points),
-        ))
+        )
+        run.published = (s, msg)
+        return msg
 
 
 def _info(model: PlantModel, rate_hz: float) -> PlantInfo:
