@@ -219,7 +219,7 @@ class Context:
         if not isinstance(msg, out.msg_type):
             raise TypeError(f"{out.path} expects {out.msg_type.__name__}, got {type(msg).__name__}")
         if out.calc is not None:
-            raise TypeError(f"{out.path} is a sampled output: it is computed when read, not emitted")
+            raise TypeError(f"{out.path} is a sampled output: computed when read, not emitted")
         self._runtime.publish(out, msg)
 
     def send(self, endpoint: str, data: bytes) -> None:

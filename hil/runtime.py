@@ -88,7 +88,8 @@ class Runtime:
         link.set_receiver(receive)
         self.links[end] = link
 
-    def wrap(self, ctx: Context, kind: str, handler: Callable[[Context], Any]) -> Callable[[], None]:
+    def wrap(self, ctx: Context, kind: str,
+             handler: Callable[[Context], Any]) -> Callable[[], None]:
         """A clock callback running ``handler(ctx)`` (profiled, and bumping the ctx version)."""
         prof = self.profiler
         name = ctx.node.name

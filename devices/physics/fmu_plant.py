@@ -28,9 +28,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from devices.physics.chamber import ChamberParams, ChamberState
+from hil.clock import to_ns
 from hil.components import Plant, PlantInfo
 from hil.errors import HilError
-from hil.clock import to_ns
 from hil.messages import ActuatorCommand, Message, PlantState
 from hil.node import Context, Node
 

@@ -19,9 +19,9 @@ from devices.physics import disturbances as dist
 from devices.physics.pneumatic_3ch import Pneumatic3ChamberParams, Pneumatic3ChamberRobot
 from devices.physics.state import RobotState
 from devices.physics.tendon_planar import TendonPlanarParams, TendonPlanarRobot
+from hil.clock import NS_PER_S, to_ns
 from hil.components import Plant, PlantInfo
 from hil.errors import HilError
-from hil.clock import NS_PER_S, to_ns
 from hil.messages import ActuatorCommand, ActuatorState, Message, PlantState
 from hil.node import Context, Node
 

@@ -120,8 +120,9 @@ def _assemble(sc: Scenario) -> Assembly:
     b.connect("reference.target", "controller.target")
     if actuator:  # commands reach the plant through the drives' bytes (the link closes the loop)
         b.connect("controller.command", actuator["command"])
-        if "actuators" in actuator:  # emulated drives (memory link) move the simulated plant
-            b.connect(actuator["actuators"], "plant.actuator_position")
+        # emulated drives (memory link) move the simulated plant with their rotor positions;
+        # real drives (a real bus) move it with the position actual they report each SYNC
+        b.connect(actuator.get("actuators", actuator.get("state", "")), "plant.actuator_position")
         if "state" in actuator:
             taps[f"dev.{actuator_name}.state"] = actuator["state"]
             if "actuator_state" in b.node("controller").inputs:
