@@ -1,0 +1,195 @@
+"""``hil bench sim``: how fast the simulator runs the ch3 scenarios, and where the time goes.
+
+For each scenario (and variant) it runs twice in simulated time with the scenario's seed:
+
+1. a clean run, timed: the real-time factor (simulated seconds per wall second);
+2. a profiled run (`hil.profile.Profiler`): exclusive wall time per node and per event kind,
+   and a log of everything the plant node was asked to do (set-points, samples).
+
+It then replays that log on a fresh plant with no other node (the plant model stepped alone,
+as in the run) and reports the overhead of the engine, devices and trace on top of it:
+``(clean wall - plant alone - controller) / plant alone``. The controller is the algorithm
+under test, not overhead. Targets are for the users' reference machine (2-core 2.0 GHz);
+``--speed-ratio`` scales them to this machine (about 3.4 here, measured from `make demo`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from rich.console import Console
+from rich.table import Table
+
+from hil.clock import SimClock
+from hil.graph import GraphBuilder
+from hil.profile import Profiler
+from hil.runtime import Runtime
+from hil.scenario.assemble import assemble
+from hil.scenario.loader import load
+from hil.scenario.model import Scenario
+
+PLANT = "plant"
+CONTROLLER = "controller"
+
+#: (scenario, variant or "", real-time factor target on the 2-core 2.0 GHz machine)
+RUNS: tuple[tuple[str, str, float], ...] = (
+    ("ch3-cc-square", "", 20.0),
+    ("ch3-cc-circle", "", 0.0),
+    ("ch3-cc-circle", "realistic_plant", 10.0),
+    ("ch3-cc-circle-drives", "", 5.0),
+)
+#: The engine, devices and trace may cost this fraction on top of the plant alone.
+OVERHEAD_TARGET = 0.30
+
+
+@dataclass
+class PlantLog:
+    """What the plant node was asked, in order: (t_ns, "message", port, msg) / (t_ns, "sample",
+    output, None)."""
+
+    events: list[tuple[int, str, str, Any]] = field(default_factory=list)
+
+
+class LoggingProfiler(Profiler):
+    """A profiler that also logs the plant node's deliveries and samples (for the replay)."""
+
+    def __init__(self, clock: SimClock, node: str) -> None:
+        super().__init__()
+        self.clock, self.node, self.log = clock, node, PlantLog()
+
+    def call(self, node: str, kind: str, fn: Any, *args: Any) -> Any:
+        if node == self.node:
+            if kind == "message":
+                self.log.events.append((self.clock.now_ns, kind, args[0].name, args[1]))
+            elif kind == "sample":
+                self.log.events.append((self.clock.now_ns, kind, getattr(fn, "__name__", ""),
+                                        None))
+        return super().call(node, kind, fn, *args)
+
+
+@dataclass(frozen=True)
+class SimFigures:
+    """One scenario's figures."""
+
+    label: str
+    simulated_s: float
+    wall_s: float
+    plant_alone_s: float
+    profile: Profiler
+    target_rtf: float
+
+    @property
+    def rtf(self) -> float:
+        return self.simulated_s / self.wall_s
+
+    @property
+    def controller_s(self) -> float:
+        return self.profile.by_node().get(CONTROLLER, 0.0)
+
+    @property
+    def overhead(self) -> float:
+        """(engine + devices + trace) / plant alone."""
+        rest = self.wall_s - self.plant_alone_s - self.controller_s
+        return max(rest, 0.0) / max(self.plant_alone_s, 1e-9)
+
+
+def _scenario(name: str, variant: str, overrides: list[str]) -> Scenario:
+    sc = load(name, overrides)
+    return sc.variants[variant] if variant else sc
+
+
+def replay_plant(sc: Scenario, log: PlantLog) -> float:
+    """Wall seconds to redo the plant's logged work on a fresh plant node, with nothing else."""
+    node = assemble(sc).graph.nodes[PLANT]
+    b = GraphBuilder()
+    b.add(node)
+    clock = SimClock()
+    rt = Runtime(b.build(), clock, sc.seed)
+    ctx = rt.contexts[PLANT]
+    outputs = {o.calc.__name__: o for o in node.outputs.values() if o.calc is not None}
+    t0 = time.perf_counter()
+    for t_ns, kind, name, msg in log.events:
+        clock._now_ns = t_ns  # the replay owns this clock: jump straight to the logged instant
+        if kind == "message":
+            ctx._deliver(node.inputs[name], msg)
+        else:
+            outputs[name].calc(ctx)  # type: ignore[misc]
+    wall = time.perf_counter() - t0
+    node.finish(ctx)
+    return wall
+
+
+def measure(name: str, variant: str, target_rtf: float, overrides: list[str]) -> SimFigures:
+    """Clean timed run, profiled run, plant replay of one scenario."""
+    sc = _scenario(name, variant, overrides)
+    clean = Runtime(assemble(sc).graph, SimClock(), sc.seed)
+    t0 = time.perf_counter()
+    clean.run(sc.duration_s)
+    wall = time.perf_counter() - t0
+    clock = SimClock()
+    prof = LoggingProfiler(clock, PLANT)
+    Runtime(assemble(sc).graph, clock, sc.seed, profiler=prof).run(sc.duration_s)
+    alone = replay_plant(sc, prof.log)
+    label = f"{name}" + (f" [{variant}]" if variant else "")
+    return SimFigures(label, sc.duration_s, wall, alone, prof, target_rtf)
+
+
+def _breakdown(console: Console, f: SimFigures) -> None:
+    total = f.profile.total_s() or 1e-9
+    t = Table(title=f"{f.label}: where the time goes (profiled run, exclusive seconds)")
+    for col in ("node", "seconds", "share", "calls"):
+        t.add_column(col, justify="left" if col == "node" else "right")
+    calls: dict[str, int] = {}
+    for (node, _), n in f.profile.calls.items():
+        calls[node] = calls.get(node, 0) + n
+    for node, s in sorted(f.profile.by_node().items(), key=lambda kv: -kv[1]):
+        t.add_row(node, f"{s:.3f}", f"{100 * s / total:.1f} %", f"{calls[node]:,}")
+    console.print(t)
+    kinds = ", ".join(f"{k} {s:.3f} s ({100 * s / total:.0f} %)"
+                      for k, s in sorted(f.profile.by_kind().items(), key=lambda kv: -kv[1]))
+    console.print(f"  by event kind: {kinds}")
+
+
+def main(argv: list[str]) -> int:
+    """Print the simulator figures; returns 0 (targets are reported, not enforced)."""
+    ap = argparse.ArgumentParser(prog="hil bench sim", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--speed-ratio", type=float, default=3.4,
+                    help="this machine's speed / the 2-core 2.0 GHz reference (default 3.4)")
+    ap.add_argument("--only", default="", help="run only scenarios whose label contains this")
+    ap.add_argument("--set", action="append", default=[], dest="overrides",
+                    metavar="KEY=VALUE", help="override a scenario key (e.g. duration_s=20)")
+    args = ap.parse_args(argv)
+    console = Console()
+    figures = []
+    for name, variant, target in RUNS:
+        label = name + (f" [{variant}]" if variant else "")
+        if args.only and args.only not in label:
+            continue
+        console.print(f"running {label} ...")
+        figures.append(measure(name, variant, target, args.overrides))
+    for f in figures:
+        _breakdown(console, f)
+    t = Table(title=f"simulator speed (targets x{args.speed_ratio:g} for this machine)")
+    for col in ("scenario", "simulated s", "wall s", "x real time", "target here",
+                "plant alone s", "controller s", "overhead / plant", ""):
+        t.add_column(col, justify="left" if col == "scenario" else "right")
+    for f in figures:
+        target_here = f.target_rtf * args.speed_ratio
+        ok = "" if not f.target_rtf else ("meets" if f.rtf >= target_here else "BELOW")
+        over_ok = "ok" if f.overhead <= OVERHEAD_TARGET else f"> {OVERHEAD_TARGET:.0%}"
+        t.add_row(f.label, f"{f.simulated_s:g}", f"{f.wall_s:.2f}", f"{f.rtf:.1f}x",
+                  f"{target_here:.0f}x" if f.target_rtf else "-", f"{f.plant_alone_s:.3f}",
+                  f"{f.controller_s:.3f}", f"{f.overhead:.0%} ({over_ok})", ok)
+    console.print(t)
+    console.print("overhead = (wall - plant alone - controller) / plant alone; the plant "
+                  "alone is the run's plant log replayed on a fresh plant with no other node")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
