@@ -4,6 +4,11 @@ Every message carries ``t_sample_s`` (simulated or wall time at which the physic
 sampled) and ``t_arrival_s`` (when it reached the consumer, after link latency). Array fields are
 made read-only on construction so a message can be shared between consumers without copies.
 Units are in the field names (``position_mm``, ``wavelength_nm``).
+
+This module holds the messages shared across layers: the plant's ground truth, actuator commands
+and states, targets, pose estimates and tissue contact. A device family's own readings live in
+that family (``devices/<family>/messages.py``, importing only this module), so estimators and
+controllers can read them without importing the family's emulator or driver.
 """
 
 from __future__ import annotations
@@ -133,44 +138,12 @@ class Target(Message):
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
-class FbgPeaks(Message):
-    """One interrogator scan: peak wavelengths (channels, gratings) in nm, NaN for 'no peak'."""
-
-    wavelength_nm: FloatArray
-    frame_counter: int
-
-
-@dataclass(frozen=True, kw_only=True, eq=False)
-class CameraFrame(Message):
-    """One camera image (H, W) or (H, W, 3) uint8, colour in BGR (OpenCV) order, + its counter."""
-
-    image: NDArray[np.uint8]
-    frame_counter: int
-    trace_exclude: ClassVar[tuple[str, ...]] = ("image",)
-
-
-@dataclass(frozen=True, kw_only=True, eq=False)
-class EmSensorPose(Message):
-    """One EM sensor reading: position (3,) mm, quaternion (4,) wxyz, RMS error, missing flag.
-
-    ``port_status`` is the NDI port status word; ``out_of_volume`` / ``partially_out`` are its
-    0x40 / 0x80 bits, so a pose reported outside the field volume (option 0x0800) is not taken
-    for a good one downstream.
-    """
-
-    position_mm: FloatArray
-    quaternion_wxyz: FloatArray
-    rms_error_mm: float
-    missing: bool
-    frame_number: int
-    port_status: int = 0
-    out_of_volume: bool = False
-    partially_out: bool = False
-
-
-@dataclass(frozen=True, kw_only=True, eq=False)
 class TissueContact(Message):
-    """Tip-tissue contact from the phantom: force (N), indentation (mm), impedance (Ω)."""
+    """Tip-tissue contact from the phantom: force (N), indentation (mm), impedance (Ω).
+
+    Shared, not a family's: the catheter plant (``devices.physics``) emits it, and the
+    ablation logic in ``controllers`` reads it, which may not import ``devices.physics``.
+    """
 
     in_contact: bool
     force_n: float

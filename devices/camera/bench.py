@@ -21,12 +21,12 @@ from rich.table import Table
 
 from devices.camera import codec
 from devices.camera.emulator import CameraConfig, CameraEmulator
+from devices.camera.messages import CameraFrame
 from devices.camera.nodes import CameraDriverNode
 from devices.camera.serve import circular_pose
 from devices.physics.camera_scene import Pose, orb_feature_count
 from hil.clock import WallClock
 from hil.graph import GraphBuilder
-from hil.messages import CameraFrame
 from hil.node import Context, Node
 from hil.process import served
 from hil.runtime import Runtime

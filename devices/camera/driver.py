@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass
 
 from devices.camera import codec
-from hil.messages import CameraFrame
+from devices.camera.messages import CameraFrame
 
 
 @dataclass

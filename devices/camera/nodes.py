@@ -17,7 +17,8 @@ import numpy as np
 from devices.camera import codec
 from devices.camera.driver import CameraDriver
 from devices.camera.emulator import CameraEmulator, EmulatorState
-from hil.messages import CameraFrame, PlantState
+from devices.camera.messages import CameraFrame
+from hil.messages import PlantState
 from hil.node import Context, Node
 
 

@@ -14,8 +14,8 @@ Two layers:
   and real hardware. The graph driver node (`nodes.AuroraDriverNode`) runs the same session
   over a link.
 
-Poses leave as `hil.messages.EmSensorPose` in the robot base frame: the FG-frame position minus
-``base_in_field_mm`` (the host's registration; identity rotation).
+Poses leave as `EmSensorPose` (`devices.em_tracker.messages`) in the robot base frame: the
+FG-frame position minus ``base_in_field_mm`` (the host's registration; identity rotation).
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from devices.em_tracker.codec import (
     TrackingReply,
     encode_command,
 )
-from hil.messages import EmSensorPose
+from devices.em_tracker.messages import EmSensorPose
 
 #: COMM baud character for a requested host rate (ndicapi.h).
 BAUD_CHAR = {v: k for k, v in codec.COMM_BAUD.items()}

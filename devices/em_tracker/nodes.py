@@ -21,7 +21,8 @@ import numpy as np
 from devices.em_tracker.codec import NdiProtocolError, NdiReplyCrcError, ReplyFramer
 from devices.em_tracker.driver import AuroraSession, Request, to_messages
 from devices.em_tracker.emulator import AuroraConfig, AuroraEmulator, EmFaults
-from hil.messages import EmSensorPose, PlantState
+from devices.em_tracker.messages import EmSensorPose
+from hil.messages import PlantState
 from hil.node import Context, Node
 
 

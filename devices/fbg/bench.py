@@ -21,7 +21,7 @@ from rich.console import Console
 from rich.table import Table
 
 from devices.fbg.driver import FbgDriver
-from hil.messages import FbgPeaks
+from devices.fbg.messages import FbgPeaks
 from hil.process import served
 
 READY = re.compile(r"maintenance <- udp://([\d.]+):(\d+)")

@@ -16,9 +16,10 @@ from numpy.typing import NDArray
 from devices.fbg import codec
 from devices.fbg.driver import FbgDriver
 from devices.fbg.emulator import FbgEmulator, FbgEmulatorConfig, FbgEmulatorState
+from devices.fbg.messages import FbgPeaks
 from devices.physics.fiber import CurvatureProfile
 from hil.errors import LinkError
-from hil.messages import FbgPeaks, PlantState
+from hil.messages import PlantState
 from hil.node import Context, Node
 
 

@@ -23,6 +23,7 @@ import pytest
 
 from devices.camera import codec
 from devices.camera.device import TipCamera, TipCameraParams
+from devices.camera.messages import CameraFrame
 from hil import registry
 from hil.clock import WallClock
 from hil.device import AssemblyContext
@@ -30,7 +31,6 @@ from hil.errors import LinkError
 from hil.graph import GraphBuilder
 from hil.links.base import parse_link_address
 from hil.links.http import HttpStreamLink
-from hil.messages import CameraFrame
 from hil.node import Context, Node
 from hil.process import spawn_module, stop_process
 from hil.runtime import Runtime

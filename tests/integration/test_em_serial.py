@@ -19,11 +19,11 @@ import pytest
 from devices.em_tracker import codec
 from devices.em_tracker.device import NdiAurora, NdiAuroraParams
 from devices.em_tracker.driver import AuroraClient
+from devices.em_tracker.messages import EmSensorPose
 from devices.physics.em_field import matrix_to_quaternion, standalone_path
 from hil.clock import WallClock
 from hil.device import AssemblyContext
 from hil.graph import GraphBuilder
-from hil.messages import EmSensorPose
 from hil.node import Node
 from hil.process import served
 from hil.runtime import Runtime

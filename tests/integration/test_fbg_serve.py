@@ -149,10 +149,10 @@ def test_standby_and_back_via_the_maintenance_port() -> None:
 def test_driver_node_in_real_time_over_udp() -> None:
     """The same driver node as in simulated time, bound to a real UDP link (WallClock)."""
     from devices.fbg.device import FbgInterrogator, FbgParams
+    from devices.fbg.messages import FbgPeaks
     from hil.clock import WallClock
     from hil.device import AssemblyContext
     from hil.graph import GraphBuilder
-    from hil.messages import FbgPeaks
     from hil.node import Context, Node
     from hil.runtime import Runtime
 

@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 
 from devices.em_tracker.device import NdiAurora, NdiAuroraParams
+from devices.em_tracker.messages import EmSensorPose
 from hil.clock import SimClock
 from hil.device import AssemblyContext
 from hil.graph import GraphBuilder
-from hil.messages import EmSensorPose, PlantState
+from hil.messages import PlantState
 from hil.node import Context, Node
 from hil.runtime import Runtime
 
