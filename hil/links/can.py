@@ -1,7 +1,7 @@
 """CAN link over a python-can bus: ``socketcand://HOST:PORT/CHANNEL`` or ``virtual://CHANNEL``.
 
-Each Link unit of bytes is one CAN frame in the framing of ``devices.can_stepper.codec``
-(repeated here so the core does not import a device family)::
+Each Link unit of bytes is one CAN frame in the link framing of `hil.links.can_frame` (the
+same framing the memory links carry)::
 
     arbitration id u32 big-endian (bit 31 extended, bit 30 RTR, bits 0..28 id), dlc u8, data
 
@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import logging
 import socket
-import struct
 import threading
 from typing import Any
 
@@ -22,9 +21,8 @@ import can
 
 from hil.errors import LinkError
 from hil.links.base import Link, LinkAddress, Post, parse_link_address
+from hil.links.can_frame import CanFrame, CanFrameError, decode_frame, encode_frame
 
-_HEADER = struct.Struct(">IB")
-_EXTENDED, _RTR, _ID_MASK = 0x8000_0000, 0x4000_0000, 0x1FFF_FFFF
 #: How long ``recv`` blocks in the reader thread before it checks for close (s).
 POLL_S = 0.1
 
@@ -63,27 +61,17 @@ def open_bus(url: str) -> can.BusABC:
 
 
 def message_to_bytes(msg: can.Message) -> bytes:
-    """A python-can message in link framing."""
-    word = msg.arbitration_id & _ID_MASK
-    word |= (_EXTENDED if msg.is_extended_id else 0) | (_RTR if msg.is_remote_frame else 0)
+    """A python-can message in link framing; CanFrameError if it is not a classic CAN frame."""
     data = b"" if msg.is_remote_frame else bytes(msg.data[: msg.dlc])
-    return _HEADER.pack(word, len(data)) + data
+    return encode_frame(CanFrame(msg.arbitration_id, data, msg.is_extended_id,
+                                 msg.is_remote_frame))
 
 
 def bytes_to_message(data: bytes) -> can.Message:
-    """Link framing to a python-can message; LinkError naming the field when malformed."""
-    if len(data) < _HEADER.size:
-        raise LinkError(f"CAN link frame: {len(data)} bytes, expected at least 5 "
-                        "(arbitration id u32 + dlc u8)")
-    word, dlc = _HEADER.unpack_from(data)
-    if dlc > 8 or len(data) != _HEADER.size + dlc:
-        raise LinkError(f"CAN link frame: dlc {dlc} with {len(data) - _HEADER.size} data bytes")
-    extended = bool(word & _EXTENDED)
-    can_id = word & _ID_MASK
-    if not extended and can_id > 0x7FF:
-        raise LinkError(f"CAN link frame: 11-bit id 0x{can_id:X} out of range")
-    return can.Message(arbitration_id=can_id, data=data[_HEADER.size:], dlc=dlc,
-                       is_extended_id=extended, is_remote_frame=bool(word & _RTR))
+    """Link framing to a python-can message; CanFrameError (a LinkError) names the bad field."""
+    frame = decode_frame(data)
+    return can.Message(arbitration_id=frame.can_id, data=frame.data, dlc=len(frame.data),
+                       is_extended_id=frame.extended, is_remote_frame=frame.rtr)
 
 
 class CanLink(Link):
@@ -113,8 +101,12 @@ class CanLink(Link):
                 continue
             if msg is None or msg.is_error_frame:
                 continue
+            try:
+                unit = message_to_bytes(msg)
+            except CanFrameError:  # e.g. a CAN FD frame on the bus: not ours to deliver
+                self.errors += 1
+                continue
             self.frames_received += 1
-            unit = message_to_bytes(msg)
             self._post(lambda d=unit: self._deliver(d))
 
     def send(self, data: bytes) -> None:

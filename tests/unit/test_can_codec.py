@@ -22,7 +22,7 @@ def test_link_framing_round_trip(frame: CanFrame) -> None:
     raw = codec.encode_frame(frame)
     assert len(raw) == 5 + len(frame.data)
     assert codec.decode_frame(raw) == frame
-    # hil.links.can repeats the framing without importing the device family: same bytes
+    # the python-can link frames through the same hil.links.can_frame: same bytes
     assert message_to_bytes(bytes_to_message(raw)) == raw
 
 
@@ -43,6 +43,8 @@ def test_link_framing_layout() -> None:
 def test_bad_link_frames_name_the_field(raw: bytes, field: str) -> None:
     with pytest.raises(CanFrameError, match=field):
         codec.decode_frame(raw)
+    with pytest.raises(CanFrameError, match=field):  # the python-can link rejects it alike
+        bytes_to_message(raw)
 
 
 @given(st.binary(max_size=20))
