@@ -9,16 +9,19 @@ A device family (``devices/<family>/``) registers a `Device` subclass under the
 * ``link = "udp://..."`` (or serial, socketcand, http): only the driver node is added and its
   endpoint is bound to the real transport; the far side is a real device or ``hil serve``.
 
-Either way the driver is the same code, and bytes always go through the codec.
+Either way the driver is the same code, and bytes always go through the codec. `Device.add_pair`
+makes that choice, once, for every family.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
 from hil.components import AssemblyContext
 from hil.links.memory import MemoryLinkParams
+from hil.node import Node
 
 __all__ = ["AssemblyContext", "Device", "DeviceParams"]
 
@@ -32,6 +35,11 @@ class DeviceParams:
     latency_s: float = 1e-4
     jitter_s: float = 0.0
     drop_probability: float = 0.0
+
+    @property
+    def on_memory_link(self) -> bool:
+        """True for ``link = "memory"``: emulator and driver in one graph (simulated time)."""
+        return self.link == "memory"
 
     def memory_link_params(self, ordered: bool = True) -> MemoryLinkParams:
         return MemoryLinkParams(self.latency_s, self.jitter_s, self.drop_probability, ordered)
@@ -55,3 +63,27 @@ class Device:
     def add(cls, name: str, params: Any, ctx: AssemblyContext) -> dict[str, str]:
         """Add emulator (memory link only) and driver nodes; return {output name: path}."""
         raise NotImplementedError
+
+    @staticmethod
+    def add_pair(params: DeviceParams, ctx: AssemblyContext, driver: Node,
+                 emulator: Callable[[str], Node],
+                 wire: MemoryLinkParams | None = None) -> str | None:
+        """Add ``driver`` and, on a memory link, its emulator; return the emulator's name.
+
+        ``link = "memory"``: ``emulator(f"{driver.name}_emulator")`` builds the emulator node
+        (called only then), its ``plant`` input reads ``ctx.plant_state``, and its ``wire``
+        endpoint joins the driver's ``wire`` in memory with ``wire`` (default
+        ``params.memory_link_params()``). Any other link: only the driver is added and its
+        ``wire`` endpoint is bound to ``params.link``; returns None.
+        """
+        b = ctx.builder
+        b.add(driver)
+        if not params.on_memory_link:
+            b.external_link(f"{driver.name}.wire", params.link)
+            return None
+        emu = emulator(f"{driver.name}_emulator")
+        b.add(emu)
+        b.connect(ctx.plant_state, f"{emu.name}.plant")
+        b.memory_link(f"{emu.name}.wire", f"{driver.name}.wire",
+                      wire if wire is not None else params.memory_link_params())
+        return emu.name

@@ -84,13 +84,8 @@ class TipCamera(Device):
     def add(cls, name: str, params: TipCameraParams, ctx: AssemblyContext) -> dict[str, str]:
         if isinstance(params, dict):  # tolerate a plain table
             params = TipCameraParams(**params)
-        b = ctx.builder
-        b.add(CameraDriverNode(name, device_clock="graph" if params.link == "memory" else "utc"))
-        if params.link == "memory":
-            emulator = CameraEmulator(params.config(ctx.disturbances))
-            b.add(CameraEmulatorNode(f"{name}_emulator", emulator))
-            b.connect(ctx.plant_state, f"{name}_emulator.plant")
-            b.memory_link(f"{name}_emulator.wire", f"{name}.wire", params.memory_link_params())
-        else:
-            b.external_link(f"{name}.wire", params.link)
+        config = params.config
+        clock = "graph" if params.on_memory_link else "utc"
+        cls.add_pair(params, ctx, CameraDriverNode(name, device_clock=clock),
+                     lambda emu: CameraEmulatorNode(emu, CameraEmulator(config(ctx.disturbances))))
         return {"frames": f"{name}.frames"}

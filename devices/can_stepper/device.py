@@ -71,21 +71,18 @@ class Cia402Drives(Device):
             profile_acceleration_steps_s2=params.profile_acceleration_steps_s2,
             heartbeat_ms=params.heartbeat_ms, heartbeat_timeout_s=params.heartbeat_timeout_s,
             fault_reset_after_s=params.fault_reset_after_s)
-        b = ctx.builder
-        b.add(Cia402DriverNode(name, config, params.rate_hz))
-        outputs = {"state": f"{name}.state", "command": f"{name}.command"}
-        if params.link == "memory":
+
+        def emulator(emu: str) -> DrivesEmulatorNode:
             load = params.load_fraction
             faults = EmulatorFaults(
                 load_fraction=tuple(load) if isinstance(load, list | tuple) else float(load),
                 silent_after_s=params.silent_after_s,
                 tpdo_drop_probability=params.tpdo_drop_probability,
                 stuck_position_after_s=params.stuck_position_after_s)
-            emu = f"{name}_emulator"
-            b.add(DrivesEmulatorNode(emu, n, steps, faults, params.tick_s))
-            b.connect(ctx.plant_state, f"{emu}.plant")
-            b.memory_link(f"{emu}.wire", f"{name}.wire", params.memory_link_params())
+            return DrivesEmulatorNode(emu, n, steps, faults, params.tick_s)
+
+        emu = cls.add_pair(params, ctx, Cia402DriverNode(name, config, params.rate_hz), emulator)
+        outputs = {"state": f"{name}.state", "command": f"{name}.command"}
+        if emu is not None:
             outputs["actuators"] = f"{emu}.actuator_position"
-        else:
-            b.external_link(f"{name}.wire", params.link)
         return outputs

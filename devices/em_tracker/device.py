@@ -102,19 +102,10 @@ class NdiAurora(Device):
 
     @classmethod
     def add(cls, name: str, params: NdiAuroraParams, ctx: AssemblyContext) -> dict[str, str]:
-        b = ctx.builder
-        memory = params.link == "memory"
         driver = AuroraDriverNode(name, params.n_sensors, params.rate_hz, use_tx=params.use_tx,
                                   reply_option=params.reply_option,
                                   baud=params.baud,
                                   base_in_field_mm=params.base_in_field_mm)
-        b.add(driver)
-        if memory:
-            emu = AuroraEmulatorNode(f"{name}_emulator", params.config(), params.faults(),
-                                     windows_from(ctx.disturbances))
-            b.add(emu)
-            b.connect(ctx.plant_state, f"{name}_emulator.plant")
-            b.memory_link(f"{name}_emulator.wire", f"{name}.wire", params.memory_link_params())
-        else:
-            b.external_link(f"{name}.wire", params.link)
+        cls.add_pair(params, ctx, driver, lambda emu: AuroraEmulatorNode(
+            emu, params.config(), params.faults(), windows_from(ctx.disturbances)))
         return {f"sensor{k}": f"{name}.sensor{k}" for k in range(params.n_sensors)}

@@ -81,15 +81,8 @@ class FbgInterrogator(Device):
     @classmethod
     def add(cls, name: str, params: Any, ctx: AssemblyContext) -> dict[str, str]:
         p: FbgParams = params
-        b = ctx.builder
-        memory = p.link == "memory"
-        b.add(FbgDriverNode(name, device_clock="graph" if memory else "utc",
-                            configure=p.configure_bytes() if p.configure_on_start else None))
-        if memory:
-            emu = f"{name}_emulator"
-            b.add(FbgEmulatorNode(emu, p.emulator_config()))
-            b.connect(ctx.plant_state, f"{emu}.plant")
-            b.memory_link(f"{emu}.wire", f"{name}.wire", p.wire_params())
-        else:
-            b.external_link(f"{name}.wire", p.link)
+        driver = FbgDriverNode(name, device_clock="graph" if p.on_memory_link else "utc",
+                               configure=p.configure_bytes() if p.configure_on_start else None)
+        cls.add_pair(p, ctx, driver, lambda emu: FbgEmulatorNode(emu, p.emulator_config()),
+                     p.wire_params())
         return {"peaks": f"{name}.peaks"}
