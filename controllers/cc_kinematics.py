@@ -13,7 +13,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from devices.physics import kinematics
+from hil import kinematics
 
 FloatArray = NDArray[np.float64]
 

@@ -35,7 +35,7 @@ from devices.camera.emulator import (
     CameraFaults,
     parse_disturbances,
 )
-from devices.physics import kinematics as km
+from hil import kinematics as km
 from hil.process import announce, stop_on_signals
 
 #: Parts a client may wait for before its connection is called dead (s).

@@ -1,1 +1,1 @@
-"""Pure physics models: kinematics, actuation maps and plant models (mm, rad)."""
+"""Pure physics models: actuation maps and plant models (mm, rad); CC maths is `hil.kinematics`."""

@@ -26,8 +26,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from devices.physics import kinematics
 from devices.physics.state import RobotState, check_limits, frozen
+from hil import kinematics
 
 FloatArray = NDArray[np.float64]
 

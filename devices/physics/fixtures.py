@@ -12,7 +12,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from devices.physics import kinematics
+from hil import kinematics
 
 FloatArray = NDArray[np.float64]
 

@@ -27,12 +27,13 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from devices.physics import chamber, kinematics, soft_rod
+from devices.physics import chamber, soft_rod
 from devices.physics import disturbances as dist
 from devices.physics.actuation_map import ActuationMap
 from devices.physics.chamber import ChamberParams, ChamberState
 from devices.physics.soft_rod import RodParams, RodSolution
 from devices.physics.state import RobotState, check_limits, slew_actuators
+from hil import kinematics
 
 FloatArray = NDArray[np.float64]
 

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from devices.physics import kinematics
 from devices.physics.state import RobotState, check_limits, frozen, slew_actuators
+from hil import kinematics
 
 FloatArray = NDArray[np.float64]
 

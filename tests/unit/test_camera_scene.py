@@ -7,7 +7,6 @@ import math
 import numpy as np
 import pytest
 
-from devices.physics import kinematics as km
 from devices.physics.camera_scene import (
     CameraModel,
     CameraScene,
@@ -17,6 +16,7 @@ from devices.physics.camera_scene import (
     Pose,
     orb_feature_count,
 )
+from hil import kinematics as km
 
 STRAIGHT = (np.array([0.0, 0.0, 90.0]), np.eye(3))
 

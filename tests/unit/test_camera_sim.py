@@ -19,8 +19,8 @@ from devices.camera.device import TipCamera, TipCameraParams
 from devices.camera.driver import CameraDriver
 from devices.camera.emulator import parse_disturbances
 from devices.camera.messages import CameraFrame
-from devices.physics import kinematics as km
 from devices.physics.camera_scene import orb_feature_count
+from hil import kinematics as km
 from hil.clock import SimClock
 from hil.device import AssemblyContext
 from hil.graph import GraphBuilder

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from devices.fbg import codec
 from devices.fbg.emulator import FbgEmulator, FbgEmulatorConfig
 from devices.physics import fiber as F
-from devices.physics.kinematics import cc_backbone, pcc_backbone
+from hil.kinematics import cc_backbone, pcc_backbone
 
 
 def test_straight_fiber_reads_lambda0_within_noise() -> None:

@@ -11,10 +11,10 @@ from devices.fbg import codec
 from devices.fbg.device import FbgInterrogator, FbgParams
 from devices.fbg.messages import FbgPeaks
 from devices.physics.fiber import CurvatureProfile, make_fiber
-from devices.physics.kinematics import cc_backbone
 from hil.clock import SimClock
 from hil.device import AssemblyContext
 from hil.graph import GraphBuilder
+from hil.kinematics import cc_backbone
 from hil.messages import PlantState
 from hil.node import Context, Node
 from hil.runtime import Runtime

@@ -1,4 +1,4 @@
-"""Tests for devices.physics.kinematics (thesis Eq. 3.1-3.21)."""
+"""Tests for hil.kinematics (thesis Eq. 3.1-3.21)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from numpy.typing import NDArray
 from scipy.integrate import quad
 
-from devices.physics import kinematics as km
+from hil import kinematics as km
 
 L = 65.0
 D = 4.0

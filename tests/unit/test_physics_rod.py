@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from devices.physics import kinematics as km
 from devices.physics import soft_rod as sr
 from devices.physics.pneumatic_3ch import Pneumatic3ChamberParams, Pneumatic3ChamberRobot
 from devices.physics.state import RobotState
+from hil import kinematics as km
 
 D = 4.0  # chamber offset (mm)
 

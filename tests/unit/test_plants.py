@@ -9,11 +9,11 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from devices.physics import kinematics as km
 from devices.physics.actuation_map import ActuationMap
 from devices.physics.pneumatic_3ch import Pneumatic3ChamberParams, Pneumatic3ChamberRobot
 from devices.physics.state import RobotState
 from devices.physics.tendon_planar import TendonPlanarParams, TendonPlanarRobot
+from hil import kinematics as km
 
 Robot = TendonPlanarRobot | Pneumatic3ChamberRobot
 MakeRobot = Callable[[], Robot]

@@ -6,6 +6,10 @@ straight backbone along +z; ``phi_rad`` is the angle of the bending plane x'-O-z
 Every arc is evaluated through the bend angle ``theta = kappa * length`` with the entire
 functions ``sin(t)/t`` and ``(1 - cos(t))/t**2``, so nothing divides by the curvature and a
 straight robot (kappa = 0) is an ordinary, smooth case.
+
+Pure maths shared across layers, like the messages: the plants in ``devices.physics`` build
+their bodies from it and the model-based controllers evaluate their own (possibly wrong) model
+with it, and controllers may not import ``devices.physics``.
 """
 
 from __future__ import annotations
