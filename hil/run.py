@@ -14,8 +14,9 @@ import numpy as np
 from hil import metrics
 from hil.clock import WallClock
 from hil.runtime import Runtime, make_clock
-from hil.scenario.assemble import RECORDER, Assembly, assemble
+from hil.scenario.assemble import RECORDER, STREAMS, Assembly, assemble
 from hil.scenario.model import Scenario
+from hil.streams import StreamReport
 from hil.trace import rows_to_table
 
 
@@ -33,6 +34,8 @@ class RunResult:
     realtime: bool
     max_lateness_s: float = 0.0
     """Real time only: the latest any event ran after its due time (terminal only)."""
+    streams: tuple[StreamReport, ...] = ()
+    """What each required device stream delivered, with its gaps (reported at the end)."""
 
     def to_json(self) -> str:
         """Deterministic JSON: same scenario + seed => same bytes."""
@@ -68,7 +71,10 @@ def run_scenario(sc: Scenario, *, realtime: bool = False,
     table = rows_to_table(runtime.contexts[RECORDER].state)
     scores = metrics.compute(table, assembly.path_mm, assembly.closed, sc.metrics) if table else {}
     lateness = clock.max_lateness_s if isinstance(clock, WallClock) else 0.0
-    return RunResult(sc, sc.seed, table, scores, {}, assembly.path_mm, wall, realtime, lateness)
+    watch = runtime.contexts.get(STREAMS)
+    streams = tuple(watch.state) if watch is not None else ()
+    return RunResult(sc, sc.seed, table, scores, {}, assembly.path_mm, wall, realtime, lateness,
+                     streams)
 
 
 def relative_change_pct(main: dict[str, float], other: dict[str, float]) -> dict[str, float]:

@@ -21,8 +21,10 @@ from hil.errors import HilError, ScenarioError
 from hil.graph import Graph, GraphBuilder
 from hil.nodes import GroundTruthPose, ReferenceNode, TraceRecorder
 from hil.scenario.model import Scenario
+from hil.streams import StreamSpec, StreamWatch
 
 RECORDER = "recorder"
+STREAMS = "streams"
 
 
 @dataclass(frozen=True)
@@ -84,6 +86,7 @@ def _assemble(sc: Scenario) -> Assembly:
                           scenario_dir, plant=info)
 
     taps: dict[str, str] = {}  # trace column prefix -> output path
+    streams: list[tuple[StreamSpec, str]] = []  # required device streams -> output path
     actuator: dict[str, str] = {}
     actuator_name = ""
     for name, spec in sc.devices.items():
@@ -91,6 +94,10 @@ def _assemble(sc: Scenario) -> Assembly:
         claimed |= set(getattr(dev, "disturbance_kinds", ()))
         outputs = dev.add(name, spec.params, ctx)
         ctx.outputs.update({f"{name}.{out}": path for out, path in outputs.items()})
+        period, link = 1.0 / spec.params.rate_hz, spec.params.link
+        measured = {"state": outputs["state"]} if dev.role == "actuator" and "state" in outputs \
+            else outputs if dev.role != "actuator" else {}
+        streams += [(StreamSpec(name, out, link, period), path) for out, path in measured.items()]
         if getattr(dev, "role", "sensor") == "actuator":
             if actuator:
                 raise ScenarioError(sc.file, f"devices.{name}", "at most one actuator device")
@@ -132,6 +139,10 @@ def _assemble(sc: Scenario) -> Assembly:
         b.connect("controller.command", "plant.actuator_command", delay_s=delay)
     _check_disturbances(sc, claimed)
 
+    if streams:
+        b.add(StreamWatch(STREAMS, [(spec, b.output_port(p).msg_type) for spec, p in streams]))
+        for i, (_, path) in enumerate(streams):
+            b.connect(path, f"{STREAMS}.{StreamWatch.port(i)}")
     taps = {"est.feedback": feedback} | taps
     b.add(TraceRecorder(RECORDER, {k: b.output_port(v).msg_type for k, v in taps.items()}))
     b.connect("controller.command", f"{RECORDER}.command")
