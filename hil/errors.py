@@ -29,3 +29,18 @@ class GraphError(HilError):
 
 class LinkError(HilError):
     """A link address that cannot be parsed or opened."""
+
+
+class ParamError(ValueError):
+    """Raised by a ``Params`` dataclass's ``__post_init__`` to name the field at fault.
+
+    The schema turns it into a `ScenarioError` with the full key path (``reference.size_mm``);
+    a plain ValueError can only be reported against the whole table.
+    """
+
+    def __init__(self, field: str, expected: str, got: object = None) -> None:
+        self.field = field
+        self.expected = expected
+        self.got = got
+        got_txt = "" if got is None else f", got {got!r}"
+        super().__init__(f"{field}: expected {expected}{got_txt}")

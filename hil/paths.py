@@ -68,28 +68,91 @@ def builtin_path(name: str, points: int, size_mm: float, plane: str,
     return out + np.asarray(offset_mm, dtype=float)
 
 
-def csv_path(path: Path, scale: float, offset_mm: tuple[float, float, float]) -> FloatArray:
-    """Points from a CSV file with columns x_mm, y_mm, z_mm (a header row is allowed)."""
+def _csv_columns(header: list[str], n: int, plane: str) -> list[int] | None:
+    """Axis index (0 x, 1 y, 2 z) of each column named in a header row; None if not a header.
+
+    3 columns name x, y, z (``x_mm`` or ``x``), in any order. 2 columns are the in-plane
+    coordinates (u, v) of ``plane``: they may be named by the plane's own axes (``x,z`` for
+    "xz"), or as ``x,y`` or ``u,v``, read as (u, v); any order.
+    """
+    names = [h.strip().lower().removesuffix("_mm") for h in header]
+    if all(_is_number(h) for h in header):
+        return None
+    a, b = PLANES[plane]
+    axes = "xyz"
+    pairs = [(axes[a], axes[b]), ("x", "y"), ("u", "v")] if n == 2 else [("x", "y", "z")]
+    for wanted in pairs:
+        if sorted(names) == sorted(wanted):
+            if n == 3:
+                return [axes.index(c) for c in names]
+            return [(a, b)[wanted.index(c)] for c in names]
+    return []  # a header, but not one we can read
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def csv_path(path: Path, scale: float, offset_mm: tuple[float, float, float], *,
+             plane: str = "xz", size_mm: float | None = None) -> FloatArray:
+    """Points (n, 3) mm from a CSV file of 3 columns (x, y, z) or 2 (u, v in ``plane``).
+
+    A first row of names says which column is which (see `_csv_columns`); without one the
+    columns are x, y, z (or u, v). Lines starting with ``#`` are skipped. ``size_mm``, if
+    given, rescales the points about the file's origin so that their largest extent (max over
+    the axes of max - min) is ``size_mm``; ``scale`` multiplies after that; ``offset_mm`` is
+    added last. Errors name the file and line.
+    """
     try:
         text = path.read_text().splitlines()
-    except OSError as exc:
-        raise HilError(f"reference path {path}: cannot read ({exc.strerror})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        why = exc.strerror if isinstance(exc, OSError) else "not a text file"
+        raise HilError(f"reference path {path}: cannot read ({why})") from None
     rows: list[list[float]] = []
+    columns: list[int] | None = None
+    n_cols = 0
     for lineno, row in enumerate(csv.reader(text), start=1):
-        if not row or row[0].strip().startswith("#"):
+        if not row or not "".join(row).strip() or row[0].strip().startswith("#"):
             continue
+        if not n_cols:  # the first row fixes the column count and may be a header
+            n_cols = len(row)
+            if n_cols not in (2, 3):
+                raise HilError(f"{path}:{lineno}: expected 3 columns (x_mm,y_mm,z_mm) or 2 "
+                               f"(the two in-plane coordinates of plane {plane!r}), got {n_cols}")
+            columns = _csv_columns(row, n_cols, plane)
+            if columns == []:
+                raise HilError(f"{path}:{lineno}: header {row} does not name the columns; "
+                               "expected x_mm,y_mm,z_mm (x,y,z, any order) for 3 columns, or "
+                               f"for 2 the axes of plane {plane!r} (or x,y or u,v)")
+            if columns is not None:
+                continue
+        if len(row) != n_cols:
+            raise HilError(f"{path}:{lineno}: expected {n_cols} columns like the first row, "
+                           f"got {len(row)}")
         try:
             values = [float(v) for v in row]
         except ValueError:
-            if lineno == 1:
-                continue  # header
-            raise HilError(f"{path}:{lineno}: expected numbers x_mm,y_mm,z_mm, got {row}") from None
-        if len(values) != 3:
-            raise HilError(f"{path}:{lineno}: expected 3 columns x_mm,y_mm,z_mm, got {len(values)}")
+            raise HilError(f"{path}:{lineno}: expected numbers (mm), got {row}") from None
+        if not all(np.isfinite(values)):
+            raise HilError(f"{path}:{lineno}: expected finite numbers (mm), got {row}")
         rows.append(values)
     if len(rows) < 2:
         raise HilError(f"{path}: a path needs at least 2 points, found {len(rows)}")
-    return np.asarray(rows) * scale + np.asarray(offset_mm, dtype=float)
+    data = np.asarray(rows, dtype=float)
+    if columns is None:
+        columns = [0, 1, 2] if n_cols == 3 else list(PLANES[plane])
+    pts = np.zeros((len(rows), 3))
+    pts[:, columns] = data
+    if size_mm is not None:
+        extent = float(np.max(pts.max(axis=0) - pts.min(axis=0)))
+        if extent == 0:
+            raise HilError(f"{path}: all points are the same, so size_mm cannot rescale them")
+        pts *= size_mm / extent
+    return pts * scale + np.asarray(offset_mm, dtype=float)
 
 
 def polyline_distance(points: FloatArray, polyline: FloatArray, closed: bool) -> FloatArray:

@@ -30,6 +30,14 @@ def _entry_points(kind: str) -> dict[str, EntryPoint]:
     return {ep.name: ep for ep in entry_points(group=GROUP_PREFIX + kind)}
 
 
+def entry_point(kind: str, name: str) -> EntryPoint:
+    """The entry point registered as ``name`` of ``kind`` (not loaded)."""
+    eps = _entry_points(kind)
+    if name not in eps:
+        raise HilError(f"unknown {kind[:-1]} {name!r}{unknown_name_hint(name, sorted(eps))}")
+    return eps[name]
+
+
 def names(kind: str) -> list[str]:
     """Registered names of one kind, sorted."""
     return sorted(_entry_points(kind))

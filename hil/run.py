@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -13,6 +15,7 @@ import numpy as np
 
 from hil import metrics
 from hil.clock import WallClock
+from hil.errors import HilError
 from hil.runtime import Runtime, make_clock
 from hil.scenario.assemble import RECORDER, Assembly, assemble
 from hil.scenario.model import Scenario
@@ -33,10 +36,13 @@ class RunResult:
     realtime: bool
     max_lateness_s: float = 0.0
     """Real time only: the latest any event ran after its due time (terminal only)."""
+    overrides: tuple[str, ...] = ()
+    """The ``--set key=value`` overrides of this run, in the order given."""
 
     def to_json(self) -> str:
-        """Deterministic JSON: same scenario + seed => same bytes."""
-        doc = {"scenario": self.scenario.name, "seed": self.seed, "metrics": self.metrics,
+        """Deterministic JSON: same scenario + seed + overrides => same bytes."""
+        doc = {"scenario": self.scenario.name, "seed": self.seed,
+               "overrides": list(self.overrides), "metrics": self.metrics,
                "comparisons": self.comparisons}
         return json.dumps(_finite(doc), indent=2, sort_keys=True, allow_nan=False) + "\n"
 
@@ -71,29 +77,58 @@ def run_scenario(sc: Scenario, *, realtime: bool = False,
     return RunResult(sc, sc.seed, table, scores, {}, assembly.path_mm, wall, realtime, lateness)
 
 
-def relative_change_pct(main: dict[str, float], other: dict[str, float]) -> dict[str, float]:
-    """100 * (main - other) / |other| per shared metric: negative = main has the smaller value."""
-    return {k: 100.0 * (main[k] - other[k]) / abs(other[k]) for k in main
-            if k in other and other[k] != 0 and k != "control_steps"}
+def relative_change_pct(variant: dict[str, float], main: dict[str, float]) -> dict[str, float]:
+    """100 * (variant - main) / |main| per shared metric: how much the variant changes each.
+
+    A variant with twice the main run's error shows +100 %; one with half of it, -50 %.
+    Metrics the main run scored 0 (no change can be stated) and the step count are left out.
+    """
+    return {k: 100.0 * (variant[k] - main[k]) / abs(main[k]) for k in variant
+            if k in main and main[k] != 0 and k != "control_steps"}
 
 
 def with_comparisons(main: RunResult, variants: dict[str, RunResult]) -> RunResult:
-    """Attach each variant's metrics and the main run's change relative to it."""
+    """Attach each variant's metrics and its change relative to the main run."""
     comps = {name: {"metrics": r.metrics,
-                    "main_vs_variant_pct": relative_change_pct(main.metrics, r.metrics)}
+                    "variant_vs_main_pct": relative_change_pct(r.metrics, main.metrics)}
              for name, r in variants.items()}
     return replace(main, comparisons=comps)
+
+
+def check_writable(path: str | Path, option: str) -> None:
+    """Refuse, before a run, an output path that cannot be written (so no result is lost).
+
+    The path must not be a directory; its nearest existing parent must be a directory in which
+    a file can really be created (probed, since permission bits do not tell for root or a
+    read-only file system). Missing parent folders are fine: they are created when writing.
+    """
+    p = Path(path)
+    if str(path).endswith(("/", "\\")) or p.is_dir():
+        raise HilError(f"{option} {path}: is a directory; expected a file name")
+    if p.exists() and not os.access(p, os.W_OK):
+        raise HilError(f"{option} {path}: exists and cannot be overwritten")
+    parent = p.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise HilError(f"{option} {path}: {parent} is not a directory")
+    try:
+        with tempfile.TemporaryFile(dir=parent):
+            pass
+    except OSError as exc:
+        raise HilError(f"{option} {path}: cannot write in {parent} ({exc.strerror})") from None
 
 
 ProgressFor = Callable[[str, Scenario], Callable[[float], None] | None]
 
 
 def run_with_variants(sc: Scenario, *, realtime: bool = False,
-                      progress_for: ProgressFor | None = None) -> tuple[RunResult,
-                                                                       dict[str, RunResult]]:
+                      progress_for: ProgressFor | None = None,
+                      overrides: tuple[str, ...] = ()) -> tuple[RunResult, dict[str, RunResult]]:
     """Run the scenario and each of its variants (same seed); every graph is checked first.
 
-    Returns the main result, with ``comparisons`` filled in, and the variants' own results.
+    Returns the main result, with ``comparisons`` and the ``--set`` ``overrides`` it was loaded
+    with filled in, and the variants' own results.
     """
     runs = {"": (sc, assemble(sc))} | {n: (v, assemble(v)) for n, v in sc.variants.items()}
     results = {}
@@ -101,5 +136,5 @@ def run_with_variants(sc: Scenario, *, realtime: bool = False,
         progress = progress_for(name, scen) if progress_for else None
         results[name] = run_scenario(scen, realtime=realtime, assembly=assembly,
                                      progress=progress)
-    main = results.pop("")
+    main = replace(results.pop(""), overrides=tuple(overrides))
     return with_comparisons(main, results), results

@@ -40,7 +40,8 @@ def reference_path(sc: Scenario) -> tuple[NDArray[np.float64], bool]:
     ref = sc.reference
     if ref.path.endswith(".csv"):
         base = Path(sc.file).parent if sc.file else Path.cwd()
-        pts = paths.csv_path(base / ref.path, ref.scale, ref.offset_mm)
+        pts = paths.csv_path(base / ref.path, ref.scale, ref.offset_mm, plane=ref.plane,
+                             size_mm=ref.size_mm)
         return pts, bool(np.allclose(pts[0], pts[-1]))
     if ref.path not in paths.BUILTIN:
         raise ScenarioError(sc.file, "reference.path", f"one of {', '.join(paths.BUILTIN)} or a "

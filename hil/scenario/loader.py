@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import difflib
+import math
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -22,7 +24,7 @@ from hil.scenario.model import (
     Scenario,
     ScenarioHeader,
 )
-from hil.schema import convert, parse_dataclass
+from hil.schema import check_unit_rules, convert, parse_dataclass
 
 SECTIONS = ("plant", "controller", "devices", "estimators", "fusion", "disturbances",
             "reference", "metrics", "outputs", "variants")
@@ -51,11 +53,30 @@ def set_path(data: dict[str, Any], path: list[str], value: Any, origin: str) -> 
     table[path[-1]] = value
 
 
+#: Keys naming a file: given with ``--set``, a relative path resolves from the current directory
+#: (in the scenario file it resolves from the file's folder, when the scenario is assembled).
+FILE_KEYS = (("reference", "path"),)
+
+
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> None:
     """Set each ``key.path=value`` in the raw table (validation happens afterwards)."""
     for text in overrides:
         path, value = parse_override(text)
+        if tuple(path) in FILE_KEYS and isinstance(value, str) and value.endswith(".csv"):
+            value = str(Path.cwd() / value)  # unchanged if already absolute
         set_path(data, path, value, f"--set {text!r}")
+
+
+def warnings(sc: Scenario) -> list[str]:
+    """What is valid but almost surely not meant (main scenario and each variant)."""
+    out = []
+    for name, scen in {"": sc, **sc.variants}.items():
+        where = f"{sc.file}: " + (f"variants.{name}: " if name else "")
+        if scen.metrics.start_s >= scen.duration_s:
+            out.append(f"{where}metrics.start_s ({scen.metrics.start_s:g} s) is not before "
+                       f"duration_s ({scen.duration_s:g} s): the metrics window is empty, so "
+                       "no tracking metric will be computed")
+    return out
 
 
 def _variants(data: dict[str, Any], file: str) -> dict[str, Scenario]:
@@ -112,11 +133,16 @@ def _disturbances(items: Any, file: str) -> tuple[Disturbance, ...]:
         key = f"disturbances[{i}]"
         if not isinstance(item, dict) or "kind" not in item:
             raise ScenarioError(file, f"{key}.kind", "a disturbance kind (required)")
+        params = {k: v for k, v in item.items() if k not in ("kind", "start_s", "end_s")}
+        for name, value in params.items():  # free-form, read by the component: finite numbers
+            _finite_numbers(value, f"{key}.{name}", file)
+            check_unit_rules(name, value, f"{key}.{name}", file)
         d = Disturbance(
             kind=convert(str, item["kind"], f"{key}.kind", file),
             start_s=convert(float, item.get("start_s", 0.0), f"{key}.start_s", file),
-            end_s=convert(float, item.get("end_s", float("inf")), f"{key}.end_s", file),
-            params={k: v for k, v in item.items() if k not in ("kind", "start_s", "end_s")},
+            end_s=convert(float, item.get("end_s", float("inf")), f"{key}.end_s", file,
+                          allow_inf=True),
+            params=params,
         )
         if d.end_s < d.start_s:
             raise ScenarioError(file, f"{key}.end_s", f"a time >= start_s ({d.start_s})", d.end_s)
@@ -124,8 +150,36 @@ def _disturbances(items: Any, file: str) -> tuple[Disturbance, ...]:
     return tuple(out)
 
 
+def _finite_numbers(value: Any, key: str, file: str) -> None:
+    """Refuse NaN / inf anywhere in a free-form value (lists and tables included)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ScenarioError(file, key, "a finite number", value)
+    if isinstance(value, list):
+        for i, v in enumerate(value):
+            _finite_numbers(v, f"{key}[{i}]", file)
+    elif isinstance(value, dict):
+        for k, v in value.items():
+            _finite_numbers(v, f"{key}.{k}", file)
+
+
+def _check_top_level(data: dict[str, Any], file: str) -> None:
+    """Unknown top-level keys and tables, with a did-you-mean over both."""
+    header_keys = [f.name for f in dataclasses.fields(ScenarioHeader)]
+    for name, value in data.items():
+        if name in SECTIONS or name in header_keys:
+            continue
+        is_table = isinstance(value, dict | list) and name not in header_keys
+        first = SECTIONS if is_table else tuple(header_keys)
+        close = difflib.get_close_matches(name, [*first, *SECTIONS, *header_keys], n=1)
+        shown = (f"[{close[0]}]" if close[0] in SECTIONS else f"'{close[0]}'") if close else ""
+        hint = f" (did you mean {shown}?)" if close else ""
+        raise ScenarioError(file, name, f"a known table or key{hint}; tables: "
+                            f"{', '.join(SECTIONS)}; keys: {', '.join(header_keys)}")
+
+
 def validate(data: dict[str, Any], file: str = "") -> Scenario:
     """Validate a raw scenario table into a `Scenario`."""
+    _check_top_level(data, file)
     header = parse_dataclass(ScenarioHeader, {k: v for k, v in data.items() if k not in SECTIONS},
                              "", file)
     for required in ("plant", "controller"):

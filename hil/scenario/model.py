@@ -10,6 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from hil.errors import ParamError
+
 
 @dataclass(frozen=True)
 class ComponentSpec:
@@ -28,9 +30,18 @@ class Disturbance:
     """
 
     kind: str
+    """What happens (payload, external_force, occlusion, ...): a kind one of the scenario's
+    components handles."""
     start_s: float = 0.0
+    """Simulated time the disturbance starts (s)."""
     end_s: float = float("inf")
+    """Simulated time it ends (s); inf = never."""
     params: dict[str, Any] = field(default_factory=dict)
+    """Every other key of the ``[[disturbances]]`` table, read by the component that models it."""
+
+
+#: Size of a built-in path when ``reference.size_mm`` is not given (mm).
+BUILTIN_SIZE_MM = 10.0
 
 
 @dataclass(frozen=True)
@@ -40,26 +51,49 @@ class ReferenceSpec:
     ``mode = "moving"`` moves the target along the path at constant speed, one cycle per
     ``period_s`` (the tracking tasks of §3.3, §6.6.3); ``"waypoints"`` visits the points one by
     one and holds each for ``dwell_s`` (point-to-point tasks of §4.3.3.1, §5.7.5).
+
+    A CSV path has 3 columns (x, y, z in mm, in the robot base frame) or 2 (the two in-plane
+    coordinates of ``plane``); a first row of names (``x_mm,y_mm,z_mm`` or ``x,y,z``, any order)
+    says which column is which. Its points are scaled about the file's origin, then offset.
     """
 
     path: str = "square"
-    size_mm: float = 10.0
+    """A built-in shape (square, circle, infinity, pentagram) or a .csv file of points; a
+    relative file name resolves from the scenario file's folder (from ``--set``: from the
+    current directory)."""
+    size_mm: float | None = None
+    """Size of the path (mm): a built-in's side or diameter (default 10); a CSV is rescaled so
+    that its largest extent is size_mm (default: the file's own size)."""
     scale: float = 1.0
+    """Factor multiplying the path after size_mm (1 = as is)."""
     plane: Literal["xy", "xz", "yz"] = "xz"
+    """Plane a built-in (or a 2-column CSV) is drawn in, in the robot base frame."""
     offset_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Translation added to every point (mm); a built-in starts here."""
     points: int = 400
+    """Number of points a built-in is sampled with."""
     mode: Literal["moving", "waypoints"] = "moving"
+    """moving: constant speed along the path; waypoints: hold each point for dwell_s."""
     period_s: float = 40.0
+    """Time of one cycle along the path, mode moving (s)."""
     dwell_s: float = 5.0
+    """Time the target holds each point, mode waypoints (s)."""
     cycles: int = 1
+    """Number of times the path is followed."""
     rate_hz: float = 20.0
+    """Rate the target is published at (Hz); each new target triggers a control step."""
 
     def __post_init__(self) -> None:
+        if self.size_mm is None and not self.path.endswith(".csv"):
+            object.__setattr__(self, "size_mm", BUILTIN_SIZE_MM)
         for name in ("size_mm", "scale", "period_s", "dwell_s", "rate_hz"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        if self.points < 2 or self.cycles < 1:
-            raise ValueError("points must be >= 2 and cycles >= 1")
+            value = getattr(self, name)
+            if value is not None and not value > 0:
+                raise ParamError(name, "a number > 0", value)
+        if self.points < 2:
+            raise ParamError("points", "an integer >= 2", self.points)
+        if self.cycles < 1:
+            raise ParamError("cycles", "an integer >= 1", self.cycles)
 
 
 @dataclass(frozen=True)
@@ -67,10 +101,21 @@ class MetricsSpec:
     """Which metrics to report. Tracking error and path deviation follow §6.6.3."""
 
     tracking_error: bool = True
+    """Report the distance of the tip to the current target (mean, RMS, max; mm)."""
     path_deviation: bool = True
+    """Report the distance of the tip to the nearest point of the path (mm)."""
     per_cycle: bool = True
+    """Also report each path cycle on its own (keys ``cycleN.*``)."""
     start_s: float = 0.0
+    """Rows before this simulated time are not scored (s): the approach onto the path."""
     reach_tolerance_mm: float = 0.0
+    """> 0: also report when and how often the tip came this close to its target (mm)."""
+
+    def __post_init__(self) -> None:
+        if self.start_s < 0:
+            raise ParamError("start_s", "a time >= 0 s", self.start_s)
+        if self.reach_tolerance_mm < 0:
+            raise ParamError("reach_tolerance_mm", "a distance >= 0 mm", self.reach_tolerance_mm)
 
 
 @dataclass(frozen=True)
@@ -78,8 +123,11 @@ class OutputsSpec:
     """Files to write (paths relative to the working directory)."""
 
     json: str = ""
+    """Metrics JSON file ("" = none; ``--json`` overrides)."""
     trace: str = ""
+    """Per-control-step trace, .csv or .parquet ("" = none; ``--trace`` overrides)."""
     plot: str = ""
+    """PNG of path vs tip, tracking error and actuators ("" = none; ``--plot`` overrides)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -87,10 +135,15 @@ class ScenarioHeader:
     """The plain top-level keys (schema for the part that is not a component table)."""
 
     name: str
+    """Scenario name, written to the JSON."""
     duration_s: float
+    """Simulated time to run (s)."""
     description: str = ""
+    """One line on what the scenario shows (``hil list scenarios``)."""
     seed: int = 0
+    """Seed of every random generator (noise, faults); same seed = same bytes."""
     physics_rate_hz: float = 1000.0
+    """Rate the plant's physics is stepped at (Hz)."""
     actuation_delay_s: float = -1.0
     """Delay of the controller's command reaching the plant (s); -1 = one physics step."""
     feedback: str = "ground_truth"
@@ -99,9 +152,15 @@ class ScenarioHeader:
 
     def __post_init__(self) -> None:
         if not self.duration_s > 0:
-            raise ValueError(f"duration_s must be > 0, got {self.duration_s}")
+            raise ParamError("duration_s", "a duration > 0 s", self.duration_s)
         if not self.physics_rate_hz > 0:
-            raise ValueError(f"physics_rate_hz must be > 0, got {self.physics_rate_hz}")
+            raise ParamError("physics_rate_hz", "a rate > 0 Hz", self.physics_rate_hz)
+        if self.seed < 0:
+            raise ParamError("seed", "an integer >= 0 (random generators take no negative "
+                             "seeds)", self.seed)
+        if self.actuation_delay_s < 0 and self.actuation_delay_s != -1.0:
+            raise ParamError("actuation_delay_s", "a delay >= 0 s, or -1 (one physics step)",
+                             self.actuation_delay_s)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -26,7 +26,7 @@ def test_ch3_square_mean_tracking_error_below_0_1_mm(tmp_path: Path) -> None:
     doc = json.loads(out.read_text())
     assert doc["scenario"] == "ch3-cc-square"
     assert doc["seed"] == 1
-    assert set(doc) == {"scenario", "seed", "metrics", "comparisons"}
+    assert set(doc) == {"scenario", "seed", "overrides", "metrics", "comparisons"}
     # thesis §3.3.1 reports 0.0443 mm; a 20 Hz loop lags a 1 mm/s target by ~0.05 mm
     assert 0.0 < doc["metrics"]["tracking_error_mean_mm"] < 0.1
     assert doc["metrics"]["control_steps"] == 1600
@@ -146,8 +146,8 @@ def test_variants_run_with_the_same_seed_and_fill_comparisons(tmp_path: Path) ->
     main_err = doc["metrics"]["tracking_error_mean_mm"]
     slow_err = comp["metrics"]["tracking_error_mean_mm"]
     assert slow_err > main_err  # half the gain lags a moving target twice as far
-    assert comp["main_vs_variant_pct"]["tracking_error_mean_mm"] == pytest.approx(
-        100 * (main_err - slow_err) / slow_err)
+    assert comp["variant_vs_main_pct"]["tracking_error_mean_mm"] == pytest.approx(
+        100 * (slow_err - main_err) / main_err)
     variant_trace = read_trace(tmp_path / "t.slow_gain.csv")
     assert len(variant_trace["t_s"]) == doc["metrics"]["control_steps"]
 
