@@ -238,6 +238,7 @@ def main(argv: list[str]) -> int:
     http_thread.start()
     host, port = server.server_address[:2]
     announce(f"http://{host}:{port}/stream")
+    announce(f'link = "http://{host}:{port}/stream"  # [devices.NAME] of type tip_camera')
     try:
         _capture_loop(server, emulator, args)
     finally:

@@ -217,6 +217,9 @@ def main(argv: list[str]) -> int:
         if task.done():
             task.result()
         print(f"127.0.0.1:{hub.port}", flush=True)
+        print(f'link = "socketcand://127.0.0.1:{hub.port}/can0"  # [devices.NAME] of type '
+              f"cia402_drives; drives: hil serve stepper --can socketcand://127.0.0.1:{hub.port}"
+              "/can0", flush=True)
         await task
 
     try:

@@ -3,12 +3,15 @@
 The drives (node ids 1..N) join the bus of ``--can`` (``socketcand://127.0.0.1:PORT/can0``
 through ``hil can-hub``, or ``virtual://CHANNEL`` in one process) and run on wall-clock time:
 every received frame is handled at once, and the motion is advanced every ``TICK_S``.
-Ctrl-C / SIGTERM stops cleanly with exit code 0.
+Ctrl-C / SIGTERM stops cleanly with exit code 0. If the hub goes away (its TCP connection is
+closed) the drives stop with a message and exit code 1: a run-time failure of the bus, like any
+other CAN error here (exit code 2 is kept for bad command-line usage, found before starting).
 """
 
 from __future__ import annotations
 
 import argparse
+import socket
 import sys
 import threading
 import time
@@ -23,6 +26,32 @@ from hil.links.can import open_bus
 from hil.process import announce, stop_on_signals
 
 TICK_S = 1e-3
+#: How often the hub connection is checked for end-of-stream while the bus is quiet (s).
+HUB_CHECK_S = 0.1
+
+
+class HubGone(Exception):
+    """The socketcand server closed the connection."""
+
+
+def _hub_socket(bus: can.BusABC) -> socket.socket | None:
+    """The TCP socket of a python-can socketcand bus (None for other interfaces).
+
+    python-can offers no public handle or end-of-stream signal: after the server closes, its
+    ``recv`` returns None at once, forever (a busy loop). The attribute is its private one.
+    """
+    sock = getattr(bus, "_SocketCanDaemonBus__socket", None)
+    return sock if isinstance(sock, socket.socket) else None
+
+
+def hub_closed(sock: socket.socket) -> bool:
+    """True if the peer closed the connection (end of stream, or reset), without reading."""
+    try:
+        return sock.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT) == b""
+    except BlockingIOError:
+        return False
+    except OSError:
+        return True
 
 
 def to_message(frame: CanFrame) -> can.Message:
@@ -45,10 +74,16 @@ def run_drives(bus: can.BusABC, drives: DriveBus, stop: threading.Event) -> None
 
     send(drives.boot(0.0))
     next_tick = TICK_S
+    sock = _hub_socket(bus)
+    next_check = HUB_CHECK_S
     while not stop.is_set():
         now = time.monotonic() - t0
         msg = bus.recv(timeout=max(0.0, next_tick - now))
         now = time.monotonic() - t0
+        if msg is None and sock is not None and now >= next_check:
+            if hub_closed(sock):
+                raise HubGone
+            next_check = now + HUB_CHECK_S
         if msg is not None and not msg.is_error_frame:
             try:
                 frame = from_message(msg)
@@ -83,8 +118,13 @@ def main(argv: list[str]) -> int:
     drives = DriveBus(args.nodes, faults=faults)
     stop = stop_on_signals()
     announce(f"stepper: {args.nodes} CiA 402 drives (node ids 1..{args.nodes}) on {args.can}")
+    announce(f'link = "{args.can}"  # [devices.NAME] of type cia402_drives')
     try:
         run_drives(bus, drives, stop)
+    except HubGone:
+        print(f"serve stepper: the CAN hub at {args.can} closed the connection (hub stopped?); "
+              "the drives stop", file=sys.stderr)
+        return 1
     except (can.CanError, OSError) as exc:
         print(f"serve stepper: bus error ({exc})", file=sys.stderr)
         return 1

@@ -167,6 +167,14 @@ class Server:
     def now(self) -> float:
         return time.monotonic() - self.t0
 
+    def link_urls(self) -> list[str]:
+        """The ``link`` values a scenario can use: the pty, and the TCP port if there is one."""
+        urls = [f"serial://{self.slave_path}"]
+        if self.listener is not None:
+            host, port = self.listener.getsockname()[:2]
+            urls.append(f"socket://{host}:{port}")
+        return urls
+
     def address_line(self) -> str:
         line = self.slave_path
         if self.listener is not None:
@@ -296,6 +304,8 @@ def main(argv: list[str]) -> int:
             os.unlink(args.link)
         os.symlink(server.slave_path, args.link)
     announce(server.address_line())
+    for url in server.link_urls():
+        announce(f'link = "{url}"  # [devices.NAME] of type ndi_aurora')
     try:
         server.serve_forever(stop)
     finally:

@@ -122,6 +122,8 @@ def main(argv: list[str]) -> int:
              f"udp://{host}:{port}; {args.fiber} {st.channels}x{st.gratings}, "
              f"{1e6 / st.scan_interval_us:g} Hz scan, {st.scans_per_datagram} scans/datagram, "
              f"{'standby' if args.standby else 'operational'}")
+    announce(f'link = "udp://{dest[0]}:{dest[1]}?remote={host}:{port}"  # [devices.NAME] of type '
+             'fbg_interrogator')
     try:
         _serve(sock, dest, emu, st, rng, args.fiber, args.duration, stop)
     finally:
