@@ -209,7 +209,8 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         try:
             vgraph = assemble(variant).graph
         except HilError as exc:
-            raise HilError(f"variants.{name}: {exc}") from None
+            msg = str(exc).removeprefix(f"{sc.file}: ")
+            raise HilError(f"{sc.file}: variants.{name}: {msg}") from None
         out.print(f"[green]ok[/]: variant {escape(name)} — {len(vgraph.nodes)} nodes, "
                   f"{len(vgraph.connections)} connections")
     for warning in scenario_warnings(sc):
@@ -276,9 +277,7 @@ def _cmd_scenarios() -> int:
 
     from hil.scenario.loader import scenario_dirs
 
-    table = Table(title="scenarios (hil run NAME)", title_justify="left")
-    for col in ("name", "description", "file"):
-        table.add_column(col, overflow="fold")
+    out.print("[bold]scenarios[/] (hil run NAME, hil validate NAME)")
     seen: set[str] = set()
     for d in scenario_dirs():
         for f in sorted(d.glob("*.toml")) if d.is_dir() else []:
@@ -289,8 +288,9 @@ def _cmd_scenarios() -> int:
                 desc = str(tomllib.loads(f.read_text()).get("description", ""))
             except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
                 desc = f"(cannot read: {exc})"
-            table.add_row(f.stem, escape(desc), escape(str(f)))
-    out.print(table)
+            out.print(f"  [bold cyan]{escape(f.stem)}[/]  [dim]{escape(str(f))}[/]",
+                      highlight=False)
+            out.print(Padding(escape(desc), (0, 0, 0, 6)), highlight=False)
     return 0
 
 

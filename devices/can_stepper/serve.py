@@ -44,6 +44,12 @@ def _hub_socket(bus: can.BusABC) -> socket.socket | None:
     return sock if isinstance(sock, socket.socket) else None
 
 
+def _hub_gone(exc: BaseException) -> bool:
+    """Whether an error means the server went away (end of stream, broken pipe, reset)."""
+    gone = (HubGone, BrokenPipeError, ConnectionResetError, ConnectionAbortedError)
+    return isinstance(exc, gone) or isinstance(exc.__cause__, gone)
+
+
 def hub_closed(sock: socket.socket) -> bool:
     """True if the peer closed the connection (end of stream, or reset), without reading."""
     try:
@@ -121,11 +127,11 @@ def main(argv: list[str]) -> int:
     announce(f'link = "{args.can}"  # [devices.NAME] of type cia402_drives')
     try:
         run_drives(bus, drives, stop)
-    except HubGone:
-        print(f"serve stepper: the CAN hub at {args.can} closed the connection (hub stopped?); "
-              "the drives stop", file=sys.stderr)
-        return 1
-    except (can.CanError, OSError) as exc:
+    except (HubGone, can.CanError, OSError) as exc:
+        if _hub_gone(exc):
+            print(f"serve stepper: the CAN hub at {args.can} closed the connection (hub "
+                  "stopped?); the drives stop", file=sys.stderr)
+            return 1
         print(f"serve stepper: bus error ({exc})", file=sys.stderr)
         return 1
     finally:
