@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from hil.clock import SimClock
@@ -140,7 +141,7 @@ def measure(name: str, variant: str, target_rtf: float, overrides: list[str]) ->
 
 def _breakdown(console: Console, f: SimFigures) -> None:
     total = f.profile.total_s() or 1e-9
-    t = Table(title=f"{f.label}: where the time goes (profiled run, exclusive seconds)")
+    t = Table(title=f"{escape(f.label)}: where the time goes (profiled run, exclusive seconds)")
     for col in ("node", "seconds", "share", "calls"):
         t.add_column(col, justify="left" if col == "node" else "right")
     calls: dict[str, int] = {}
@@ -170,7 +171,7 @@ def main(argv: list[str]) -> int:
         label = name + (f" [{variant}]" if variant else "")
         if args.only and args.only not in label:
             continue
-        console.print(f"running {label} ...")
+        console.print(f"running {escape(label)} ...")
         figures.append(measure(name, variant, target, args.overrides))
     for f in figures:
         _breakdown(console, f)
@@ -182,7 +183,7 @@ def main(argv: list[str]) -> int:
         target_here = f.target_rtf * args.speed_ratio
         ok = "" if not f.target_rtf else ("meets" if f.rtf >= target_here else "BELOW")
         over_ok = "ok" if f.overhead <= OVERHEAD_TARGET else f"> {OVERHEAD_TARGET:.0%}"
-        t.add_row(f.label, f"{f.simulated_s:g}", f"{f.wall_s:.2f}", f"{f.rtf:.1f}x",
+        t.add_row(escape(f.label), f"{f.simulated_s:g}", f"{f.wall_s:.2f}", f"{f.rtf:.1f}x",
                   f"{target_here:.0f}x" if f.target_rtf else "-", f"{f.plant_alone_s:.3f}",
                   f"{f.controller_s:.3f}", f"{f.overhead:.0%} ({over_ok})", ok)
     console.print(t)

@@ -1,12 +1,19 @@
-"""Contracts of the pluggable components a scenario names: plants and controllers.
+"""The one component protocol: plants, devices, estimators, fusers, controllers and tasks.
 
-(Devices are in `hil.device`.) Each component class has a ``Params`` frozen dataclass, which is
-the schema of its scenario table, and a factory classmethod that returns graph nodes. Ports by
-convention, so the assembler can wire any plant to any controller:
+Every component class (found by name in the ``continuum_hil.<kind>`` entry points) has a
+``Params`` frozen dataclass, the schema of its scenario table, and
+``add(name, params, ctx) -> {port name: "node.port"}``, which adds its node(s) to
+``ctx.builder`` and says where its ports are. The assembler records outputs under
+``<name>.<port>`` in ``ctx.outputs``, so later components find their inputs by scenario name
+(``"camera.frames"``, ``"fusion.pose"``), and a scenario's ``inputs = {port = "name.output"}``
+table can connect any declared input of a component to any output. Ports by convention:
 
-* plant node: input ``actuator_command`` (ActuatorCommand), output ``state`` (PlantState);
-* controller node: inputs ``feedback`` (TipPose) and ``target`` (Target; a new target triggers
-  a control step), output ``command`` (ActuatorCommand).
+* plant: input ``actuator_command`` (ActuatorCommand), outputs ``state`` (PlantState, sampled;
+  ground truth, for emulators and the trace only) and plant-specific ones (``contact``);
+* controller: inputs ``feedback`` (TipPose) and ``target`` (a task's target; a new target
+  triggers a control step), output ``command`` (ActuatorCommand);
+* task: output ``target``; optional input ``feedback`` (what the task sees of the tip);
+* device: see `hil.device`; estimator / fuser: outputs of their own choosing.
 """
 
 from __future__ import annotations
@@ -34,7 +41,7 @@ class PlantInfo:
     physics_rate_hz: float
 
 
-@dataclass(frozen=True)
+@dataclass
 class AssemblyContext:
     """What a component needs to add itself to a graph.
 
@@ -53,6 +60,7 @@ class AssemblyContext:
     #: Outputs added so far, by scenario name: ``"fbg.peaks"`` -> ``"fbg.peaks"`` (node.port),
     #: ``"em.sensor0"``, ``"tip_from_fbg.pose"``... Estimators and fusers find their inputs here.
     outputs: dict[str, str] = field(default_factory=dict)
+    physics_rate_hz: float = 1000.0
 
     def output(self, name: str, wanted_by: str) -> str:
         """The node.port of a named output; HilError naming who wanted it and what exists."""
@@ -65,10 +73,33 @@ class AssemblyContext:
         return self.outputs[name]
 
 
-class Plant:
-    """Base of a plant factory (registered under ``continuum_hil.plants``)."""
+class Component:
+    """Base of every component factory: a ``Params`` schema and ``add``."""
 
     Params: ClassVar[type] = NoParams
+    #: Disturbance kinds (``[[disturbances]] kind``) this component models.
+    disturbance_kinds: ClassVar[tuple[str, ...]] = ()
+
+    @classmethod
+    def add(cls, name: str, params: Any, ctx: AssemblyContext) -> dict[str, str]:
+        """Add node(s) to ``ctx.builder``; return ``{port: "node.port"}``."""
+        raise NotImplementedError
+
+
+class Plant(Component):
+    """Base of a plant factory (registered under ``continuum_hil.plants``).
+
+    Subclasses implement ``create``; ``add`` puts the node in the graph, records the plant's
+    actuators in ``ctx`` and returns every output of the node.
+    """
+
+    @classmethod
+    def add(cls, name: str, params: Any, ctx: AssemblyContext) -> dict[str, str]:
+        node, info = cls.create(name, params, ctx.physics_rate_hz, ctx.disturbances,
+                                scenario_dir=ctx.scenario_dir)
+        ctx.builder.add(node)
+        ctx.plant, ctx.plant_actuators = info, info.actuator_names
+        return {port: f"{name}.{port}" for port in node.outputs}
 
     @classmethod
     def create(cls, name: str, params: Any, physics_rate_hz: float,
@@ -81,7 +112,7 @@ class Plant:
         raise NotImplementedError
 
 
-class Estimator:
+class Estimator(Component):
     """Base of an estimator or fuser factory (``continuum_hil.estimators`` / ``.fusers``).
 
     ``add`` finds its inputs with ``ctx.output(name, ...)``, adds its node(s) and returns
@@ -89,18 +120,18 @@ class Estimator:
     later components, the controller's ``feedback`` and the trace (``est.*``) can use them.
     """
 
-    Params: ClassVar[type] = NoParams
-    disturbance_kinds: ClassVar[tuple[str, ...]] = ()
+
+class Controller(Component):
+    """Base of a controller factory (registered under ``continuum_hil.controllers``).
+
+    Subclasses implement ``create`` (one node); ``add`` adds it and returns its ports.
+    """
 
     @classmethod
     def add(cls, name: str, params: Any, ctx: AssemblyContext) -> dict[str, str]:
-        raise NotImplementedError
-
-
-class Controller:
-    """Base of a controller factory (registered under ``continuum_hil.controllers``)."""
-
-    Params: ClassVar[type] = NoParams
+        node = cls.create(name, params, ctx)
+        ctx.builder.add(node)
+        return {port: f"{name}.{port}" for port in (*node.inputs, *node.outputs)}
 
     @classmethod
     def create(cls, name: str, params: Any, ctx: AssemblyContext) -> Node:

@@ -19,7 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from hil.components import AssemblyContext
+from hil.components import AssemblyContext, Component
 from hil.links.memory import MemoryLinkParams
 from hil.node import Node
 
@@ -45,8 +45,9 @@ class DeviceParams:
         return MemoryLinkParams(self.latency_s, self.jitter_s, self.drop_probability, ordered)
 
 
-class Device:
-    """Base of a device family's graph factory. ``add`` returns the driver's output paths.
+class Device(Component):
+    """Base of a device family's graph factory (`hil.components` protocol): ``add`` returns the
+    driver's output paths.
 
     ``role = "sensor"``: the outputs are measurements (traced as ``dev.<name>.<output>``).
     ``role = "actuator"`` (drives): ``add`` returns ``{"command": input path taking the

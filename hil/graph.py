@@ -94,6 +94,10 @@ class GraphBuilder:
             raise GraphError(f"{node!r} has no output {port!r}; outputs: {', '.join(outputs)}")
         return outputs[port]
 
+    def outputs_paths(self) -> set[str]:
+        """Every ``node.output`` added so far."""
+        return {p.path for n in self._nodes.values() for p in n.outputs.values()}
+
     def input_port(self, path: str | InputPort) -> InputPort:
         if isinstance(path, InputPort):
             return path

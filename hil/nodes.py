@@ -76,11 +76,12 @@ class TraceRecorder(Node):
     ``dev.<device>.<output>`` for device measurements), so estimates never mix with the truth.
     """
 
-    def __init__(self, name: str, taps: dict[str, type[Message]]) -> None:
+    def __init__(self, name: str, taps: dict[str, type[Message]],
+                 target_type: type[Message] = Target) -> None:
         super().__init__(name)
         self.taps = {prefix: self.port_name(prefix) for prefix in taps}
         self.declare_input("command", ActuatorCommand, on_message=self._on_command)
-        self.declare_input("target", Target)
+        self.declare_input("target", target_type)
         self.declare_input("ground_truth", PlantState)
         for prefix, msg_type in taps.items():
             self.declare_input(self.taps[prefix], msg_type, required=False)

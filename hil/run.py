@@ -75,7 +75,8 @@ def run_scenario(sc: Scenario, *, realtime: bool = False,
     runtime.run(sc.duration_s, progress)
     wall = time.perf_counter() - t0
     table = rows_to_table(runtime.contexts[RECORDER].state)
-    scores = metrics.compute(table, assembly.path_mm, assembly.closed, sc.metrics) if table else {}
+    scores = assembly.task.metrics(table, assembly.task_params, sc.metrics, assembly.path_mm,
+                                   assembly.closed) if table else {}
     lateness = clock.max_lateness_s if isinstance(clock, WallClock) else 0.0
     watch = runtime.contexts.get(STREAMS)
     streams = tuple(watch.state) if watch is not None else ()

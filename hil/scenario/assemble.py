@@ -1,9 +1,11 @@
 """Turn a validated `Scenario` into a `Graph`: components found by name, wired by role.
 
-Wiring: plant.state -> ground_truth -> (feedback) -> controller; reference.target ->
-controller.target; controller.command -> plant.actuator_command after the actuation delay
-(the loop closes through that delay); devices, estimators and fusers add themselves and
-return their outputs; the recorder taps target, truth, estimates and commands.
+Every component is added by the one protocol (`hil.components.Component.add`): plant, devices,
+estimators, fusers, the task and the controller, in that order; their outputs are recorded by
+scenario name. Default wiring: plant.state -> ground_truth -> (feedback) -> controller and task;
+task.target -> controller.target; controller.command -> plant.actuator_command after the
+actuation delay, or through the drives' bytes. A component's ``inputs`` table overrides or adds
+connections by name. The recorder taps target, truth, estimates and commands.
 """
 
 from __future__ import annotations
@@ -15,16 +17,18 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hil import paths, registry
+from hil import registry
 from hil.components import AssemblyContext, PlantInfo
 from hil.errors import HilError, ScenarioError
 from hil.graph import Graph, GraphBuilder
-from hil.nodes import GroundTruthPose, ReferenceNode, TraceRecorder
-from hil.scenario.model import Scenario
+from hil.nodes import GroundTruthPose, TraceRecorder
+from hil.scenario.model import ComponentSpec, Scenario
 from hil.streams import StreamSpec, StreamWatch
+from hil.tasks import reference_polyline
 
 RECORDER = "recorder"
 STREAMS = "streams"
+TASK = "task"
 
 
 @dataclass(frozen=True)
@@ -35,21 +39,15 @@ class Assembly:
     path_mm: NDArray[np.float64]
     closed: bool
     plant: PlantInfo
+    task: Any = None
+    """The task component class (it scores the run) and its parameters."""
+    task_params: Any = None
 
 
 def reference_path(sc: Scenario) -> tuple[NDArray[np.float64], bool]:
-    """The reference polyline (n, 3) mm and whether it is closed."""
-    ref = sc.reference
-    if ref.path.endswith(".csv"):
-        base = Path(sc.file).parent if sc.file else Path.cwd()
-        pts = paths.csv_path(base / ref.path, ref.scale, ref.offset_mm, plane=ref.plane,
-                             size_mm=ref.size_mm)
-        return pts, bool(np.allclose(pts[0], pts[-1]))
-    if ref.path not in paths.BUILTIN:
-        raise ScenarioError(sc.file, "reference.path", f"one of {', '.join(paths.BUILTIN)} or a "
-                            ".csv file", ref.path)
-    return paths.builtin_path(ref.path, ref.points, ref.size_mm * ref.scale, ref.plane,
-                              ref.offset_mm), True
+    """The reference polyline (n, 3) mm of ``sc`` and whether it is closed."""
+    scenario_dir = str(Path(sc.file).parent) if sc.file else str(Path.cwd())
+    return reference_polyline(sc.reference, scenario_dir, sc.file)
 
 
 def _check_disturbances(sc: Scenario, claimed: set[str]) -> None:
@@ -70,62 +68,70 @@ def assemble(sc: Scenario) -> Assembly:
         raise HilError(f"{sc.file or 'scenario'}: {exc}") from None
 
 
+def _add(kind: str, name: str, spec: ComponentSpec, ctx: AssemblyContext,
+         claimed: set[str], wiring: list[tuple[str, str, str]]) -> tuple[Any, dict[str, str]]:
+    """Add one component by the common protocol; record its outputs and its named inputs."""
+    comp = registry.load(kind, spec.type)
+    claimed |= set(comp.disturbance_kinds)
+    ports = comp.add(name, spec.params, ctx)
+    ctx.outputs.update({f"{name}.{port}": path for port, path in ports.items()
+                        if path in ctx.builder.outputs_paths()})
+    for port, src in spec.inputs.items():
+        wiring.append((f"{spec.key}.inputs.{port}", src, ports.get(port, f"{name}.{port}")))
+    return comp, ports
+
+
 def _assemble(sc: Scenario) -> Assembly:
     b = GraphBuilder()
     disturbances: dict[str, list[Any]] = {}
     for d in sc.disturbances:
         disturbances.setdefault(d.kind, []).append(d)
     claimed: set[str] = set()
-
-    plant_cls = registry.load("plants", sc.plant.type)
-    claimed |= set(getattr(plant_cls, "disturbance_kinds", ()))
+    wiring: list[tuple[str, str, str]] = []  # (scenario key, source name, input path)
     scenario_dir = str(Path(sc.file).parent) if sc.file else "."
-    plant_node, info = plant_cls.create("plant", sc.plant.params, sc.physics_rate_hz, disturbances,
-                                        scenario_dir=scenario_dir)
-    b.add(plant_node)
-    ctx = AssemblyContext(b, "plant.state", info.actuator_names, sc.seed, disturbances,
-                          scenario_dir, plant=info)
+    ctx = AssemblyContext(b, "plant.state", (), sc.seed, disturbances, scenario_dir,
+                          physics_rate_hz=sc.physics_rate_hz)
+    _add("plants", "plant", sc.plant, ctx, claimed, wiring)
+    info = ctx.plant
+    assert info is not None
+    ctx.outputs.pop("plant.state", None)  # ground truth is not a measurement: opt in explicitly
 
     taps: dict[str, str] = {}  # trace column prefix -> output path
     streams: list[tuple[StreamSpec, str]] = []  # required device streams -> output path
     actuator: dict[str, str] = {}
     actuator_name = ""
     for name, spec in sc.devices.items():
-        dev = registry.load("devices", spec.type)
-        claimed |= set(getattr(dev, "disturbance_kinds", ()))
-        outputs = dev.add(name, spec.params, ctx)
-        ctx.outputs.update({f"{name}.{out}": path for out, path in outputs.items()})
+        dev, outputs = _add("devices", name, spec, ctx, claimed, wiring)
         period, link = 1.0 / spec.params.rate_hz, spec.params.link
-        measured = {"state": outputs["state"]} if dev.role == "actuator" and "state" in outputs \
-            else outputs if dev.role != "actuator" else {}
-        streams += [(StreamSpec(name, out, link, period), path) for out, path in measured.items()]
-        if getattr(dev, "role", "sensor") == "actuator":
+        if dev.role == "actuator":
             if actuator:
                 raise ScenarioError(sc.file, f"devices.{name}", "at most one actuator device")
             actuator, actuator_name = outputs, name
+            measured = {"state": outputs["state"]} if "state" in outputs else {}
         else:
+            measured = outputs
             taps |= {f"dev.{name}.{out}": path for out, path in outputs.items()}
-    for kind, table in (("estimators", sc.estimators),
-                        ("fusers", {"fusion": sc.fusion} if sc.fusion else {})):
-        for name, spec in table.items():
-            comp = registry.load(kind, spec.type)
-            claimed |= set(getattr(comp, "disturbance_kinds", ()))
-            outputs = comp.add(name, spec.params, ctx)
-            ctx.outputs.update({f"{name}.{out}": path for out, path in outputs.items()})
-            taps |= {f"est.{name}.{out}": path for out, path in outputs.items()}
-
-    path_mm, closed = reference_path(sc)
-    b.add(ReferenceNode("reference", path_mm, closed, sc.reference))
+        streams += [(StreamSpec(name, out, link, period), path) for out, path in measured.items()]
     b.add(GroundTruthPose("ground_truth"))
     b.connect("plant.state", "ground_truth.plant")
+    ctx.outputs["ground_truth.pose"] = "ground_truth.pose"
+    for kind, table in (("estimators", sc.estimators), ("fusers", sc.fusers)):
+        for name, spec in table.items():
+            _, outputs = _add(kind, name, spec, ctx, claimed, wiring)
+            taps |= {f"est.{name}.{out}": path for out, path in outputs.items()
+                     if path in b.outputs_paths()}
 
-    ctrl_cls = registry.load("controllers", sc.controller.type)
-    claimed |= set(getattr(ctrl_cls, "disturbance_kinds", ()))
-    b.add(ctrl_cls.create("controller", sc.controller.params, ctx))
     feedback = "ground_truth.pose" if sc.feedback == "ground_truth" else \
         ctx.outputs.get(sc.feedback, sc.feedback)
-    b.connect(feedback, "controller.feedback")
-    b.connect("reference.target", "controller.target")
+    task_spec = sc.task or ComponentSpec("path", sc.reference, "reference")
+    task_cls, task_ports = _add("tasks", TASK, task_spec, ctx, claimed, wiring)
+    ctrl_cls, _ = _add("controllers", "controller", sc.controller, ctx, claimed, wiring)
+    named = {w[2] for w in wiring}
+    for dst in ("controller.feedback", task_ports.get("feedback", "")):
+        if dst and dst not in named:
+            b.connect(feedback, dst)
+    if "controller.target" not in named:
+        b.connect(task_ports["target"], "controller.target")
     if actuator:  # commands reach the plant through the drives' bytes (the link closes the loop)
         b.connect("controller.command", actuator["command"])
         # emulated drives (memory link) move the simulated plant with their rotor positions;
@@ -133,11 +139,14 @@ def _assemble(sc: Scenario) -> Assembly:
         b.connect(actuator.get("actuators", actuator.get("state", "")), "plant.actuator_position")
         if "state" in actuator:
             taps[f"dev.{actuator_name}.state"] = actuator["state"]
-            if "actuator_state" in b.node("controller").inputs:
+            if "actuator_state" in b.node("controller").inputs and \
+                    "controller.actuator_state" not in named:
                 b.connect(actuator["state"], "controller.actuator_state")
     else:
         delay = sc.actuation_delay_s if sc.actuation_delay_s >= 0 else 1.0 / sc.physics_rate_hz
         b.connect("controller.command", "plant.actuator_command", delay_s=delay)
+    for key, src, dst in wiring:
+        b.connect(ctx.output(src, wanted_by=key), dst)
     _check_disturbances(sc, claimed)
 
     if streams:
@@ -145,10 +154,12 @@ def _assemble(sc: Scenario) -> Assembly:
         for i, (_, path) in enumerate(streams):
             b.connect(path, f"{STREAMS}.{StreamWatch.port(i)}")
     taps = {"est.feedback": feedback} | taps
-    b.add(TraceRecorder(RECORDER, {k: b.output_port(v).msg_type for k, v in taps.items()}))
+    b.add(TraceRecorder(RECORDER, {k: b.output_port(v).msg_type for k, v in taps.items()},
+                        target_type=b.output_port(task_ports["target"]).msg_type))
     b.connect("controller.command", f"{RECORDER}.command")
-    b.connect("reference.target", f"{RECORDER}.target")
+    b.connect(task_ports["target"], f"{RECORDER}.target")
     b.connect("plant.state", f"{RECORDER}.ground_truth")
     for prefix, path in taps.items():
         b.connect(path, f"{RECORDER}.{TraceRecorder.port_name(prefix)}")
-    return Assembly(b.build(), path_mm, closed, info)
+    path_mm, closed = task_cls.path_mm(task_spec.params, scenario_dir, sc.file)
+    return Assembly(b.build(), path_mm, closed, info, task_cls, task_spec.params)

@@ -26,8 +26,8 @@ from hil.scenario.model import (
 )
 from hil.schema import check_unit_rules, convert, parse_dataclass
 
-SECTIONS = ("plant", "controller", "devices", "estimators", "fusion", "disturbances",
-            "reference", "metrics", "outputs", "variants")
+SECTIONS = ("plant", "controller", "devices", "estimators", "fusion", "fusers", "task",
+            "disturbances", "reference", "metrics", "outputs", "variants")
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -114,9 +114,13 @@ def _component(kind: str, key: str, table: Any, file: str) -> ComponentSpec:
         hint = registry.unknown_name_hint(type_name, known)
         raise ScenarioError(file, f"{key}.type", f"a registered {kind[:-1]} type{hint}", type_name)
     factory = registry.load(kind, type_name)
-    rest = {k: v for k, v in table.items() if k != "type"}
+    rest = {k: v for k, v in table.items() if k not in ("type", "inputs")}
     params = parse_dataclass(factory.Params, rest, key, file)
-    return ComponentSpec(type=type_name, params=params, key=key)
+    inputs = table.get("inputs", {})
+    if not isinstance(inputs, dict) or not all(isinstance(v, str) for v in inputs.values()):
+        raise ScenarioError(file, f"{key}.inputs", 'a table of port = "name.output" strings',
+                            inputs)
+    return ComponentSpec(type=type_name, params=params, key=key, inputs=dict(inputs))
 
 
 def _components(kind: str, key: str, tables: Any, file: str) -> dict[str, ComponentSpec]:
@@ -185,7 +189,12 @@ def validate(data: dict[str, Any], file: str = "") -> Scenario:
     for required in ("plant", "controller"):
         if required not in data:
             raise ScenarioError(file, required, "a table with a 'type' key (required)")
-    fusion = data.get("fusion")
+    fusers = _components("fusers", "fusers", data.get("fusers", {}), file)
+    if "fusion" in data:
+        if "fusion" in fusers:
+            raise ScenarioError(file, "fusion", "either [fusion] or [fusers.fusion], not both")
+        fusers = {"fusion": _component("fusers", "fusion", data["fusion"], file)} | fusers
+    task = data.get("task")
     return Scenario(
         **{f.name: getattr(header, f.name) for f in dataclasses.fields(header)},
         file=file,
@@ -193,7 +202,8 @@ def validate(data: dict[str, Any], file: str = "") -> Scenario:
         controller=_component("controllers", "controller", data["controller"], file),
         devices=_components("devices", "devices", data.get("devices", {}), file),
         estimators=_components("estimators", "estimators", data.get("estimators", {}), file),
-        fusion=None if fusion is None else _component("fusers", "fusion", fusion, file),
+        fusers=fusers,
+        task=None if task is None else _component("tasks", "task", task, file),
         disturbances=_disturbances(data.get("disturbances", []), file),
         reference=parse_dataclass(ReferenceSpec, data.get("reference", {}), "reference", file),
         metrics=parse_dataclass(MetricsSpec, data.get("metrics", {}), "metrics", file),

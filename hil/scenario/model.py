@@ -15,11 +15,16 @@ from hil.errors import ParamError
 
 @dataclass(frozen=True)
 class ComponentSpec:
-    """A registry ``type`` and its validated parameters (a ``Params`` instance)."""
+    """A registry ``type`` and its validated parameters (a ``Params`` instance).
+
+    ``inputs`` (the table's ``inputs = {port = "name.output"}``) connects inputs the component
+    declares to outputs of other components, by their scenario names.
+    """
 
     type: str
     params: Any
     key: str  # where it was declared, e.g. "devices.fbg"
+    inputs: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -172,7 +177,12 @@ class Scenario(ScenarioHeader):
     file: str = ""
     devices: dict[str, ComponentSpec] = field(default_factory=dict)
     estimators: dict[str, ComponentSpec] = field(default_factory=dict)
-    fusion: ComponentSpec | None = None
+    fusers: dict[str, ComponentSpec] = field(default_factory=dict)
+    """``[fusers.NAME]`` tables (``[fusion]`` is the fuser named "fusion"); several can run
+    side by side, ``feedback`` picks the one the controller sees."""
+    task: ComponentSpec | None = None
+    """``[task]``: what the controller pursues (``lesions``, ``teleop``, ``image_targets``...);
+    without it the ``path`` task follows ``[reference]``."""
     disturbances: tuple[Disturbance, ...] = ()
     reference: ReferenceSpec = field(default_factory=ReferenceSpec)
     metrics: MetricsSpec = field(default_factory=MetricsSpec)
