@@ -8,6 +8,7 @@ an optional odd quadratic term c * s * |s| (monotone for c >= 0) for either law.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -96,6 +97,23 @@ class ActuationMap:
         linear = self.law == "linear"
         base = s / alpha if linear else dl_max * np.tanh(s / (alpha * dl_max))
         return base + quad * s * np.abs(s)
+
+    def elongation_t(self, steps: list[float]) -> list[float]:
+        """``elongation_mm`` for n plain floats (no arrays: the plants' hot path)."""
+        if len(steps) != self.n_chambers:
+            raise ValueError(f"steps must have {self.n_chambers} values, got {len(steps)}")
+        alpha = self.steps_per_mm
+        if self.law == "linear":
+            out = [s / a for s, a in zip(steps, alpha, strict=True)]
+        else:
+            dl_max = self.max_elongation_mm
+            assert dl_max is not None
+            out = [m * math.tanh(s / (a * m)) for s, a, m in zip(steps, alpha, dl_max,
+                                                                strict=True)]
+        quad = self.quadratic_mm_per_step2
+        if quad is not None:
+            out = [e + c * s * abs(s) for e, c, s in zip(out, quad, steps, strict=True)]
+        return out
 
     def elongation_derivative_mm_per_step(self, steps: ArrayLike) -> FloatArray:
         """d(elongation)/d(steps) (n,) mm/step, the diagonal of the map's Jacobian."""

@@ -23,7 +23,14 @@ from devices.physics import fixtures, la_phantom
 from devices.physics.catheter import CatheterParams, CatheterState
 from devices.physics.la_phantom import PhantomParams
 from devices.physics.nodes import PlantNode, _info
-from devices.physics.state import RobotState, frozen, slew_actuators
+from devices.physics.state import (
+    RobotState,
+    check_advance,
+    frozen,
+    read_only,
+    slew_actuators,
+    slew_scalar,
+)
 from hil.components import Plant, PlantInfo
 from hil.messages import TissueContact
 from hil.node import Context, Node
@@ -99,6 +106,46 @@ class CatheterRobot:
                                                                self.params.cam_radius_mm)),
                              state.actuator_position[1], state.actuator_position[2]])
         return CatheterState(q, state.time_s + dt_s, distal=cath.transmit(self.params, prev, q))
+
+    def advance(self, state: RobotState, actuator_command: ArrayLike, n_steps: int,
+                dt_s: float) -> RobotState:
+        """``n_steps`` x ``step(state, actuator_command, dt_s)`` with the command held.
+
+        The first step is taken as ``step`` (it clamps a start outside the limits and leaves
+        each play's output within its band). From there the handle moves monotonically towards
+        the clamped command, and a play fed a monotone input ends at play(y, x_end) — also for
+        the tendon, whose band grows with |dL| but whose edges dL -/+ half stay monotone in dL
+        (friction < 2) while the knob stays where sin is monotone. Otherwise a scalar loop.
+        """
+        p = self.params
+        cmd = check_advance(actuator_command, 3, n_steps, dt_s)
+        if n_steps == 0:
+            return state
+        first = self.step(state, cmd, dt_s)
+        rest = n_steps - 1
+        if rest == 0:
+            return first
+        assert isinstance(first, CatheterState)
+        speed, lower, upper = p.max_actuator_speed, p.lower_limits, p.upper_limits
+        q1 = first.actuator_position.tolist()
+        y_dl, y_rot, y_ins = first.distal.tolist()
+        q = [slew_scalar(q1[i], cmd[i], rest, speed[i] * dt_s, lower[i], upper[i])
+             for i in range(3)]
+        r, play_mm, friction = p.cam_radius_mm, p.tendon_play_mm, p.tendon_friction
+        half_pi = 0.5 * math.pi
+        if friction < 2.0 and max(abs(q1[0]), abs(q[0])) <= half_pi:
+            dl = 2.0 * r * math.sin(q[0])
+            y_dl = cath.play(y_dl, dl, 0.5 * (play_mm + friction * abs(dl)))
+        else:  # non-monotone band edges: step the tendon play one step at a time
+            knob, d = q1[0], speed[0] * dt_s
+            for _ in range(rest):
+                knob = min(max(knob + min(max(cmd[0] - knob, -d), d), lower[0]), upper[0])
+                dl = 2.0 * r * math.sin(knob)
+                y_dl = cath.play(y_dl, dl, 0.5 * (play_mm + friction * abs(dl)))
+        distal = [y_dl, cath.play(y_rot, q[1], 0.5 * p.rotation_play_rad),
+                  cath.play(y_ins, q[2], 0.5 * p.insertion_play_mm)]
+        return CatheterState(read_only(q), state.time_s + n_steps * dt_s,
+                             distal=read_only(distal))
 
     def tip_bend_rad(self, state: RobotState) -> float:
         """True tip bend theta_n (rad) in the bending plane (0 when straight)."""

@@ -104,23 +104,82 @@ class ChamberParams:
         return np.array(out)
 
 
-@dataclass(frozen=True, eq=False)
 class ChamberState:
-    """Stepper positions, delivered volumes and gauge pressures, each (3,)."""
+    """Stepper positions, delivered volumes and gauge pressures, each (3,) (read-only arrays).
 
-    steps: FloatArray
-    volume_mm3: FloatArray
-    pressure_kpa: FloatArray
+    Immutable. Holds plain floats (``steps_t``, ``volume_t``, ``pressure_t``) and builds the
+    arrays on first access. ``deferred`` states leave the pressure to be solved from the volume
+    on first use (Newton from 0: the same root to ~1e-14), so ``advance`` pays for it only
+    when someone reads it.
+    """
 
-    def __post_init__(self) -> None:
-        for name in ("steps", "volume_mm3", "pressure_kpa"):
-            value = getattr(self, name)
-            if not (isinstance(value, np.ndarray) and value.dtype == np.float64):
-                value = np.array(value, dtype=float)
-            elif value.flags.writeable:  # copy: the caller may still hold and change it
-                value = value.copy()
-            value.setflags(write=False)
-            object.__setattr__(self, name, value)
+    __slots__ = ("steps_t", "volume_t", "_pressure", "_params", "_arrays")
+
+    def __init__(self, steps: ArrayLike, volume_mm3: ArrayLike, pressure_kpa: ArrayLike) -> None:
+        self.steps_t = _floats(steps)
+        self.volume_t = _floats(volume_mm3)
+        self._pressure: tuple[float, ...] | None = _floats(pressure_kpa)
+        self._params: ChamberParams | None = None
+        self._arrays: dict[str, FloatArray] = {}
+
+    @classmethod
+    def deferred(cls, params: ChamberParams, steps: tuple[float, ...],
+                 volume_mm3: tuple[float, ...]) -> ChamberState:
+        """A state whose pressures are solved (by ``params``) on first use."""
+        out = cls.__new__(cls)
+        out.steps_t, out.volume_t = steps, volume_mm3
+        out._pressure, out._params, out._arrays = None, params, {}
+        return out
+
+    @property
+    def pressure_t(self) -> tuple[float, ...]:
+        """Gauge pressures (kPa) as floats (solved now if deferred)."""
+        if self._pressure is None:
+            assert self._params is not None
+            self._pressure = tuple(_pressure(self._params, i, v, 0.0)
+                                   for i, v in enumerate(self.volume_t))
+        return self._pressure
+
+    def _array(self, name: str, values: tuple[float, ...]) -> FloatArray:
+        arr = self._arrays.get(name)
+        if arr is None:
+            arr = np.array(values, dtype=float)
+            arr.setflags(write=False)
+            self._arrays[name] = arr
+        return arr
+
+    @property
+    def steps(self) -> FloatArray:
+        """Stepper positions (3,) steps."""
+        return self._array("steps", self.steps_t)
+
+    @property
+    def volume_mm3(self) -> FloatArray:
+        """Volume delivered to each chamber (3,) mm^3."""
+        return self._array("volume", self.volume_t)
+
+    @property
+    def pressure_kpa(self) -> FloatArray:
+        """Gauge pressure of each chamber (3,) kPa."""
+        return self._array("pressure", self.pressure_t)
+
+    def elongation_t(self, params: ChamberParams) -> tuple[float, ...]:
+        """Chamber elongations (mm) as floats: e = e_max tanh(p/p_s)."""
+        return tuple(em * math.tanh(p / ps) for em, p, ps in zip(
+            params.max_elongation_mm, self.pressure_t, params.saturation_pressure_kpa,
+            strict=True))
+
+    def __repr__(self) -> str:
+        return (f"ChamberState(steps={list(self.steps_t)}, volume_mm3={list(self.volume_t)}, "
+                f"pressure_kpa={list(self.pressure_t)})")
+
+
+def _floats(values: ArrayLike) -> tuple[float, ...]:
+    if isinstance(values, tuple) and all(type(v) is float for v in values):
+        return values
+    if isinstance(values, list) and all(type(v) is float for v in values):
+        return tuple(values)
+    return tuple(np.asarray(values, dtype=float).ravel().tolist())
 
 
 def solve_pressure_kpa(volume_mm3: float, area_mm2: float, max_elongation_mm: float,
@@ -189,7 +248,7 @@ def step(params: ChamberParams, state: ChamberState, command_steps: ArrayLike, d
     decay = math.exp(-dt_s / tau) if tau > 0 else 0.0
     vps = params.volume_per_step_mm3
     area, p_atm = params.chamber_area_mm2, params.atmospheric_pressure_kpa
-    pos0, vol0, p0 = state.steps.tolist(), state.volume_mm3.tolist(), state.pressure_kpa.tolist()
+    pos0, vol0, p0 = state.steps_t, state.volume_t, state.pressure_t
     steps, vols, press = [0.0] * 3, [0.0] * 3, [0.0] * 3
     for i in range(3):
         pos = pos0[i]
@@ -201,7 +260,45 @@ def step(params: ChamberParams, state: ChamberState, command_steps: ArrayLike, d
         press[i] = solve_pressure_kpa(v, area, params.max_elongation_mm[i],
                                       params.saturation_pressure_kpa[i],
                                       params.initial_air_volume_mm3[i], p_atm, p0[i])
-    return ChamberState(steps, vols, press)  # type: ignore[arg-type]  # lists: no extra copy
+    return ChamberState(tuple(steps), tuple(vols), tuple(press))
+
+
+def advance(params: ChamberParams, state: ChamberState, command_steps: Sequence[float],
+            n_steps: int, dt_s: float, max_speed: Sequence[float], lower: Sequence[float],
+            upper: Sequence[float], tick: int = 0
+            ) -> tuple[ChamberState, ChamberState | None]:
+    """``n_steps`` x ``step`` with a constant command; (end state, state after step ``tick``).
+
+    ``command_steps``: 3 finite floats (checked by the caller). The stepper slews step by step
+    while it moves; once it holds, the lag is closed form (v_syr constant). Pressures are
+    deferred (solved on first use). ``tick`` in 1..n_steps also returns the state after that
+    step (for the rod body's zero-order hold), else None.
+    """
+    tau = params.time_constant_s
+    decay = math.exp(-dt_s / tau) if tau > 0 else 0.0
+    vps = params.volume_per_step_mm3
+    steps, vols, t_steps, t_vols = [0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0] * 3
+    for i in range(3):
+        pos, v, c = state.steps_t[i], state.volume_t[i], command_steps[i]
+        lo, hi, d = lower[i], upper[i], max_speed[i] * dt_s
+        goal = min(max(c, lo), hi)
+        k = 0
+        while k < n_steps and pos != goal:
+            pos = min(max(pos + min(max(c - pos, -d), d), lo), hi)
+            v_syr = vps * pos
+            v = v_syr + (v - v_syr) * decay
+            k += 1
+            if k == tick:
+                t_steps[i], t_vols[i] = pos, v
+        if k < n_steps:  # holding: v_syr constant, exact geometric decay
+            v_syr = vps * pos
+            if tick > k:
+                t_steps[i], t_vols[i] = pos, v_syr + (v - v_syr) * decay ** (tick - k)
+            v = v_syr + (v - v_syr) * decay ** (n_steps - k)
+        steps[i], vols[i] = pos, v
+    end = ChamberState.deferred(params, tuple(steps), tuple(vols))
+    at_tick = ChamberState.deferred(params, tuple(t_steps), tuple(t_vols)) if tick > 0 else None
+    return end, at_tick
 
 
 def air_work_bound_mj(params: ChamberParams, state: ChamberState) -> FloatArray:

@@ -147,6 +147,25 @@ class FmuSlave:
         self.time_s += dt_s
         return fmu.getReal(self._out)
 
+    def advance(self, inputs: Sequence[float], dt_s: float, n_steps: int, sample_at: int = 0
+                ) -> tuple[list[float], list[float] | None]:
+        """``n_steps`` x ``step(inputs, dt_s)``: the outputs at the end and after step
+        ``sample_at`` (1..n_steps; else None). Inputs are set once, outputs read only there."""
+        fmu = self._fmu
+        if self._in:
+            fmu.setReal(self._in, [float(v) for v in inputs])
+        do_step, comp, t, sampled = fmu.fmi2DoStep, fmu.component, self.time_s, None
+        for k in range(1, n_steps + 1):
+            status = do_step(comp, t, dt_s, 1)
+            if status != 0:
+                raise FmuError(f"{self.path}: fmi2DoStep at t = {t:.6f} s failed "
+                               f"(status {status})")
+            t = self.time_s + k * dt_s
+            if k == sample_at:
+                sampled = fmu.getReal(self._out)
+        self.time_s = t
+        return fmu.getReal(self._out), sampled
+
     def outputs(self) -> list[float]:
         """Current outputs (in ``outputs`` order) without stepping."""
         return self._fmu.getReal(self._out)
@@ -216,9 +235,18 @@ class FmuChamberActuator:
         return _chamber_state(slave.step(cmd, dt_s))
 
 
+    @staticmethod
+    def advance(slave: FmuSlave, command_steps: Sequence[float], n_steps: int, dt_s: float,
+                tick: int = 0) -> tuple[ChamberState, ChamberState | None]:
+        """``n_steps`` physics steps with the command held (checked by the caller): the end
+        state and the state after step ``tick`` (1..n_steps; else None)."""
+        end, at_tick = slave.advance(command_steps, dt_s, n_steps, tick)
+        return _chamber_state(end), None if at_tick is None else _chamber_state(at_tick)
+
+
 def _chamber_state(values: Sequence[float]) -> ChamberState:
-    v = np.asarray(values, dtype=float)
-    return ChamberState(v[0:3], v[3:6], v[6:9])
+    v = [float(x) for x in values]
+    return ChamberState(tuple(v[0:3]), tuple(v[3:6]), tuple(v[6:9]))
 
 
 # ------------------------------------------------------------------------ generic plant

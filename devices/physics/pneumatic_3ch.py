@@ -32,7 +32,14 @@ from devices.physics import disturbances as dist
 from devices.physics.actuation_map import ActuationMap
 from devices.physics.chamber import ChamberParams, ChamberState
 from devices.physics.soft_rod import RodParams, RodSolution
-from devices.physics.state import RobotState, check_limits, slew_actuators
+from devices.physics.state import (
+    RobotState,
+    check_advance,
+    check_limits,
+    read_only,
+    slew_actuators,
+    slew_advance,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -108,6 +115,22 @@ class Pneumatic3ChamberParams:
                                  "raise chamber.initial_air_volume_mm3")
 
 
+class RodMemo:
+    """Warm start and per-tick cache of the rod body, shared by the states of one run.
+
+    ``last`` is the most recent solution computed (the next solve's warm start); ``key`` /
+    ``solution`` the body tick it was solved for, so repeated reads in one tick cost nothing.
+    Created by ``initial_state``: the warm start depends only on the sequence of calls.
+    """
+
+    __slots__ = ("last", "key", "solution")
+
+    def __init__(self) -> None:
+        self.last: RodSolution | None = None
+        self.key: tuple[float, tuple[float, ...]] | None = None
+        self.solution: RodSolution | None = None
+
+
 @dataclass(frozen=True, eq=False)
 class SoftRobotState(RobotState):
     """RobotState plus the actuator and body state of the realistic plant."""
@@ -116,10 +139,12 @@ class SoftRobotState(RobotState):
     """Chamber volumes/pressures (native/FMU actuator); None for the ideal actuator."""
     actuator_handle: Any = None
     """The FMU instance of an ``fmu:`` actuator (stateful; freed by ``close``)."""
-    body: RodSolution | None = None
-    """Last rod solution (body = "rod"); warm start of the next solve."""
     body_time_s: float = -np.inf
-    """When ``body`` was solved (s)."""
+    """Time of the latest rod body tick <= ``time_s`` (s); the shape holds from there."""
+    body_elongation_mm: tuple[float, ...] | None = None
+    """Chamber elongations (mm) at that tick: what the (lazy) rod solve needs."""
+    body_memo: RodMemo | None = None
+    """Warm start / cache of the rod solves of this run (body = "rod")."""
 
     def __post_init__(self) -> None:
         pos = self.actuator_position
@@ -132,6 +157,8 @@ class Pneumatic3ChamberRobot:
     """Three-chamber pneumatic plant; actuators are the three stepper positions (steps).
 
     ``events`` are the scheduled disturbances (``disturbances.parse``); they load the rod body.
+    ``step``/``advance`` never solve the rod: they record the chamber elongations at each body
+    tick, and the body is solved when an output is first asked for (``body_solution``).
     """
 
     actuator_names: tuple[str, ...] = ("stepper1_steps", "stepper2_steps", "stepper3_steps")
@@ -149,7 +176,15 @@ class Pneumatic3ChamberRobot:
                                            params.upper_limits)
         self._backbone_cache: tuple[Any, int, FloatArray] | None = None
         self._config_memo: tuple[Any, tuple[float, float, float]] | None = None
+        self._rotation_memo: tuple[Any, FloatArray] | None = None
+        self._cold_memo: tuple[Any, RodSolution] | None = None
         self._gravity_only = soft_rod.RodLoad(tuple(params.gravity_m_s2))  # type: ignore[arg-type]
+        self._tick_s = (1.0 - 1e-9) / params.body_rate_hz
+        self._limits = (tuple(map(float, params.max_actuator_speed)),
+                        tuple(map(float, params.lower_limits)),
+                        tuple(map(float, params.upper_limits)))
+        self.rod_solves = 0
+        """How many rod solves this model ran (tests check the lazy body with it)."""
 
     def actuator_limits(self) -> tuple[FloatArray, FloatArray]:
         """(lower (3,), upper (3,)) stepper limits in steps."""
@@ -160,7 +195,7 @@ class Pneumatic3ChamberRobot:
         return lower, upper
 
     def initial_state(self) -> RobotState:
-        """Steppers at their lower limits (unpressurised when 0), t = 0, body settled.
+        """Steppers at their lower limits (unpressurised when 0), t = 0, body tick at t = 0.
 
         With an ``fmu:`` actuator this instantiates the FMU; free it with ``close``.
         """
@@ -176,7 +211,11 @@ class Pneumatic3ChamberRobot:
         elif p.actuator == "native":
             cham = chamber.equilibrium(p.chamber, steps)
         state = SoftRobotState(steps, time_s, chamber=cham, actuator_handle=handle)
-        return self._with_body(state, force=True)
+        if p.body != "rod":
+            return state
+        return SoftRobotState(state.actuator_position, time_s, chamber=cham,
+                              actuator_handle=handle, body_time_s=time_s,
+                              body_elongation_mm=self._elongation_t(state), body_memo=RodMemo())
 
     def close(self, state: RobotState) -> None:
         """Free an FMU actuator instance held by ``state`` (no-op otherwise)."""
@@ -185,7 +224,7 @@ class Pneumatic3ChamberRobot:
             handle.close()
 
     def step(self, state: RobotState, actuator_command: ArrayLike, dt_s: float) -> RobotState:
-        """Advance dt_s seconds: steppers slew and clamp; chambers and body follow."""
+        """Advance dt_s seconds: steppers slew and clamp; chambers follow; body tick recorded."""
         p = self.params
         if p.actuator == "ideal":
             steps = slew_actuators(
@@ -197,11 +236,8 @@ class Pneumatic3ChamberRobot:
             )
             if p.body == "cc":
                 return RobotState(steps, state.time_s + dt_s)
-            prev = state if isinstance(state, SoftRobotState) else SoftRobotState(
-                state.actuator_position, state.time_s)
-            new = SoftRobotState(steps, state.time_s + dt_s, body=prev.body,
-                                 body_time_s=prev.body_time_s)
-            return self._with_body(new)
+            steps.setflags(write=False)
+            return self._next(state, steps, state.time_s + dt_s, None, None)
         if not isinstance(state, SoftRobotState):
             state = self._settled(np.asarray(state.actuator_position), state.time_s)
         assert isinstance(state, SoftRobotState)
@@ -213,23 +249,129 @@ class Pneumatic3ChamberRobot:
             assert state.chamber is not None
             cham = chamber.step(p.chamber, state.chamber, actuator_command, dt_s,
                                 p.max_actuator_speed, p.lower_limits, p.upper_limits)
-        new = SoftRobotState(cham.steps, state.time_s + dt_s, chamber=cham,
-                             actuator_handle=state.actuator_handle, body=state.body,
-                             body_time_s=state.body_time_s)
-        return self._with_body(new) if p.body == "rod" else new
+        return self._next(state, cham.steps, state.time_s + dt_s, cham, state.actuator_handle)
+
+    def _next(self, prev: RobotState, steps: FloatArray, time_s: float,
+              cham: ChamberState | None, handle: Any) -> SoftRobotState:
+        """The state after one step; a body tick if ``body_rate_hz`` says one is due."""
+        last = getattr(prev, "body_time_s", -np.inf)
+        elong = getattr(prev, "body_elongation_mm", None)
+        memo = getattr(prev, "body_memo", None)
+        if self.params.body == "rod" and (elong is None or time_s - last >= self._tick_s):
+            new = SoftRobotState(steps, time_s, chamber=cham, actuator_handle=handle)
+            return SoftRobotState(new.actuator_position, time_s, chamber=cham,
+                                  actuator_handle=handle, body_time_s=time_s,
+                                  body_elongation_mm=self._elongation_t(new),
+                                  body_memo=memo if memo is not None else RodMemo())
+        return SoftRobotState(steps, time_s, chamber=cham, actuator_handle=handle,
+                              body_time_s=last, body_elongation_mm=elong, body_memo=memo)
+
+    def advance(self, state: RobotState, actuator_command: ArrayLike, n_steps: int,
+                dt_s: float) -> RobotState:
+        """``n_steps`` x ``step(state, actuator_command, dt_s)`` with the command held.
+
+        Steppers in closed form; the chamber lag step by step while a stepper moves, closed
+        form while it holds; pressures deferred; the rod only records its last body tick.
+        """
+        cmd = check_advance(actuator_command, 3, n_steps, dt_s)
+        if n_steps == 0:
+            return state
+        p = self.params
+        speed, lower, upper = self._limits
+        t_end = state.time_s + n_steps * dt_s
+        if p.actuator == "ideal":
+            pos = state.actuator_position
+            steps = read_only(slew_advance(pos, cmd, n_steps, dt_s, speed, lower, upper))
+            if p.body == "cc":
+                return RobotState(steps, t_end)
+            tick, t_tick = self._last_tick(state, n_steps, dt_s)
+            if tick == 0:
+                return self._carry(state, steps, t_end, None, None)
+            at_tick = slew_advance(pos, cmd, tick, dt_s, speed, lower, upper)
+            return SoftRobotState(steps, t_end, body_time_s=t_tick,
+                                  body_elongation_mm=self._map_elongation_t(at_tick),
+                                  body_memo=self._memo_of(state))
+        if not isinstance(state, SoftRobotState):
+            state = self._settled(np.asarray(state.actuator_position), state.time_s)
+        assert isinstance(state, SoftRobotState)
+        tick, t_tick = self._last_tick(state, n_steps, dt_s) if p.body == "rod" else (0, 0.0)
+        if self._fmu is not None:
+            if state.actuator_handle is None:
+                raise ValueError("an fmu: actuator needs a state from initial_state()")
+            cham, cham_tick = self._fmu.advance(state.actuator_handle, cmd, n_steps, dt_s,
+                                                tick)
+        else:
+            assert state.chamber is not None
+            cham, cham_tick = chamber.advance(p.chamber, state.chamber, cmd, n_steps, dt_s,
+                                              speed, lower, upper, tick)
+        steps = read_only(list(cham.steps_t))
+        if cham_tick is None:
+            return self._carry(state, steps, t_end, cham, state.actuator_handle)
+        return SoftRobotState(steps, t_end, chamber=cham, actuator_handle=state.actuator_handle,
+                              body_time_s=t_tick,
+                              body_elongation_mm=cham_tick.elongation_t(p.chamber),
+                              body_memo=self._memo_of(state))
+
+    def _carry(self, prev: RobotState, steps: FloatArray, time_s: float,
+               cham: ChamberState | None, handle: Any) -> SoftRobotState:
+        return SoftRobotState(steps, time_s, chamber=cham, actuator_handle=handle,
+                              body_time_s=getattr(prev, "body_time_s", -np.inf),
+                              body_elongation_mm=getattr(prev, "body_elongation_mm", None),
+                              body_memo=getattr(prev, "body_memo", None))
+
+    @staticmethod
+    def _memo_of(state: RobotState) -> RodMemo:
+        memo = getattr(state, "body_memo", None)
+        return memo if memo is not None else RodMemo()
+
+    def _last_tick(self, state: RobotState, n_steps: int, dt_s: float) -> tuple[int, float]:
+        """(index 1..n, time) of the last body tick in the next n steps, or (0, 0.0).
+
+        The same rule as ``step``: a tick at step k when t_k - t_last >= (1 - 1e-9)/rate, with
+        t_k = t_0 + k dt; the first step is a tick when the state records none.
+        """
+        t0, thr = state.time_s, self._tick_s
+        if getattr(state, "body_elongation_mm", None) is None:
+            first = 1
+        else:
+            last = state.body_time_s
+            if dt_s <= 0:
+                return (1, t0) if t0 - last >= thr else (0, 0.0)
+            first = max(1, math.ceil((last + thr - t0) / dt_s))
+            while first > 1 and t0 + (first - 1) * dt_s - last >= thr:
+                first -= 1
+            while first <= n_steps and t0 + first * dt_s - last < thr:
+                first += 1
+        if first > n_steps:
+            return 0, 0.0
+        if dt_s <= 0:
+            return 1, t0
+        period = max(1, math.ceil(thr / dt_s))
+        while period > 1 and (period - 1) * dt_s >= thr:
+            period -= 1
+        while period * dt_s < thr:
+            period += 1
+        k = first + period * ((n_steps - first) // period)
+        return k, t0 + k * dt_s
 
     # ------------------------------------------------------------------ chambers and body
 
     def elongation_mm(self, state: RobotState) -> FloatArray:
         """Chamber elongations (3,) mm, >= 0."""
+        return np.array(self._elongation_t(state))
+
+    def _elongation_t(self, state: RobotState) -> tuple[float, ...]:
         cham = getattr(state, "chamber", None)
         if self.params.actuator != "ideal" and cham is None:
             state = self._settled(np.asarray(state.actuator_position), state.time_s)
             self.close(state)
             cham = getattr(state, "chamber", None)
         if cham is not None:
-            return chamber.elongation_mm(self.params.chamber, cham.pressure_kpa)
-        return np.maximum(self.params.actuation_map.elongation_mm(state.actuator_position), 0.0)
+            return cham.elongation_t(self.params.chamber)
+        return self._map_elongation_t(state.actuator_position.tolist())
+
+    def _map_elongation_t(self, steps: list[float]) -> tuple[float, ...]:
+        return tuple(max(e, 0.0) for e in self.params.actuation_map.elongation_t(steps))
 
     def chamber_lengths_mm(self, state: RobotState) -> FloatArray:
         """Chamber lengths u (3,) mm = l0 + elongation."""
@@ -240,8 +382,9 @@ class Pneumatic3ChamberRobot:
         memo = self._config_memo  # pure memo of the last state (the node asks 2x per step)
         if memo is not None and memo[0] is state:
             return memo[1]
+        l0 = self.params.length_mm
         config = kinematics.chamber_lengths_to_config(
-            self.chamber_lengths_mm(state), self.params.chamber_offset_mm
+            [l0 + e for e in self._elongation_t(state)], self.params.chamber_offset_mm
         )
         self._config_memo = (state, config)
         return config
@@ -252,7 +395,10 @@ class Pneumatic3ChamberRobot:
         (a, b) = (theta cos phi, theta sin phi) of Eq. 3.15-3.19, bending about
         (-sin phi, cos phi, 0); the twist grows with the summed elongation.
         """
-        e1, e2, e3 = self.elongation_mm(state).tolist()
+        return self._free_q(self._elongation_t(state))
+
+    def _free_q(self, elongation: tuple[float, ...]) -> tuple[FloatArray, float]:
+        e1, e2, e3 = elongation
         d = self.params.chamber_offset_mm
         a = (e2 - e3) / (math.sqrt(3.0) * d)
         b = (e2 + e3 - 2.0 * e1) / (3.0 * d)
@@ -262,64 +408,87 @@ class Pneumatic3ChamberRobot:
 
     def loads(self, state: RobotState, tip_mm: FloatArray) -> tuple[soft_rod.RodLoad, float]:
         """Rod loads at the state's time (gravity + scheduled disturbances), stiffness scale."""
+        return self._loads_at(state.time_s, tip_mm)
+
+    def _loads_at(self, time_s: float, tip_mm: FloatArray) -> tuple[soft_rod.RodLoad, float]:
         if not self.events:
             return self._gravity_only, 1.0
-        ext = dist.soft_robot_loads(self.events, state.time_s, tip_mm)
+        ext = dist.soft_robot_loads(self.events, time_s, tip_mm)
         load = soft_rod.RodLoad(self.params.gravity_m_s2, ext.tip_mass_g,
                                 tuple(float(v) for v in ext.tip_force_n))
         return load, ext.stiffness_scale
 
-    def _with_body(self, state: SoftRobotState, force: bool = False) -> SoftRobotState:
-        """Re-solve the rod if ``body_rate_hz`` says so (or ``force``); else keep the shape."""
+    def _solve(self, elongation: tuple[float, ...], time_s: float,
+               guess: RodSolution | None) -> RodSolution:
+        """Rod equilibrium for the chamber elongations and the loads at ``time_s``."""
         p = self.params
-        if p.body != "rod":
-            return state
-        due = state.time_s - state.body_time_s >= (1.0 - 1e-9) / p.body_rate_hz
-        if not (force or due or state.body is None):
-            return state
-        body = self._solve(state, state.body)
-        return SoftRobotState(state.actuator_position, state.time_s, chamber=state.chamber,
-                              actuator_handle=state.actuator_handle, body=body,
-                              body_time_s=state.time_s)
-
-    def _solve(self, state: RobotState, guess: RodSolution | None) -> RodSolution:
-        p = self.params
-        q0, length = self.free_curvature(state)
+        q0, length = self._free_q(elongation)
         tip = guess.tip_mm if guess is not None else np.array([0.0, 0.0, length])
-        load, scale = self.loads(state, tip)
+        load, scale = self._loads_at(time_s, tip)
         rod = p.rod
         if scale != 1.0:  # material fatigue (stiffness_drift)
             rod = replace(rod, youngs_modulus_mpa=rod.youngs_modulus_mpa * scale)
+        self.rod_solves += 1
         return soft_rod.solve(rod, q0, length, p.chamber_offset_mm, load, guess)
 
     def body_solution(self, state: RobotState) -> RodSolution:
-        """The rod shape of ``state`` (solved cold if the state carries none)."""
-        body = getattr(state, "body", None)
-        return body if body is not None else self._solve(state, None)
+        """The rod shape of ``state``: the equilibrium at its last body tick (zero-order hold).
+
+        Solved on first use for that tick, warm-started from the run's latest solution, and
+        cached, so further reads in the same tick cost nothing. A state that records no tick
+        (a bare ``RobotState``) is solved cold for itself.
+        """
+        elong = getattr(state, "body_elongation_mm", None)
+        memo = getattr(state, "body_memo", None)
+        if elong is None or memo is None:
+            cold = self._cold_memo
+            if cold is not None and cold[0] is state:
+                return cold[1]
+            sol = self._solve(self._elongation_t(state), state.time_s, None)
+            self._cold_memo = (state, sol)
+            return sol
+        key = (state.body_time_s, elong)
+        if memo.key == key and memo.solution is not None:
+            return memo.solution
+        sol = self._solve(elong, state.body_time_s, memo.last)
+        memo.last = memo.solution = sol
+        memo.key = key
+        return sol
 
     def tip_position_mm(self, state: RobotState) -> FloatArray:
         """Tip position (3,) mm: Eq. 3.19 into Eq. 3.2 (cc) or the loaded rod's tip (rod)."""
         if self.params.body == "rod":
             return self.body_solution(state).tip_mm.copy()
+        l0 = self.params.length_mm
         return kinematics.chamber_lengths_tip_position(
-            self.chamber_lengths_mm(state), self.params.chamber_offset_mm
+            [l0 + e for e in self._elongation_t(state)], self.params.chamber_offset_mm
         )
 
     def tip_rotation(self, state: RobotState) -> FloatArray:
         """Tip frame (3,3): torsion-free Rz(phi) Ry(theta) Rz(-phi) (cc), material frame (rod)."""
         if self.params.body == "rod":
             return self.body_solution(state).tip_rotation.copy()
-        return kinematics.cc_tip_rotation(*self.configuration(state))
+        memo = self._rotation_memo  # pure memo of the last state
+        if memo is not None and memo[0] is state:
+            return memo[1].copy()
+        rot = kinematics.cc_tip_rotation(*self.configuration(state))
+        self._rotation_memo = (state, rot)
+        return rot.copy()
 
     def backbone_mm(self, state: RobotState, n_points: int = 20) -> FloatArray:
-        """Backbone (n_points, 3) mm from base to tip."""
+        """Backbone (n_points, 3) mm from base to tip (read-only; memoised per state)."""
+        cache = self._backbone_cache  # pure memo of the last (state or solution, n) pair
         if self.params.body == "rod":
             body = self.body_solution(state)
-            cache = self._backbone_cache  # pure memo of the last (solution, n) pair
             if cache is not None and cache[0] is body and cache[1] == n_points:
                 return cache[2]
             pts = soft_rod.backbone(body.q, body.segment_length_mm, n_points)
-            pts.setflags(write=False)
-            self._backbone_cache = (body, n_points, pts)
-            return pts
-        return kinematics.cc_backbone(*self.configuration(state), n_points)
+            key: Any = body
+        else:
+            if cache is not None and cache[0] is state and cache[1] == n_points:
+                return cache[2]
+            pts = kinematics.cc_backbone(*self.configuration(state), n_points)
+            key = state
+        pts.setflags(write=False)
+        self._backbone_cache = (key, n_points, pts)
+        return pts

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,7 +27,10 @@ class RobotState:
     """Simulated time since ``initial_state`` (s)."""
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "actuator_position", frozen(self.actuator_position))
+        pos = self.actuator_position
+        if not (isinstance(pos, np.ndarray) and pos.dtype == np.float64
+                and not pos.flags.writeable and pos.base is None):  # own read-only: share it
+            object.__setattr__(self, "actuator_position", frozen(pos))
 
 
 def slew_actuators(
@@ -55,3 +59,56 @@ def check_limits(name: str, lower: tuple[float, ...], upper: tuple[float, ...], 
         raise ValueError(f"{name} limits must have {n} entries, got {len(lower)}, {len(upper)}")
     if any(lo > hi for lo, hi in zip(lower, upper, strict=True)):
         raise ValueError(f"{name}: lower limits {lower} exceed upper limits {upper}")
+
+
+def check_advance(command: ArrayLike, n: int, n_steps: int, dt_s: float) -> list[float]:
+    """Validate an ``advance`` call; return the command as n floats (ValueError naming it)."""
+    if isinstance(command, np.ndarray) and command.dtype == np.float64 and command.shape == (n,):
+        cmd = command.tolist()
+    else:
+        arr = np.asarray(command, dtype=float)
+        if arr.shape != (n,):
+            raise ValueError(f"actuator_command must have shape ({n},), got {arr.shape}")
+        cmd = arr.tolist()
+    if not all(math.isfinite(c) for c in cmd):
+        raise ValueError(f"actuator_command must be finite, got {cmd}")
+    if not (math.isfinite(dt_s) and dt_s >= 0):
+        raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
+    if not (isinstance(n_steps, int | np.integer) and n_steps >= 0):
+        raise ValueError(f"n_steps must be an integer >= 0, got {n_steps!r}")
+    return cmd
+
+
+def slew_scalar(pos: float, cmd: float, n_steps: int, step: float, lo: float, hi: float
+                ) -> float:
+    """``n_steps`` x (move ``pos`` towards ``cmd`` by at most ``step``, clamp to [lo, hi]).
+
+    Closed form: from inside the limits the path is monotone towards the clamped command, so
+    n steps of ``step`` equal one of ``n * step``. A start outside the limits takes the first
+    step explicitly (it clamps), then the rest in closed form.
+    """
+    if n_steps <= 0:
+        return pos
+    if not lo <= pos <= hi:
+        pos = min(max(pos + min(max(cmd - pos, -step), step), lo), hi)
+        n_steps -= 1
+        if n_steps == 0:
+            return pos
+    d = step * n_steps
+    return min(max(pos + min(max(cmd - pos, -d), d), lo), hi)
+
+
+def slew_advance(position: FloatArray, command: list[float], n_steps: int, dt_s: float,
+                 max_speed: tuple[float, ...], lower: tuple[float, ...], upper: tuple[float, ...]
+                 ) -> list[float]:
+    """``n_steps`` successive ``slew_actuators`` with a constant command, as floats."""
+    pos = position.tolist()
+    return [slew_scalar(pos[i], command[i], n_steps, max_speed[i] * dt_s, lower[i], upper[i])
+            for i in range(len(pos))]
+
+
+def read_only(values: list[float]) -> FloatArray:
+    """A read-only float array of ``values`` (the state's actuator vector)."""
+    arr = np.array(values, dtype=float)
+    arr.setflags(write=False)
+    return arr

@@ -15,7 +15,15 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from devices.physics import kinematics
-from devices.physics.state import RobotState, check_limits, frozen, slew_actuators
+from devices.physics.state import (
+    RobotState,
+    check_advance,
+    check_limits,
+    frozen,
+    read_only,
+    slew_actuators,
+    slew_advance,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -75,6 +83,17 @@ class TendonPlanarRobot:
             self.actuator_limits(),
         )
         return RobotState(q, state.time_s + dt_s)
+
+    def advance(self, state: RobotState, actuator_command: ArrayLike, n_steps: int,
+                dt_s: float) -> RobotState:
+        """``n_steps`` x ``step(state, actuator_command, dt_s)``, in closed form."""
+        p = self.params
+        cmd = check_advance(actuator_command, 3, n_steps, dt_s)
+        if n_steps == 0:
+            return state
+        q = slew_advance(state.actuator_position, cmd, n_steps, dt_s, p.max_actuator_speed,
+                         p.lower_limits, p.upper_limits)
+        return RobotState(read_only(q), state.time_s + n_steps * dt_s)
 
     def tip_position_mm(self, state: RobotState) -> FloatArray:
         """Tip position (3,) mm (Eq. 3.2 with Eq. 3.9)."""
