@@ -1,10 +1,12 @@
 """``hil bench plant``: physics throughput of the plants, native vs FMU actuator.
 
-Measures, on this machine, steps per second of the chamber actuator (native Python vs the
-compiled FMU through fmpy), warm-started rod solves per second, and the real-time factor of
-whole plants: the realistic soft robot (actuator at the physics rate >= 1 kHz, rod body at
->= 100 Hz), the same with the FMU actuator, the ideal CC plant and the catheter. Commands change
-at 20 Hz like the thesis's control loop (a deterministic sweep, no RNG).
+Measures the plants the way the simulator drives them: the model ``advance``s at the physics
+rate (1 kHz) between samples, with the command held between 20 Hz control updates (a
+deterministic sweep, no RNG), and the outputs (tip, rotation, backbone) are evaluated at each
+sample: (a) at 1 kHz, like an FBG interrogator reading the shape (the rod body, a zero-order
+hold at ``body_rate_hz``, then solves at most once per body tick), and (b) at 20 Hz, like the
+control loop alone. Prints real-time factors, costs per sample / physics step / rod solve, the
+targets of issue 8, and the native-vs-FMU chamber actuator agreement.
 """
 
 from __future__ import annotations
@@ -24,7 +26,12 @@ from devices.physics import chamber
 from devices.physics.catheter_plant import CatheterPlantParams, CatheterRobot
 from devices.physics.pneumatic_3ch import Pneumatic3ChamberParams, Pneumatic3ChamberRobot
 
-TARGET_RTF = 20.0
+TARGET_ROD_RTF = 20.0
+"""Rod-body soft robot, case (a), on the users' reference machine (issue 8)."""
+TARGET_CATHETER_RTF = 10.0
+"""Catheter, case (a), on the reference machine."""
+REFERENCE_SLOWDOWN = 3.4
+"""How much slower the reference machine (2 cores, 2.0 GHz) ran the same code."""
 
 
 @functools.lru_cache(maxsize=4)
@@ -40,21 +47,64 @@ def _command(t_s: float) -> np.ndarray:
     return _staircase(math.floor(t_s * 20.0 + 1e-9))
 
 
-def _time_plant(model: object, seconds: float, rate_hz: float,
-                command: Callable[[float], np.ndarray]) -> tuple[float, float]:
-    """(steps/s wall, steps/s CPU) stepping ``model`` for ``seconds`` simulated at ``rate_hz``."""
+class _Timed:
+    """Wraps a rod model's ``_solve`` to count solves and their CPU time."""
+
+    def __init__(self, model: object) -> None:
+        self.calls, self.cpu_s = 0, 0.0
+        self._real = getattr(model, "_solve", None)
+        if self._real is not None:
+            model._solve = self  # type: ignore[attr-defined]
+
+    def __call__(self, *args: object) -> object:
+        c0 = time.process_time()
+        try:
+            return self._real(*args)  # type: ignore[misc]
+        finally:
+            self.cpu_s += time.process_time() - c0
+            self.calls += 1
+
+
+def _catheter_command(t_s: float) -> np.ndarray:
+    """Knob, rotation and insertion sweeps as a 20 Hz controller's latest command."""
+    t = math.floor(t_s * 20.0 + 1e-9) / 20.0
+    return np.array([0.3 * math.sin(0.5 * t), 0.5 * math.sin(0.2 * t), 5 * math.sin(0.1 * t)])
+
+
+def _time_plant(model: object, seconds: float, rate_hz: float, sample_hz: float,
+                command: Callable[[float], np.ndarray]) -> dict[str, float]:
+    """Advance ``model`` between samples at ``sample_hz`` (tip, rotation, backbone read at each)
+    for ``seconds`` simulated at the physics rate ``rate_hz``, the command held between
+    20 Hz control updates. Returns wall/CPU real-time factors and costs per sample/step/solve."""
     dt = 1.0 / rate_hz
+    n_total = int(round(seconds * rate_hz))
+    per_sample = max(1, int(round(rate_hz / sample_hz)))
+    per_command = max(1, int(round(rate_hz / 20.0)))
     state = model.initial_state()  # type: ignore[attr-defined]
-    n = int(round(seconds * rate_hz))
+    timed = _Timed(model)
+    advance = model.advance  # type: ignore[attr-defined]
+    tip, rot, bb = (model.tip_position_mm, model.tip_rotation,  # type: ignore[attr-defined]
+                    model.backbone_mm)  # type: ignore[attr-defined]
+    k, samples = 0, 0
     t0, c0 = time.perf_counter(), time.process_time()
-    for k in range(n):
-        state = model.step(state, command(k * dt), dt)  # type: ignore[attr-defined]
-        model.tip_position_mm(state)  # type: ignore[attr-defined]
+    while k < n_total:
+        cmd = command(k * dt)
+        n = min(per_sample - k % per_sample, per_command - k % per_command, n_total - k)
+        state = advance(state, cmd, n, dt)
+        k += n
+        if k % per_sample == 0:
+            tip(state)
+            rot(state)
+            bb(state, 20)
+            samples += 1
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     close = getattr(model, "close", None)
     if close is not None:
         close(state)
-    return n / wall, n / max(cpu, 1e-9)
+    sim = n_total * dt
+    return {"rtf_wall": sim / wall, "rtf_cpu": sim / max(cpu, 1e-9),
+            "us_sample": 1e6 * cpu / max(samples, 1), "us_step": 1e6 * cpu / n_total,
+            "solves": timed.calls, "us_solve": 1e6 * timed.cpu_s / max(timed.calls, 1)}
 
 
 def _actuators(seconds: float, rate_hz: float, fmu: str) -> dict[str, float]:
@@ -88,44 +138,62 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--rate-hz", type=float, default=1000.0, help="physics (actuator) rate")
     ap.add_argument("--body-rate-hz", type=float, default=100.0, help="rod solve rate")
     ap.add_argument("--fmu", default="builtin", help="actuator FMU (default: build ours)")
+    ap.add_argument("--fbg-hz", type=float, default=1000.0,
+                    help="sample rate of case (a), like an FBG interrogator reading the shape")
     args = ap.parse_args(argv)
-    console = Console()
+    console = Console(width=max(Console().width, 130))
     sec, rate = args.seconds, args.rate_hz
 
     act = _actuators(sec, rate, args.fmu)
-    table = Table(title=f"plant physics ({sec:g} s simulated, physics {rate:g} Hz, "
-                        f"rod body {args.body_rate_hz:g} Hz)")
-    for col in ("what", "steps/s", "x real time (wall)", "x real time (CPU)"):
-        table.add_column(col, justify="right" if col != "what" else "left")
-    table.add_row("chamber actuator, native Python", f"{act['native']:,.0f}",
-                  f"{act['native'] / rate:,.1f}x", "")
-    table.add_row("chamber actuator, FMU (fmpy)", f"{act['fmu']:,.0f}",
-                  f"{act['fmu'] / rate:,.1f}x", "")
-    plants = {
-        "soft robot ideal (cc, Eq. 6.41)": Pneumatic3ChamberParams(),
-        "soft robot real (rod, native)": Pneumatic3ChamberParams(
-            body="rod", actuator="native", body_rate_hz=args.body_rate_hz),
-        "soft robot real (rod, FMU)": Pneumatic3ChamberParams(
-            body="rod", actuator=f"fmu:{args.fmu}", body_rate_hz=args.body_rate_hz),
+    act_table = Table(title=f"chamber actuator alone, step by step at {rate:g} Hz")
+    for col in ("what", "steps/s", "x real time (wall)"):
+        act_table.add_column(col, justify="right" if col != "what" else "left")
+    act_table.add_row("chamber actuator, native Python", f"{act['native']:,.0f}",
+                      f"{act['native'] / rate:,.1f}x")
+    act_table.add_row("chamber actuator, FMU (fmpy)", f"{act['fmu']:,.0f}",
+                      f"{act['fmu'] / rate:,.1f}x")
+    plants: dict[str, tuple[object, Callable[[float], np.ndarray], float]] = {
+        "soft robot ideal (cc, Eq. 6.41)": (Pneumatic3ChamberRobot(Pneumatic3ChamberParams()),
+                                            _command, 0.0),
+        "soft robot real (rod, native)": (Pneumatic3ChamberRobot(Pneumatic3ChamberParams(
+            body="rod", actuator="native", body_rate_hz=args.body_rate_hz)), _command,
+            TARGET_ROD_RTF),
+        "soft robot real (rod, FMU)": (Pneumatic3ChamberRobot(Pneumatic3ChamberParams(
+            body="rod", actuator=f"fmu:{args.fmu}", body_rate_hz=args.body_rate_hz)), _command,
+            TARGET_ROD_RTF),
+        "EP catheter (PCC 8, phantom)": (CatheterRobot(CatheterPlantParams()), _catheter_command,
+                                         TARGET_CATHETER_RTF),
     }
-    worst, worst_cpu = math.inf, math.inf
-    for name, params in plants.items():
-        steps, cpu = _time_plant(Pneumatic3ChamberRobot(params), sec, rate, _command)
-        if "real " in name:
-            worst, worst_cpu = min(worst, steps / rate), min(worst_cpu, cpu / rate)
-        table.add_row(name, f"{steps:,.0f}", f"{steps / rate:,.1f}x", f"{cpu / rate:,.1f}x")
-    cath = CatheterRobot(CatheterPlantParams())
-    steps, cpu = _time_plant(cath, sec, rate, lambda t: np.array(
-        [0.3 * math.sin(0.5 * t), 0.5 * math.sin(0.2 * t), 5 * math.sin(0.1 * t)]))
-    table.add_row("EP catheter (PCC 8, phantom)", f"{steps:,.0f}", f"{steps / rate:,.1f}x",
-                  f"{cpu / rate:,.1f}x")
-    console.print(table)
+    cases = (("a", args.fbg_hz, "outputs at the FBG rate"), ("b", 20.0, "outputs at 20 Hz"))
+    verdicts = []
+    for case, hz, what in cases:
+        table = Table(title=f"({case}) {what}: tip + rotation + backbone every "
+                            f"{1e3 / hz:g} ms; physics {rate:g} Hz, rod body "
+                            f"{args.body_rate_hz:g} Hz, {sec:g} s simulated")
+        for col in ("plant", "x real time (CPU)", "x real time (wall)", "us/sample",
+                    "us/physics step", "rod solves", "us/solve"):
+            table.add_column(col, justify="left" if col == "plant" else "right")
+        for name, (model, command, target) in plants.items():
+            r = _time_plant(model, sec, rate, hz, command)
+            solves = f"{r['solves']:.0f}" if r["solves"] else ""
+            per_solve = f"{r['us_solve']:.0f}" if r["solves"] else ""
+            table.add_row(name, f"{r['rtf_cpu']:,.1f}x", f"{r['rtf_wall']:,.1f}x",
+                          f"{r['us_sample']:.1f}", f"{r['us_step']:.2f}", solves, per_solve)
+            if case == "a" and target:
+                here = target * REFERENCE_SLOWDOWN
+                ok = r["rtf_cpu"] >= here
+                verdicts.append(f"{name}: {r['rtf_cpu']:.1f}x per CPU second in (a); target "
+                                f"{target:g}x on the reference machine = {here:g}x here: "
+                                f"{'met' if ok else 'NOT met'}")
+        console.print(table)
+    console.print(act_table)
     console.print(f"native vs FMU actuator max difference: {act['agree']:.3g} "
                   "(kPa / mm^3, same inputs)")
-    ok = worst >= TARGET_RTF
-    console.print(f"realistic soft robot: {worst:.1f}x real time wall clock, {worst_cpu:.1f}x "
-                  f"per CPU second ({'meets' if ok else 'BELOW'} the {TARGET_RTF:g}x target on "
-                  "the wall clock; other load on the machine lowers the wall figure)")
+    for line in verdicts:
+        console.print(line)
+    console.print(f"(reference machine: 2 cores at 2.0 GHz, taken as {REFERENCE_SLOWDOWN:g}x "
+                  "slower than the machine these targets were set on; real-time factors per CPU "
+                  "second, since other load on the machine lowers the wall figure)")
     return 0
 
 

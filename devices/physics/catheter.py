@@ -153,9 +153,7 @@ def segment_lengths(params: CatheterParams) -> FloatArray:
 
 def _sinc(x: FloatArray) -> FloatArray:
     """sin(x)/x, entire (series below |x| = 1e-4)."""
-    ax = np.abs(x)
-    safe = np.where(ax < 1e-4, 1.0, x)
-    return np.where(ax < 1e-4, 1.0 - x * x / 6.0, np.sin(safe) / safe)
+    return np.sinc(np.asarray(x) * (1.0 / math.pi))
 
 
 def sampling_plan(lengths: FloatArray, s_mm: FloatArray) -> tuple[NDArray[np.intp], FloatArray]:

@@ -84,6 +84,7 @@ class CatheterRobot:
         self.backbone_points = backbone_points
         self._memo: tuple[Any, CatheterPose] | None = None
         self._plans: dict[tuple[float, ...], Any] = {}  # lengths -> backbone sampling plan
+        self._planar_memo: tuple[float, Any] | None = None
 
     def actuator_limits(self) -> tuple[FloatArray, FloatArray]:
         """(lower (3,), upper (3,)) limits of [knob rad, rotation rad, insertion mm]."""
@@ -121,19 +122,26 @@ class CatheterRobot:
         cmd = check_advance(actuator_command, 3, n_steps, dt_s)
         if n_steps == 0:
             return state
-        first = self.step(state, cmd, dt_s)
-        rest = n_steps - 1
-        if rest == 0:
-            return first
-        assert isinstance(first, CatheterState)
         speed, lower, upper = p.max_actuator_speed, p.lower_limits, p.upper_limits
-        q1 = first.actuator_position.tolist()
-        y_dl, y_rot, y_ins = first.distal.tolist()
+        r, play_mm, friction = p.cam_radius_mm, p.tendon_play_mm, p.tendon_friction
+        pos = state.actuator_position.tolist()
+        prev = getattr(state, "distal", None)
+        y_dl, y_rot, y_ins = (prev.tolist() if prev is not None
+                              else [2.0 * r * math.sin(pos[0]), pos[1], pos[2]])
+        # the first step as ``step`` does it, in floats
+        q1 = [slew_scalar(pos[i], cmd[i], 1, speed[i] * dt_s, lower[i], upper[i])
+              for i in range(3)]
+        dl = 2.0 * r * math.sin(q1[0])
+        y_dl = cath.play(y_dl, dl, 0.5 * (play_mm + friction * abs(dl)))
+        y_rot = cath.play(y_rot, q1[1], 0.5 * p.rotation_play_rad)
+        y_ins = cath.play(y_ins, q1[2], 0.5 * p.insertion_play_mm)
+        rest = n_steps - 1
         q = [slew_scalar(q1[i], cmd[i], rest, speed[i] * dt_s, lower[i], upper[i])
              for i in range(3)]
-        r, play_mm, friction = p.cam_radius_mm, p.tendon_play_mm, p.tendon_friction
         half_pi = 0.5 * math.pi
-        if friction < 2.0 and max(abs(q1[0]), abs(q[0])) <= half_pi:
+        if rest == 0:
+            pass
+        elif friction < 2.0 and max(abs(q1[0]), abs(q[0])) <= half_pi:
             dl = 2.0 * r * math.sin(q[0])
             y_dl = cath.play(y_dl, dl, 0.5 * (play_mm + friction * abs(dl)))
         else:  # non-monotone band edges: step the tendon play one step at a time
@@ -160,18 +168,13 @@ class CatheterRobot:
         distal = getattr(state, "distal", None)
         if distal is None:
             distal = cath.transmit(p, np.zeros(3), state.actuator_position)
-        if p.fixture_deg is not None:
-            kappa, lengths = fixtures.groove_segments(p.fixture_deg, p.bendable_length_mm)
-        else:
-            theta = cath.tip_bend_rad(p, float(distal[0]))
-            kappa, lengths = cath.segment_curvatures(p, theta), cath.segment_lengths(p)
         rot_tip = p.torsion_k * float(distal[1])
         insertion = float(distal[2])
-        key = tuple(lengths.tolist())
-        plan = self._plans.get(key)
-        if plan is None:
-            plan = self._plans[key] = cath.backbone_plan(p, lengths, self.backbone_points)
-        pts = cath.backbone_mm(p, kappa, lengths, rot_tip, insertion, self.backbone_points, plan)
+        kappa, lengths, x_p, z_p = self._planar(float(distal[0]))
+        pts = np.empty((x_p.shape[0], 3))
+        pts[:, 0] = x_p * math.cos(rot_tip)
+        pts[:, 1] = x_p * math.sin(rot_tip)
+        pts[:, 2] = z_p + insertion
         tip = pts[-1].copy()  # Eq. 5.10: the backbone ends at the rigid tip
         # flow / push displace the distal part (weight (s/L)^2: the sheath holds the base)
         shift = dist.pulse_displacement_mm(self.events, state.time_s)
@@ -195,6 +198,29 @@ class CatheterRobot:
                             frozen(lengths), contact)
         self._memo = (state, pose)
         return pose
+
+    def _planar(self, distal_dl_mm: float) -> tuple[FloatArray, FloatArray, FloatArray,
+                                                      FloatArray]:
+        """(curvatures, lengths, x', z) of the shape in its bending plane for a distal tendon
+        displacement (memoised for the last one: it holds while the knob is in its play)."""
+        memo = self._planar_memo
+        if memo is not None and memo[0] == distal_dl_mm:
+            return memo[1]
+        p = self.params
+        if p.fixture_deg is not None:
+            kappa, lengths = fixtures.groove_segments(p.fixture_deg, p.bendable_length_mm)
+        else:
+            theta = cath.tip_bend_rad(p, distal_dl_mm)
+            kappa, lengths = cath.segment_curvatures(p, theta), cath.segment_lengths(p)
+        key = tuple(lengths.tolist())
+        plan = self._plans.get(key)
+        if plan is None:
+            plan = self._plans[key] = cath.backbone_plan(p, lengths, self.backbone_points)
+        x_p, z_p = cath.planar_points(np.append(kappa, 0.0), np.append(lengths, p.tip_length_mm),
+                                      None, plan)
+        out = (kappa, lengths, x_p, z_p)
+        self._planar_memo = (distal_dl_mm, out)
+        return out
 
     def tip_position_mm(self, state: RobotState) -> FloatArray:
         """Tip position (3,) mm (Eq. 5.10 + flow + wall)."""

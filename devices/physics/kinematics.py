@@ -10,6 +10,8 @@ straight robot (kappa = 0) is an ordinary, smooth case.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -74,6 +76,34 @@ def _rot_y(angle: float) -> FloatArray:
 # --------------------------------------------------------------------------- CC arc
 
 
+def _sin_over_f(s: float) -> float:
+    """H(s) = sin(t)/t with s = t**2, for one float (series near 0)."""
+    if s < _SERIES_LIMIT:
+        return 1.0 - s / 6.0 + s * s / 120.0 - s * s * s / 5040.0
+    t = math.sqrt(s)
+    return math.sin(t) / t
+
+
+def _vers_over_f(s: float) -> float:
+    """G(s) = (1 - cos t)/t**2 with s = t**2, for one float (cancellation-free)."""
+    if s < _SERIES_LIMIT:
+        return 0.5 - s / 24.0 + s * s / 720.0 - s * s * s / 40320.0
+    t = math.sqrt(s)
+    h = math.sin(0.5 * t) / t
+    return 2.0 * h * h
+
+
+_GRIDS: dict[int, FloatArray] = {}
+
+
+def _unit_grid(n_points: int) -> FloatArray:
+    """Arc-length fractions linspace(0, 1, n) (cached per n)."""
+    grid = _GRIDS.get(n_points)
+    if grid is None:
+        grid = _GRIDS[n_points] = np.linspace(0.0, 1.0, n_points)
+    return grid
+
+
 def cc_tip_position(curvature_per_mm: float, phi_rad: float, length_mm: float) -> FloatArray:
     """Tip position (3,) mm of a CC arc, Eq. 3.1-3.2 with r = 1/kappa, theta = kappa*l.
 
@@ -90,8 +120,13 @@ def cc_tip_rotation(curvature_per_mm: float, phi_rad: float, length_mm: float) -
     This is the torsion-free arc frame: rotation by theta about the axis
     [-sin phi, cos phi, 0], perpendicular to the bending plane; column 3 is the tip tangent.
     """
-    theta = curvature_per_mm * length_mm
-    return _rot_z(phi_rad) @ _rot_y(theta) @ _rot_z(-phi_rad)
+    theta = float(curvature_per_mm) * float(length_mm)
+    c, s = math.cos(phi_rad), math.sin(phi_rad)
+    ct, st = math.cos(theta), math.sin(theta)
+    cs = c * s * (ct - 1.0)
+    return np.array([[c * c * ct + s * s, cs, c * st],
+                     [cs, s * s * ct + c * c, s * st],
+                     [-c * st, -s * st, ct]])
 
 
 def cc_backbone(
@@ -100,9 +135,16 @@ def cc_backbone(
     """Backbone points (n_points, 3) mm, evenly spaced in arc length from base to tip."""
     if n_points < 2:
         raise ValueError(f"n_points must be >= 2, got {n_points}")
-    s = np.linspace(0.0, length_mm, n_points)
-    x_p, z = _planar_arc(curvature_per_mm * s, s)
-    return np.column_stack([x_p * np.cos(phi_rad), x_p * np.sin(phi_rad), z])
+    s = _unit_grid(n_points) * length_mm
+    theta = curvature_per_mm * s
+    half = 0.5 * theta
+    chord = s * np.sinc(half / np.pi)  # chord length of the arc up to s
+    out = np.empty((n_points, 3))
+    x_p = chord * np.sin(half)
+    out[:, 0] = x_p * math.cos(phi_rad)
+    out[:, 1] = x_p * math.sin(phi_rad)
+    out[:, 2] = chord * np.cos(half)
+    return out
 
 
 # ------------------------------------------------------- three-chamber (Eq. 3.11-3.21)
@@ -115,13 +157,16 @@ def _check_offset(chamber_offset_mm: float) -> None:
 
 def _bend_vector(lengths_mm: ArrayLike, d: float) -> tuple[float, float, float]:
     """(theta cos phi, theta sin phi, l) from chamber lengths; linear in u (Eq. 3.15-3.16)."""
-    lengths = np.asarray(lengths_mm, dtype=float)
-    if lengths.shape != (3,):
-        raise ValueError(f"lengths_mm must have shape (3,), got {lengths.shape}")
-    l1, l2, l3 = lengths
+    if isinstance(lengths_mm, list | tuple) and len(lengths_mm) == 3:
+        l1, l2, l3 = (float(v) for v in lengths_mm)
+    else:
+        lengths = np.asarray(lengths_mm, dtype=float)
+        if lengths.shape != (3,):
+            raise ValueError(f"lengths_mm must have shape (3,), got {lengths.shape}")
+        l1, l2, l3 = lengths.tolist()
     a = (l2 - l3) / (_SQRT3 * d)
     b = (l2 + l3 - 2 * l1) / (3 * d)
-    return float(a), float(b), float(lengths.mean())
+    return a, b, (l1 + l2 + l3) / 3.0
 
 
 def chamber_lengths_to_config(
@@ -134,8 +179,8 @@ def chamber_lengths_to_config(
     """
     _check_offset(chamber_offset_mm)
     a, b, length = _bend_vector(lengths_mm, chamber_offset_mm)
-    theta = float(np.hypot(a, b))
-    phi = float(np.arctan2(b, a)) if theta > 0 else 0.0
+    theta = math.hypot(a, b)
+    phi = math.atan2(b, a) if theta > 0 else 0.0
     return theta / length, phi, length
 
 
@@ -154,8 +199,8 @@ def chamber_lengths_tip_position(lengths_mm: ArrayLike, chamber_offset_mm: float
     _check_offset(chamber_offset_mm)
     a, b, length = _bend_vector(lengths_mm, chamber_offset_mm)
     s = a * a + b * b
-    g = float(_vers_over(np.asarray(s)))
-    return np.array([length * a * g, length * b * g, length * float(_sin_over(np.asarray(s)))])
+    g = _vers_over_f(s)
+    return np.array([length * a * g, length * b * g, length * _sin_over_f(s)])
 
 
 def chamber_lengths_jacobian(lengths_mm: ArrayLike, chamber_offset_mm: float) -> FloatArray:

@@ -482,7 +482,7 @@ class Pneumatic3ChamberRobot:
             body = self.body_solution(state)
             if cache is not None and cache[0] is body and cache[1] == n_points:
                 return cache[2]
-            pts = soft_rod.backbone(body.q, body.segment_length_mm, n_points)
+            pts = soft_rod.solution_backbone(body, n_points)
             key: Any = body
         else:
             if cache is not None and cache[0] is state and cache[1] == n_points:

@@ -129,6 +129,10 @@ class RodSolution:
     """The free curvature (n,3) this solution was computed for (for the predictor)."""
     inputs: tuple[Any, ...] = ()
     """(params, length, offset, load) it was solved for: an unchanged repeat reuses it."""
+    end_frames: FloatArray | None = None
+    """Frames (n,3,3) at the segment ends (kept from the solve: the backbone reuses them)."""
+    ends_mm: FloatArray | None = None
+    """Segment end points (n,3) mm."""
 
 
 # --------------------------------------------------------------------------- kinematics
@@ -227,14 +231,36 @@ def backbone(q: FloatArray, segment_length_mm: float, n_points: int) -> FloatArr
     """Backbone points (n_points, 3) mm evenly spaced in arc length, base to tip."""
     if n_points < 2:
         raise ValueError(f"n_points must be >= 2, got {n_points}")
+    seg = _prefix_products(_homogeneous(q, segment_length_mm))
+    return _sampled(q, segment_length_mm, n_points, seg[:, :3, :3], seg[:, :3, 3])
+
+
+def solution_backbone(sol: RodSolution, n_points: int) -> FloatArray:
+    """``backbone`` of a solution, reusing the segment frames of its solve."""
+    if n_points < 2:
+        raise ValueError(f"n_points must be >= 2, got {n_points}")
+    if sol.end_frames is None or sol.ends_mm is None:
+        return backbone(sol.q, sol.segment_length_mm, n_points)
+    return _sampled(sol.q, sol.segment_length_mm, n_points, sol.end_frames, sol.ends_mm)
+
+
+_PLANS: dict[tuple[int, int], tuple[NDArray[np.intp], FloatArray]] = {}
+
+
+def _sampled(q: FloatArray, h: float, n_points: int, end_frames: FloatArray, ends: FloatArray
+             ) -> FloatArray:
+    """Points evenly spaced in arc length from the segment end frames (n,3,3), (n,3)."""
     n = q.shape[0]
-    seg = _homogeneous(q, segment_length_mm)
-    starts = np.concatenate([np.eye(4)[None], _prefix_products(seg)[:-1]])
-    s = np.linspace(0.0, n * segment_length_mm, n_points)
-    idx = np.minimum((s / segment_length_mm).astype(int), n - 1)
-    local = s - idx * segment_length_mm
-    pos = _unit_positions(q[idx], local)
-    return np.einsum("kab,kb->ka", starts[idx, :3, :3], pos) + starts[idx, :3, 3]
+    plan = _PLANS.get((n, n_points))
+    if plan is None:  # segment index and fraction into it: independent of h
+        s = np.linspace(0.0, float(n), n_points)
+        idx = np.minimum(s.astype(int), n - 1)
+        plan = _PLANS[(n, n_points)] = (idx, s - idx)
+    idx, frac = plan
+    r_start = np.concatenate([np.eye(3)[None], end_frames[:-1]])
+    x_start = np.concatenate([np.zeros((1, 3)), ends[:-1]])
+    pos = _unit_positions(q[idx], frac * h)
+    return np.einsum("kab,kb->ka", r_start[idx], pos) + x_start[idx]
 
 
 def _unit_positions(q: FloatArray, length: FloatArray) -> FloatArray:
@@ -477,7 +503,8 @@ def solve(params: RodParams, free_q: ArrayLike, length_mm: float, chamber_offset
             raise RodSolveError(f"soft rod static solve did not converge in {total} Newton "
                                 f"iterations (tip load {np.linalg.norm(f_tip):.3g} N is beyond "
                                 "what the body can carry)")
-    return RodSolution(ev.q, ev.mids, ev.tip, ev.tip_rotation, h, total, jac, q0, inputs)
+    return RodSolution(ev.q, ev.mids, ev.tip, ev.tip_rotation, h, total, jac, q0, inputs,
+                       ev.end_frames, ev.ends)
 
 
 @functools.lru_cache(maxsize=64)
