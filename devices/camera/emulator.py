@@ -214,6 +214,7 @@ class CameraEmulator:
                  else config.robot_length_mm + config.scene_distance_mm)
         self.scene = CameraScene(config.scene, self.camera, robot_length_mm=config.robot_length_mm,
                                  plane_z_mm=plane, texture_seed=config.texture_seed)
+        self.scene.prepare(config.noise_std_dn)  # tables now: the first frames are on time
 
     def initial_state(self) -> EmulatorState:
         return EmulatorState()

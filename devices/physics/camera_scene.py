@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cache
 
 import cv2
 import numpy as np
@@ -52,12 +52,24 @@ Image = NDArray[np.uint8]
 SCENE_DISTANCE_MM: dict[str, float] = {"lego": 150.0, "liver": 30.0}
 #: Skin tone (BGR reflectance) of the occluding hand.
 SKIN_BGR = np.array((0.55, 0.68, 0.88), np.float32)
+#: Colour (BGR) of the external LED: white-blue.
+LED_BGR = (1.0, 0.97, 0.92)
 #: Ambient light as a fraction of the tip LED at the nominal distance.
 AMBIENT = 0.04
 #: Exposure scale: the tip LED at the nominal distance maps albedo 0.6 to ~full scale.
 EXPOSURE = 1.7
 #: Longest motion-blur kernel (px).
 MAX_BLUR_PX = 41
+#: Longer blur kernels than this go through rotate + box average instead of ``cv2.filter2D``.
+DIRECT_BLUR_PX = 11
+#: Mip levels below the full-resolution texture.
+MIP_LEVELS = 4
+#: Step (px) of the coarse grid the smooth shading of flat textures is computed on.
+SHADING_STEP_PX = 4
+#: Extra rows / columns of the sensor-noise tile: the range of the per-frame offsets.
+NOISE_PAD_PX = 256
+#: Rays with a smaller z component (per unit tip-frame z) never reach the plane: black.
+RAY_DZ_MIN = 1e-6
 
 
 @dataclass(frozen=True)
@@ -152,11 +164,65 @@ class Pose:
     rotation: NDArray[np.float64] = field(default_factory=lambda: np.eye(3))
 
 
-def _mip_levels(tex: NDArray[np.float32], n: int) -> list[NDArray[np.float32]]:
+def _mip_levels(tex: F32, n: int) -> list[F32]:
     levels = [tex]
     for _ in range(n):
         levels.append(cv2.pyrDown(levels[-1]))
     return levels
+
+
+@dataclass(frozen=True, eq=False)
+class _Grid:
+    """A sampling grid over the image: ``size`` (w, h) points whose bilinear upsampling by
+    ``cv2.resize`` lands on the full-resolution pixels (pixel-centre convention)."""
+
+    size: tuple[int, int]
+    to_pixel: NDArray[np.float64]
+    """3x3: grid (j, i, 1) -> full-resolution pixel (x, y, 1)."""
+    rays: F32
+    """(h, w, 3) unit tip-frame rays of the grid points."""
+    beam: F32
+    """(h, w) cos² of each ray's angle to the optical axis (LED beam pattern, vignetting)."""
+
+
+@cache
+def _noise_tiles(std_dn: float, height_px: int, width_px: int) -> tuple[Image, Image]:
+    """Rounded Gaussian sensor noise (std ``std_dn``) split as (positive part, negative part).
+
+    One tile (H + pad, W + pad, 3) from a fixed seed; a frame's noise is a window of it at an
+    offset (and sign) drawn from the caller's rng, so frames stay independent and seeded.
+    """
+    gen = np.random.default_rng(0x5EED)
+    shape = (height_px + NOISE_PAD_PX, width_px + NOISE_PAD_PX, 3)
+    noise = np.rint(std_dn * gen.standard_normal(shape, dtype=np.float32))
+    np.clip(noise, -255, 255, out=noise)
+    return (np.maximum(noise, 0).astype(np.uint8), np.maximum(-noise, 0).astype(np.uint8))
+
+
+@dataclass(frozen=True, eq=False)
+class _TextureTables:
+    """Render tables of one texture, shared by every scene that uses it."""
+
+    albedo_scale: float
+    """Albedo per uint8 step of ``albedo_mips`` (the max albedo maps to 255)."""
+    albedo_mips: list[Image]
+    normal_mips: list[F32]
+    """Per-texel ``(-gx, -gy, 1) / |.|`` from the slope mips (empty for a flat texture):
+    its dot product with the unit ray is n . v."""
+
+
+@cache
+def _texture_tables(tex: Texture) -> _TextureTables:
+    """uint8 albedo mips (+ unit-normal mips for relief); built once per texture."""
+    scale = max(float(tex.albedo.max()), 1e-6) / 255.0
+    albedo = [np.clip(np.rint(a / scale), 0, 255).astype(np.uint8)
+              for a in _mip_levels(tex.albedo, MIP_LEVELS)]
+    normals = []
+    if tex.has_relief:
+        for g in _mip_levels(tex.height_grad, MIP_LEVELS):
+            n = np.concatenate([-g, np.ones_like(g[..., :1])], axis=-1)
+            normals.append((n / np.linalg.norm(n, axis=-1, keepdims=True)).astype(np.float32))
+    return _TextureTables(scale, albedo, normals)
 
 
 class CameraScene:
@@ -177,37 +243,48 @@ class CameraScene:
         self.plane_z_mm = (robot_length_mm + self.nominal_distance_mm if plane_z_mm is None
                            else float(plane_z_mm))
         self.texture: Texture = scene_texture(scene, texture_seed)
+        #: Render-grid step (px): smooth textures are shaded on a 2x coarser grid.
+        self.render_step = 2 if self.texture.feature_texels >= 8 else 1
 
-    # -- cached geometry ---------------------------------------------------------------------
-    @cached_property
-    def _rays_uv(self) -> tuple[F32, F32]:
-        """Normalised image coordinates (u, v), each (H, W): the tip-frame ray is (u, v, 1)."""
-        cam = self.camera
-        cx, cy = cam.principal_point_px
-        u = (np.arange(cam.width_px, dtype=np.float32) - cx) / np.float32(cam.focal_px)
-        v = (np.arange(cam.height_px, dtype=np.float32) - cy) / np.float32(cam.focal_px)
-        uu, vv = np.meshgrid(u, v)
-        return uu, vv
+    # -- cached tables -----------------------------------------------------------------------
+    def _grid(self, step: int) -> _Grid:
+        grids: dict[int, _Grid] = self.__dict__.setdefault("_grids", {})
+        if step not in grids:
+            cam = self.camera
+            w, h = max(-(-cam.width_px // step), 1), max(-(-cam.height_px // step), 1)
+            sx, sy = cam.width_px / w, cam.height_px / h
+            to_pixel = np.array([[sx, 0, 0.5 * sx - 0.5], [0, sy, 0.5 * sy - 0.5], [0, 0, 1]])
+            kinv = np.linalg.inv(cam.K) @ to_pixel
+            jj, ii = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+            rays = np.stack([jj, ii, np.ones_like(jj)], axis=-1) @ kinv.T
+            inv_norm2 = 1.0 / np.sum(rays * rays, axis=-1)
+            grids[step] = _Grid((w, h), to_pixel,
+                                (rays * np.sqrt(inv_norm2)[..., None]).astype(np.float32),
+                                inv_norm2.astype(np.float32))
+        return grids[step]
 
-    @cached_property
-    def _beam(self) -> F32:
-        """cos² of each ray's angle to the optical axis (LED beam pattern, vignetting)."""
-        u, v = self._rays_uv
-        return (1.0 / (u * u + v * v + 1.0)).astype(np.float32)
+    @property
+    def _albedo_scale(self) -> float:
+        return _texture_tables(self.texture).albedo_scale
 
-    @cached_property
-    def _albedo_mips(self) -> list[F32]:
-        return _mip_levels(self.texture.albedo, 4)
+    @property
+    def _albedo_mips(self) -> list[Image]:
+        return _texture_tables(self.texture).albedo_mips
 
-    @cached_property
-    def _grad_mips(self) -> list[F32]:
-        return _mip_levels(self.texture.height_grad, 4)
+    @property
+    def _normal_mips(self) -> list[F32]:
+        return _texture_tables(self.texture).normal_mips
 
-    @cached_property
-    def _pixel_grid(self) -> tuple[F32, F32]:
-        cam = self.camera
-        yy, xx = np.mgrid[0:cam.height_px, 0:cam.width_px].astype(np.float32)
-        return xx, yy
+    def prepare(self, noise_std_dn: float = 0.0) -> None:
+        """Build the lookup tables now (texture mips, grids, noise tile), not at the first frame.
+
+        A server calls this before it announces itself, so its first frames are on time.
+        """
+        _texture_tables(self.texture)
+        self._grid(self.render_step if self.texture.has_relief else 1)
+        self._grid(SHADING_STEP_PX)
+        if noise_std_dn > 0:
+            _noise_tiles(float(noise_std_dn), self.camera.height_px, self.camera.width_px)
 
     # -- rendering ---------------------------------------------------------------------------
     def render(self, position_mm: ArrayLike, rotation: ArrayLike, conditions: Conditions,
@@ -218,69 +295,107 @@ class CameraScene:
         ``previous`` is the pose at the previous frame (for motion blur); ``rng`` draws the
         sensor noise (required when ``conditions.noise_std_dn > 0``).
         """
-        c = np.asarray(position_mm, np.float32).reshape(3)
-        rot = np.asarray(rotation, np.float32).reshape(3, 3)
-        u, v = self._rays_uv
-        # Base-frame ray directions d = R (u, v, 1), one (H, W) array per component.
-        dx = rot[0, 0] * u + rot[0, 1] * v + rot[0, 2]
-        dy = rot[1, 0] * u + rot[1, 1] * v + rot[1, 2]
-        dz = rot[2, 0] * u + rot[2, 1] * v + rot[2, 2]
-        valid = dz > 1e-6
-        if self.plane_z_mm <= c[2]:
-            valid[:] = False
-        t = (self.plane_z_mm - c[2]) / np.where(valid, dz, 1.0)
-        t[~valid] = 0.0
-        norm = np.sqrt(dx * dx + dy * dy + dz * dz)
-        dist = t * norm  # ray length to the hit point (mm)
-
-        tex = self.texture
-        # Mip level: texel size close to the footprint of a pixel at the optical-axis distance.
-        axis_z = float(rot[2, 2])
-        axis_dist = ((self.plane_z_mm - c[2]) / axis_z if axis_z > 1e-3
-                     else self.nominal_distance_mm)
-        footprint_mm = max(axis_dist, 1e-3) / self.camera.focal_px
-        level = int(np.clip(np.floor(np.log2(max(footprint_mm / tex.mm_per_px, 1.0))), 0, 4))
-        scale = tex.mm_per_px * 2**level
-        map_x = (c[0] + t * dx - tex.origin_mm[0]) / scale
-        map_y = (c[1] + t * dy - tex.origin_mm[1]) / scale
-        map_x[~valid] = -10.0
-        map_y[~valid] = -10.0
-        albedo = cv2.remap(self._albedo_mips[level], map_x, map_y, cv2.INTER_LINEAR,
-                           borderMode=cv2.BORDER_WRAP)
-
-        # Shading by the co-located tip LED; n . v with v = -d/|d| (hit point -> camera).
-        falloff = np.minimum((self.nominal_distance_mm / np.maximum(dist, 1e-3)) ** 2, 4.0)
-        light = EXPOSURE * falloff * self._beam
-        if tex.has_relief:
-            grad = cv2.remap(self._grad_mips[level], map_x, map_y, cv2.INTER_LINEAR,
-                             borderMode=cv2.BORDER_WRAP)
-            gx, gy = grad[..., 0], grad[..., 1]
-            # Surface normal n = (gx, gy, -1)/|.| facing the camera.
-            n_dot_v = (dz - gx * dx - gy * dy) / (norm * np.sqrt(gx * gx + gy * gy + 1.0))
-        else:
-            n_dot_v = dz / norm
-        np.clip(n_dot_v, 0.0, 1.0, out=n_dot_v)
-        lit = light * conditions.gain
-        img = albedo * (lit * n_dot_v + AMBIENT * conditions.gain)[..., None]
-        if tex.specular > 0:
-            img += (lit * (tex.specular * n_dot_v**tex.shininess))[..., None]
-        img[~valid] = 0.0
-
+        if conditions.noise_std_dn > 0 and rng is None:
+            raise ValueError("render: noise_std_dn > 0 needs an rng")
+        c = np.asarray(position_mm, float).reshape(3)
+        rot = np.asarray(rotation, float).reshape(3, 3)
+        img = self._shade(c, rot, conditions.gain)
         if conditions.occluder is not None and conditions.occluder.coverage > 0:
             img = self._occlude(img, conditions.occluder, conditions.gain)
         if conditions.led is not None:
             img = self._led(img, conditions.led)
         if previous is not None and conditions.exposure_fraction > 0:
             img = self._motion_blur(img, c, rot, previous, conditions.exposure_fraction)
+        if conditions.noise_std_dn > 0 and rng is not None:
+            img = self._add_noise(img, conditions.noise_std_dn, rng)
+        return img
 
-        out = img * 255.0
-        if conditions.noise_std_dn > 0:
-            if rng is None:
-                raise ValueError("render: noise_std_dn > 0 needs an rng")
-            out += conditions.noise_std_dn * rng.standard_normal(out.shape, dtype=np.float32)
-        return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+    def _shade(self, c: NDArray[np.float64], rot: NDArray[np.float64], gain: float) -> Image:
+        """The lit plane as uint8 BGR; black where the rays miss it.
 
-    def _occlude(self, img: F32, occ: Occluder, gain: float) -> F32:
+        The pixel -> hit-point map of a plane is a homography, so the texture lookup is one
+        ``cv2.warpPerspective``: with ``d = R K⁻¹ (x, y, 1)`` and ``h = z_p - C_z`` the hit point
+        is ``(C_x d_z + h d_x, C_y d_z + h d_y) / d_z``.
+        """
+        cam, tex = self.camera, self.texture
+        out_w, out_h = cam.width_px, cam.height_px
+        black = np.zeros((out_h, out_w, 3), np.uint8)
+        h_mm = self.plane_z_mm - c[2]
+        ray = rot @ np.linalg.inv(cam.K)  # full-res pixel (x, y, 1) -> base-frame direction
+        corners = np.array([[0, out_w - 1, 0, out_w - 1], [0, 0, out_h - 1, out_h - 1],
+                            [1, 1, 1, 1]], float)
+        dz_corners = ray[2] @ corners
+        if h_mm <= 0 or dz_corners.max() <= RAY_DZ_MIN:
+            return black
+        partial = bool(dz_corners.min() <= RAY_DZ_MIN)  # the horizon crosses the image
+
+        step = self.render_step if tex.has_relief else 1
+        grid = self._grid(step)
+        # Mip level: texel size close to the footprint of a grid cell at the axis distance.
+        axis_z = float(rot[2, 2])
+        axis_dist = h_mm / axis_z if axis_z > 1e-3 else self.nominal_distance_mm
+        footprint_mm = max(axis_dist, 1e-3) / cam.focal_px * step
+        level = int(np.clip(np.floor(np.log2(max(footprint_mm / tex.mm_per_px, 1.0))), 0,
+                            MIP_LEVELS))
+        scale = tex.mm_per_px * 2**level
+        hit = np.array([[h_mm, 0, c[0]], [0, h_mm, c[1]], [0, 0, 1]])
+        to_texel = np.array([[1 / scale, 0, -tex.origin_mm[0] / scale],
+                             [0, 1 / scale, -tex.origin_mm[1] / scale], [0, 0, 1]])
+        homography = to_texel @ hit @ ray @ grid.to_pixel
+        albedo_tex = self._albedo_mips[level]
+        homography, border = _tile_shift(homography, grid.size, albedo_tex.shape, partial)
+        warp = {"dsize": grid.size, "flags": cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                "borderMode": border}
+        albedo = cv2.warpPerspective(albedo_tex, homography, **warp)
+        dn_per_albedo = 255.0 * self._albedo_scale
+        lit_gain = EXPOSURE * gain
+        distance_gain = (self.nominal_distance_mm / h_mm) ** 2  # falloff = this * cos² (<= 4)
+        if tex.has_relief:
+            normal = cv2.warpPerspective(self._normal_mips[level], homography, **warp)
+            view = cv2.transform(grid.rays, rot.astype(np.float32))  # unit rays, base frame
+            n_dot_v = cv2.transform(cv2.multiply(normal, view), _SUM3)
+            cos_inc = view[..., 2]
+            lit = lit_gain * grid.beam * np.minimum(distance_gain * cos_inc * cos_inc, 4.0)
+            np.clip(n_dot_v, 0.0, 1.0, out=n_dot_v)
+            diffuse = (dn_per_albedo * (lit * n_dot_v + AMBIENT * gain)).astype(np.float32)
+            img = albedo * diffuse[..., None]
+            if tex.specular > 0:
+                with np.errstate(divide="ignore"):
+                    spec = np.exp(np.float32(tex.shininess) * np.log(n_dot_v))
+                img += (255.0 * tex.specular * lit * spec).astype(np.float32)[..., None]
+            img8 = cv2.convertScaleAbs(img)
+            if img8.shape[:2] != (out_h, out_w):
+                img8 = cv2.resize(img8, (out_w, out_h), interpolation=cv2.INTER_LINEAR)
+        else:
+            img8 = self._shade_flat(albedo, rot, lit_gain, distance_gain, gain, dn_per_albedo)
+        if partial:
+            yy, xx = np.mgrid[0:out_h, 0:out_w]
+            img8[ray[2, 0] * xx + ray[2, 1] * yy + ray[2, 2] <= RAY_DZ_MIN] = 0
+        return img8
+
+    def _shade_flat(self, albedo: Image, rot: NDArray[np.float64], lit_gain: float,
+                    distance_gain: float, gain: float, dn_per_albedo: float) -> Image:
+        """Flat texture: the shading is smooth, so it is computed on a 4x coarser grid."""
+        cam, tex = self.camera, self.texture
+        coarse = self._grid(SHADING_STEP_PX)
+        cos_inc = coarse.rays @ rot[2].astype(np.float32)
+        np.clip(cos_inc, 0.0, 1.0, out=cos_inc)
+        lit = lit_gain * coarse.beam * np.minimum(distance_gain * cos_inc * cos_inc, 4.0)
+        diffuse = dn_per_albedo * (lit * cos_inc + AMBIENT * gain)
+        q = max(float(diffuse.max()), 1e-9) / 255.0
+        size = (cam.width_px, cam.height_px)
+        d8 = np.rint(diffuse / q).astype(np.uint8)
+        d8 = cv2.resize(cv2.merge([d8, d8, d8]), size, interpolation=cv2.INTER_LINEAR)
+        img8 = cv2.multiply(albedo, d8, scale=q)
+        if tex.specular > 0:
+            spec = 255.0 * tex.specular * lit * cos_inc ** np.float32(tex.shininess)
+            if spec.max() >= 0.5:
+                s8 = np.rint(np.minimum(spec, 255.0)).astype(np.uint8)
+                img8 = cv2.add(img8, cv2.resize(cv2.merge([s8, s8, s8]), size,
+                                                interpolation=cv2.INTER_LINEAR))
+        return img8
+
+    def _occlude(self, img: Image, occ: Occluder, gain: float) -> Image:
         """Blend a skin-coloured hand silhouette covering ``occ.coverage`` of the image.
 
         The silhouette is computed on a 4x coarser grid (exact coverage there) and upsampled
@@ -303,29 +418,42 @@ class CameraScene:
         if occ.coverage >= 1.0:
             small = np.ones_like(score)
         else:
-            flat = np.sort(score, axis=None)
-            k_cov = round(occ.coverage * flat.size)
-            small = (score < flat[k_cov]).astype(np.float32) if k_cov > 0 else np.zeros_like(s)
+            k_cov = round(occ.coverage * score.size)
+            if k_cov > 0:
+                kth = np.partition(score, k_cov, axis=None)[k_cov]
+                small = (score < kth).astype(np.float32)
+            else:
+                small = np.zeros_like(s)
             small = cv2.GaussianBlur(small, (0, 0), 1.5)  # out of focus: ~6 px soft edge
-        mask = cv2.resize(small, (cam.width_px, cam.height_px), interpolation=cv2.INTER_LINEAR)
-        # The hand is close to the LED: bright, smoothly shaded, no texture.
+        full = (cam.width_px, cam.height_px)
+        m8 = cv2.convertScaleAbs(cv2.resize(small, full, interpolation=cv2.INTER_LINEAR),
+                                 alpha=255.0)
+        # The hand is close to the LED: bright, smoothly shaded, no texture. Both it and the
+        # mask are smooth, so the hand is premultiplied by the mask on the coarse grid.
         shade_small = 0.9 - 0.25 * (s - s.min()) / max(float(np.ptp(s)), 1e-6)
-        shade = cv2.resize(shade_small.astype(np.float32), (cam.width_px, cam.height_px))
-        hand = SKIN_BGR[None, None, :] * (shade * occ.brightness * max(gain, 0.0))[..., None]
-        m = mask[..., None]
-        return img * (1 - m) + hand * m
+        hand_small = 255.0 * SKIN_BGR * (shade_small * small * occ.brightness
+                                         * max(gain, 0.0))[..., None]
+        hand = cv2.resize(np.clip(np.rint(hand_small), 0, 255).astype(np.uint8), full,
+                          interpolation=cv2.INTER_LINEAR)
+        return cv2.add(cv2.multiply(img, cv2.merge([255 - m8] * 3), scale=1 / 255), hand)
 
-    def _led(self, img: F32, led: LedSpot) -> F32:
-        """Add a saturating LED spot (Gaussian core + wide halo), white-blue."""
-        xx, yy = self._pixel_grid
-        r2 = (xx - led.center_px[0]) ** 2 + (yy - led.center_px[1]) ** 2
+    def _led(self, img: Image, led: LedSpot) -> Image:
+        """Add a saturating LED spot (Gaussian core + wide halo), white-blue.
+
+        Both Gaussians are separable: the spot is a rank-2 product of 1-D profiles.
+        """
+        cam = self.camera
+        x = np.arange(cam.width_px, dtype=np.float32) - np.float32(led.center_px[0])
+        y = np.arange(cam.height_px, dtype=np.float32) - np.float32(led.center_px[1])
         sigma2 = max(led.radius_px, 1.0) ** 2
-        spot = led.intensity * (np.exp(-r2 / (0.5 * sigma2)) + 0.25 * np.exp(-r2 / (6 * sigma2)))
-        colour = np.array((1.0, 0.97, 0.92), np.float32)
-        return img + spot.astype(np.float32)[..., None] * colour
+        cols = np.stack([np.exp(-x * x / (0.5 * sigma2)), np.exp(-x * x / (6 * sigma2))])
+        rows = np.stack([np.exp(-y * y / (0.5 * sigma2)), np.exp(-y * y / (6 * sigma2))], 1)
+        spot = (rows * np.float32(255.0 * led.intensity) * np.float32((1.0, 0.25))) @ cols
+        spot8 = cv2.merge([cv2.convertScaleAbs(spot, alpha=a) for a in LED_BGR])
+        return cv2.add(img, spot8)
 
-    def _motion_blur(self, img: F32, c: F32, rot: F32, previous: Pose,
-                     exposure_fraction: float) -> F32:
+    def _motion_blur(self, img: Image, c: NDArray[np.float64], rot: NDArray[np.float64],
+                     previous: Pose, exposure_fraction: float) -> Image:
         """Blur along the image motion of the centre ray's scene point since ``previous``."""
         axis = rot[:, 2]
         if axis[2] <= 1e-6:
@@ -340,15 +468,78 @@ class CameraScene:
         if length < 1.0:
             return img
         k = int(min(MAX_BLUR_PX, 2 * math.ceil(length / 2) + 1))
+        return _line_blur(img, motion / length, min(length, k - 1), k)
+
+    def _add_noise(self, img: Image, std_dn: float, rng: np.random.Generator) -> Image:
+        """Add rounded Gaussian noise: a window of a fixed tile at an rng-drawn offset/sign."""
+        h, w = img.shape[:2]
+        pos, neg = _noise_tiles(float(std_dn), h, w)
+        pick = int(rng.integers(2 * (NOISE_PAD_PX + 1) ** 2))
+        sign, pick = divmod(pick, (NOISE_PAD_PX + 1) ** 2)
+        oy, ox = divmod(pick, NOISE_PAD_PX + 1)
+        if sign:
+            pos, neg = neg, pos
+        win = (slice(oy, oy + h), slice(ox, ox + w))
+        return cv2.subtract(cv2.add(img, pos[win]), neg[win])
+
+
+_SUM3 = np.ones((1, 3), np.float32)
+
+
+def _tile_shift(homography: NDArray[np.float64], size: tuple[int, int],
+                tex_shape: tuple[int, ...], partial: bool) -> tuple[NDArray[np.float64], int]:
+    """Shift the texel map by whole texture periods so the footprint lies inside the texture.
+
+    The texture tiles the plane (``BORDER_WRAP``); when the whole footprint fits in one period
+    after the shift, ``BORDER_REPLICATE`` gives the same samples and is ~3x faster.
+    """
+    if partial:
+        return homography, cv2.BORDER_WRAP
+    w, h = size
+    pts = homography @ np.array([[0, w - 1, 0, w - 1], [0, 0, h - 1, h - 1], [1, 1, 1, 1]],
+                                float)
+    uv = pts[:2] / pts[2]
+    tex_h, tex_w = tex_shape[:2]
+    kx, ky = np.floor(uv[0].min() / tex_w), np.floor(uv[1].min() / tex_h)
+    if (uv[0].max() - kx * tex_w < tex_w - 1 - 1e-6
+            and uv[1].max() - ky * tex_h < tex_h - 1 - 1e-6):
+        shift = np.array([[1, 0, -kx * tex_w], [0, 1, -ky * tex_h], [0, 0, 1]])
+        return shift @ homography, cv2.BORDER_REPLICATE
+    return homography, cv2.BORDER_WRAP
+
+
+def _line_blur(img: Image, direction: NDArray[np.float64], length_px: float, k: int) -> Image:
+    """Average along a line of ``length_px`` in ``direction`` (unit, image x/y), kernel k x k.
+
+    Short lines: the rasterised line kernel with ``cv2.filter2D``. Long ones (where a dense
+    k x k filter gets slow): rotate so the motion is along x, box-average, rotate back.
+    """
+    if k <= DIRECT_BLUR_PX:
         kernel = np.zeros((k, k), np.float32)
         half = (k - 1) / 2
-        direction = motion / length
-        n_samples = 4 * k
-        for a in np.linspace(-0.5, 0.5, n_samples):
-            x, y = half + a * min(length, k - 1) * direction
-            kernel[round(y), round(x)] += 1.0
+        a = np.linspace(-0.5, 0.5, 4 * k)[:, None] * length_px * direction + half
+        np.add.at(kernel, (np.rint(a[:, 1]).astype(int), np.rint(a[:, 0]).astype(int)), 1.0)
         kernel /= kernel.sum()
         return cv2.filter2D(img, -1, kernel, borderType=cv2.BORDER_REFLECT)
+    h, w = img.shape[:2]
+    angle = math.atan2(direction[1], direction[0])
+    ca, sa = abs(math.cos(angle)), abs(math.sin(angle))
+    cw, ch = math.ceil(w * ca + h * sa) + 2 * k, math.ceil(w * sa + h * ca) + 2  # canvas
+    # Reflect-pad by what the box can reach (warpAffine's own border modes are slow); canvas
+    # pixels further out are never averaged into the image.
+    pad = k // 2 + 2
+    src = cv2.copyMakeBorder(img, pad, pad, pad, pad, cv2.BORDER_REFLECT)
+    centre = np.array([(w - 1) / 2, (h - 1) / 2])
+    to_canvas = cv2.getRotationMatrix2D(tuple(centre), math.degrees(angle), 1.0)  # dir -> +x
+    to_canvas[:, 2] += np.array([(cw - 1) / 2, (ch - 1) / 2]) - centre
+    from_padded = to_canvas.copy()
+    from_padded[:, 2] -= to_canvas[:, :2] @ np.array([pad, pad], float)
+    canvas = cv2.warpAffine(src, from_padded, (cw, ch), flags=cv2.INTER_LINEAR)
+    n = max(round(length_px) + 1, 1)
+    canvas = cv2.blur(canvas, (n, 1), borderType=cv2.BORDER_REFLECT)
+    return cv2.warpAffine(canvas, to_canvas, (w, h),
+                          flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                          borderMode=cv2.BORDER_REPLICATE)
 
 
 def orb_feature_count(image: Image, n_features: int = 20000) -> int:

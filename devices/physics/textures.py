@@ -14,7 +14,7 @@ texel is ``mm_per_px`` wide; rows go along +y, columns along +x.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, cached_property
 
 import cv2
 import numpy as np
@@ -55,10 +55,13 @@ class Texture:
     """Specular reflectance ks of the wet / glossy surface (0 = matte)."""
     shininess: float
     """Phong exponent of the highlights."""
+    feature_texels: float = 1.0
+    """Size of the finest detail (texels): 1 for sharp edges; smooth scenes may be shaded on a
+    coarser grid by the renderer without visible loss."""
 
-    @property
+    @cached_property
     def has_relief(self) -> bool:
-        """True when the height map is not flat (normals vary)."""
+        """True when the height map is not flat (normals vary); cached (a full-texture scan)."""
         return bool(np.any(self.height_grad))
 
     @property
@@ -146,7 +149,7 @@ def liver_texture(seed: int = 0, extent_mm: float = 200.0, mm_per_px: float = 0.
     gy, gx = np.gradient(height_mm, mm_per_px)
     grad = np.stack([gx, gy], axis=-1).astype(np.float32)
     return Texture("liver", albedo, grad, (-extent_mm / 2, -extent_mm / 2), mm_per_px,
-                   specular=0.5, shininess=50.0)
+                   specular=0.5, shininess=50.0, feature_texels=12.0)
 
 
 SCENES = ("lego", "liver")
