@@ -12,10 +12,11 @@ along tip y. A pixel (u, v) is the ray ``d_tip = ((u - cx)/f, (v - cy)/f, 1)``, 
 
 Scene: a textured plane ``z = plane_z_mm`` facing the tip (normal -z), placed like the
 thesis' set-ups (§6.3.2: the scene surface was 3 cm from the camera for the swine-viscera
-"liver" scene and 15 cm for the LEGO scene). Each ray is intersected with the plane
-(``t = (z_p - C_z) / d_z``), the hit point is looked up in the texture with ``cv2.remap`` (from a
-mip level matched to the footprint; the texture tiles the plane, so a strongly bent tip still
-sees the scene), then shaded; rays that never reach the plane (looking away from it) are black:
+"liver" scene and 15 cm for the LEGO scene). The pixel -> plane map is a homography, so the
+texture lookup is one ``cv2.warpPerspective`` (uint8, from a mip level matched to the footprint;
+the texture tiles the plane, so a strongly bent tip still sees the scene). Smooth shading is
+computed on a coarse grid and upsampled; textures without fine detail (liver) are shaded on a
+2x coarser grid. Rays that never reach the plane (looking away from it) are black:
 
 * illumination by the tip LED, co-located with the camera: inverse-square falloff from the
   nominal scene distance, Lambert ``cos`` of incidence, and a ``cos²`` beam pattern about the
@@ -28,9 +29,11 @@ sees the scene), then shaded; rays that never reach the plane (looking away from
   exactly the requested fraction of the image, entering from a given direction;
 * motion blur: a line kernel along the image motion of the centre ray's scene point between the
   previous and current pose, times ``exposure_fraction`` (exposure time × frame rate);
-* sensor noise: Gaussian, ``noise_std_dn`` (8-bit digital numbers), from the caller's rng.
+* sensor noise: Gaussian, ``noise_std_dn`` (8-bit digital numbers): a window of a fixed noise
+  tile at an offset and sign drawn from the caller's rng.
 
-Images are (H, W, 3) uint8 BGR (OpenCV order). Pure numpy/OpenCV; no I/O.
+Images are (H, W, 3) uint8 BGR (OpenCV order); the pipeline is uint8, so values saturate at 255
+before the hand's soft edge and the blur. Pure numpy/OpenCV; no I/O.
 """
 
 from __future__ import annotations
