@@ -67,18 +67,26 @@ class Message:
     def columns(self, prefix: str) -> dict[str, float]:
         """Flatten numeric fields into trace columns ``prefix.field[i]`` (row-major)."""
         out: dict[str, float] = {}
-        for f in dataclasses.fields(self):
-            if f.name in self.trace_exclude:
-                continue
-            value = getattr(self, f.name)
-            key = f"{prefix}.{f.name}"
-            if isinstance(value, bool | int | float | np.floating | np.integer):
-                out[key] = float(value)
-            elif isinstance(value, np.ndarray) and value.dtype.kind in "fiub":
-                flat = value.reshape(-1)
-                for i, v in enumerate(flat):
-                    out[f"{key}[{i}]"] = float(v)
+        for name in _traced_names(type(self)):
+            value = self.__dict__[name]
+            if isinstance(value, np.ndarray):
+                if value.dtype.kind in "fiub":
+                    names = _element_keys(prefix, name, value.size)
+                    out.update(zip(names, value.reshape(-1).tolist(), strict=True))
+            elif isinstance(value, bool | int | float | np.floating | np.integer):
+                out[f"{prefix}.{name}"] = float(value)
         return out
+
+
+@functools.cache
+def _traced_names(cls: type[Message]) -> tuple[str, ...]:
+    return tuple(n for n in _field_names(cls) if n not in cls.trace_exclude)
+
+
+@functools.cache
+def _element_keys(prefix: str, name: str, size: int) -> tuple[str, ...]:
+    """``prefix.name[0]`` ... ``prefix.name[size-1]`` (cached: the trace asks every row)."""
+    return tuple(f"{prefix}.{name}[{i}]" for i in range(size))
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
