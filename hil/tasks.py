@@ -171,15 +171,16 @@ class LesionTargetsNode(Node):
         return _Progress()
 
     def _tick(self, ctx: Context) -> None:
+        """Publish the current target, then judge the measured tip against it: a target that
+        is done is replaced at the next tick, so the trace shows its whole dwell."""
         p: _Progress = ctx.state
-        fb = ctx.latest("feedback")
         goal = self.targets[p.index]
+        ctx.emit("target", Target(t_sample_s=ctx.time_s, position_mm=frozen_array(goal),
+                                  index=p.index, cycle=0))
+        fb = ctx.latest("feedback")
         dist = float(np.linalg.norm(np.asarray(fb.position_mm) - goal)) \
             if isinstance(fb, TipPose) else None
         _step_progress(p, self.params, len(self.targets), ctx.time_s, dist)
-        ctx.emit("target", Target(t_sample_s=ctx.time_s,
-                                  position_mm=frozen_array(self.targets[p.index]),
-                                  index=p.index, cycle=0))
 
 
 def lesion_metrics(table: Table, targets_mm: FloatArray, tolerance_mm: float, dwell_s: float,
@@ -318,11 +319,12 @@ class TeleoperatorNode(Node):
             if norm > p.hand_speed_mm_s * dt:
                 step *= p.hand_speed_mm_s * dt / norm
             op.setpoint = op.setpoint + step + ctx.rng.normal(0.0, p.tremor_mm, 3)
-            _step_progress(op.progress, p, len(self.targets), t,
-                           float(np.linalg.norm(view - goal)))
         if op.setpoint is not None:
             ctx.emit("target", Target(t_sample_s=t, position_mm=frozen_array(op.setpoint),
                                       index=op.progress.index, cycle=0))
+        if view is not None:  # the operator judges the dwell on what the view shows
+            _step_progress(op.progress, p, len(self.targets), t,
+                           float(np.linalg.norm(view - goal)))
 
 
 class TeleopTask(LesionTask):

@@ -16,7 +16,6 @@ import cv2
 import numpy as np
 import pytest
 
-from devices.physics import kinematics as km
 from devices.physics.camera_scene import (
     AMBIENT,
     EXPOSURE,
@@ -29,6 +28,7 @@ from devices.physics.camera_scene import (
     Occluder,
     Pose,
 )
+from hil import kinematics as km
 
 
 def _mips(tex: np.ndarray, n: int = 4) -> list[np.ndarray]:
