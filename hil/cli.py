@@ -111,6 +111,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                             overrides=tuple(args.overrides))
     out.print(_metrics_table(sc.name, sc.seed, result.metrics,
                              {n: r.metrics for n, r in results.items()}))
+    for name, r in ({"": result} | results).items():
+        for stream in r.streams:
+            if stream.gaps:
+                where = f" (variant {name})" if name else ""
+                console.print(f"[yellow]warning:[/] stream gaps{where}: "
+                              f"{escape(stream.describe())}", highlight=False, soft_wrap=True)
     wall = result.wall_s + sum(r.wall_s for r in results.values())
     n_runs = 1 + len(results)
     if args.realtime:
@@ -250,7 +256,7 @@ def _cmd_params(type_name: str) -> int:
         title, cls, extra = _scenario_table(type_name)
         rows = extra + ([] if cls is None else [r for r in field_docs(cls) if r[0] != "params"])
     else:
-        kinds = [k for k in ("plants", "devices", "estimators", "fusers", "controllers")
+        kinds = [k for k in ("plants", "devices", "estimators", "fusers", "controllers", "tasks")
                  if type_name in registry.names(k)]
         if not kinds:
             known = sorted({n for k in registry.KINDS if k != "links" for n in registry.names(k)}

@@ -21,6 +21,7 @@ KINDS: dict[str, str] = {
     "estimators": "estimators",
     "fusers": "fusers",
     "controllers": "controllers",
+    "tasks": "tasks (what the controller pursues, with their metrics)",
     "links": "link schemes",
 }
 

@@ -56,3 +56,10 @@ def test_every_device_stream_is_watched() -> None:
     sc = load(str(ROOT / "scenarios" / "ch3-cc-circle-drives.toml"))
     watch = assemble(sc).graph.nodes[STREAMS]
     assert [s.label for s in watch.specs] == ["drives.state"]  # type: ignore[attr-defined]
+
+
+def test_run_warns_about_stream_gaps(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", str(ROOT / "scenarios" / "ch3-cc-circle-drives.toml"), "--set",
+                 "duration_s=5", "--set", "devices.drives.silent_after_s=3.0"]) == 0
+    err = capsys.readouterr().err
+    assert "warning: stream gaps" in err and "drives.state (memory)" in err
