@@ -60,14 +60,14 @@ class LoggingProfiler(Profiler):
 
     def __init__(self, clock: SimClock, node: str) -> None:
         super().__init__()
-        self.clock, self.node, self.log = clock, node, PlantLog()
+        self.sim_clock, self.node, self.log = clock, node, PlantLog()
 
     def call(self, node: str, kind: str, fn: Any, *args: Any) -> Any:
         if node == self.node:
             if kind == "message":
-                self.log.events.append((self.clock.now_ns, kind, args[0].name, args[1]))
+                self.log.events.append((self.sim_clock.now_ns, kind, args[0].name, args[1]))
             elif kind == "sample":
-                self.log.events.append((self.clock.now_ns, kind, getattr(fn, "__name__", ""),
+                self.log.events.append((self.sim_clock.now_ns, kind, getattr(fn, "__name__", ""),
                                         None))
         return super().call(node, kind, fn, *args)
 
@@ -79,6 +79,8 @@ class SimFigures:
     label: str
     simulated_s: float
     wall_s: float
+    cpu_s: float
+    """CPU seconds of the clean run: what the run costs when the machine is not shared."""
     plant_alone_s: float
     profile: Profiler
     target_rtf: float
@@ -88,13 +90,17 @@ class SimFigures:
         return self.simulated_s / self.wall_s
 
     @property
+    def rtf_cpu(self) -> float:
+        return self.simulated_s / max(self.cpu_s, 1e-9)
+
+    @property
     def controller_s(self) -> float:
         return self.profile.by_node().get(CONTROLLER, 0.0)
 
     @property
     def overhead(self) -> float:
         """(engine + devices + trace) / plant alone."""
-        rest = self.wall_s - self.plant_alone_s - self.controller_s
+        rest = self.cpu_s - self.plant_alone_s - self.controller_s
         return max(rest, 0.0) / max(self.plant_alone_s, 1e-9)
 
 
@@ -104,7 +110,7 @@ def _scenario(name: str, variant: str, overrides: list[str]) -> Scenario:
 
 
 def replay_plant(sc: Scenario, log: PlantLog) -> float:
-    """Wall seconds to redo the plant's logged work on a fresh plant node, with nothing else."""
+    """CPU seconds to redo the plant's logged work on a fresh plant node, with nothing else."""
     node = assemble(sc).graph.nodes[PLANT]
     b = GraphBuilder()
     b.add(node)
@@ -112,31 +118,31 @@ def replay_plant(sc: Scenario, log: PlantLog) -> float:
     rt = Runtime(b.build(), clock, sc.seed)
     ctx = rt.contexts[PLANT]
     outputs = {o.calc.__name__: o for o in node.outputs.values() if o.calc is not None}
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for t_ns, kind, name, msg in log.events:
         clock._now_ns = t_ns  # the replay owns this clock: jump straight to the logged instant
         if kind == "message":
             ctx._deliver(node.inputs[name], msg)
         else:
             outputs[name].calc(ctx)  # type: ignore[misc]
-    wall = time.perf_counter() - t0
+    cpu = time.process_time() - t0
     node.finish(ctx)
-    return wall
+    return cpu
 
 
 def measure(name: str, variant: str, target_rtf: float, overrides: list[str]) -> SimFigures:
     """Clean timed run, profiled run, plant replay of one scenario."""
     sc = _scenario(name, variant, overrides)
     clean = Runtime(assemble(sc).graph, SimClock(), sc.seed)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     clean.run(sc.duration_s)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     clock = SimClock()
     prof = LoggingProfiler(clock, PLANT)
     Runtime(assemble(sc).graph, clock, sc.seed, profiler=prof).run(sc.duration_s)
     alone = replay_plant(sc, prof.log)
     label = f"{name}" + (f" [{variant}]" if variant else "")
-    return SimFigures(label, sc.duration_s, wall, alone, prof, target_rtf)
+    return SimFigures(label, sc.duration_s, wall, cpu, alone, prof, target_rtf)
 
 
 def _breakdown(console: Console, f: SimFigures) -> None:
@@ -176,19 +182,22 @@ def main(argv: list[str]) -> int:
     for f in figures:
         _breakdown(console, f)
     t = Table(title=f"simulator speed (targets x{args.speed_ratio:g} for this machine)")
-    for col in ("scenario", "simulated s", "wall s", "x real time", "target here",
-                "plant alone s", "controller s", "overhead / plant", ""):
+    for col in ("scenario", "sim s", "wall s", "CPU s", "x RT wall", "x RT CPU", "target",
+                "plant alone s", "controller s", "overhead", ""):
         t.add_column(col, justify="left" if col == "scenario" else "right")
     for f in figures:
         target_here = f.target_rtf * args.speed_ratio
-        ok = "" if not f.target_rtf else ("meets" if f.rtf >= target_here else "BELOW")
+        ok = "" if not f.target_rtf else ("meets" if f.rtf_cpu >= target_here else "BELOW")
         over_ok = "ok" if f.overhead <= OVERHEAD_TARGET else f"> {OVERHEAD_TARGET:.0%}"
-        t.add_row(escape(f.label), f"{f.simulated_s:g}", f"{f.wall_s:.2f}", f"{f.rtf:.1f}x",
+        t.add_row(escape(f.label), f"{f.simulated_s:g}", f"{f.wall_s:.2f}", f"{f.cpu_s:.2f}",
+                  f"{f.rtf:.1f}x", f"{f.rtf_cpu:.1f}x",
                   f"{target_here:.0f}x" if f.target_rtf else "-", f"{f.plant_alone_s:.3f}",
                   f"{f.controller_s:.3f}", f"{f.overhead:.0%} ({over_ok})", ok)
     console.print(t)
-    console.print("overhead = (wall - plant alone - controller) / plant alone; the plant "
-                  "alone is the run's plant log replayed on a fresh plant with no other node")
+    console.print("x RT = simulated s per wall / CPU second (the CPU figure is what a machine "
+                  "that is not shared gives; targets are judged on it). overhead = (CPU - plant "
+                  "alone - controller) / plant alone: the engine, devices, task and trace on top "
+                  "of the run's plant log replayed on a fresh plant with no other node.")
     return 0
 
 

@@ -67,7 +67,7 @@ class Message:
     def columns(self, prefix: str) -> dict[str, float]:
         """Flatten numeric fields into trace columns ``prefix.field[i]`` (row-major)."""
         out: dict[str, float] = {}
-        for name in _traced_names(type(self)):
+        for name in traced_fields(type(self)):
             value = self.__dict__[name]
             if isinstance(value, np.ndarray):
                 if value.dtype.kind in "fiub":
@@ -79,7 +79,8 @@ class Message:
 
 
 @functools.cache
-def _traced_names(cls: type[Message]) -> tuple[str, ...]:
+def traced_fields(cls: type[Message]) -> tuple[str, ...]:
+    """The fields of a message type that become trace columns, in declaration order."""
     return tuple(n for n in _field_names(cls) if n not in cls.trace_exclude)
 
 

@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 from hil.messages import ActuatorCommand, Message, PlantState, Target, TipPose
 from hil.node import Context, Node
 from hil.scenario.model import ReferenceSpec
+from hil.trace import Recording
 
 
 class ReferenceNode(Node):
@@ -92,13 +93,9 @@ class TraceRecorder(Node):
         return "tap_" + prefix.replace(".", "_")
 
     def initial_state(self, rng: np.random.Generator) -> Any:
-        return []
+        return Recording(["target", "gt", *self.taps, "cmd"])
 
     def _on_command(self, ctx: Context, msg: Message) -> None:
-        row: dict[str, float] = {"t_s": ctx.time_s}
-        for prefix, port in (("target", "target"), ("gt", "ground_truth"), *self.taps.items()):
-            latest = ctx.latest(port)
-            if latest is not None:
-                row.update(latest.columns(prefix))
-        row.update(msg.columns("cmd"))
-        ctx.state.append(row)
+        latest = ctx.latest
+        ctx.state.append(ctx.time_s, [latest("target"), latest("ground_truth"),
+                                      *(latest(port) for port in self.taps.values()), msg])

@@ -1,9 +1,10 @@
-"""Where a run's time goes: exclusive wall time per (node, event kind), for ``hil bench sim``.
+"""Where a run's time goes: exclusive CPU time per (node, event kind), for ``hil bench sim``.
 
 The runtime wraps every handler it calls (periodic updates, message deliveries, link bytes,
 sampled-output calcs) when a `Profiler` is given. Time spent in a nested call (a controller
 reading the plant's sampled state) is charged to the inner node, so the figures add up to the
-run's wall time without double counting. Without a profiler nothing is wrapped.
+run's time without double counting. CPU time (not wall time) keeps the figures meaningful on a
+machine shared with other work. Without a profiler nothing is wrapped.
 """
 
 from __future__ import annotations
@@ -25,11 +26,12 @@ class Profiler:
 
     seconds: dict[tuple[str, str], float] = field(default_factory=lambda: defaultdict(float))
     calls: dict[tuple[str, str], int] = field(default_factory=lambda: defaultdict(int))
+    clock: Callable[[], float] = time.process_time
     _stack: list[list[Any]] = field(default_factory=list)
 
     def call(self, node: str, kind: str, fn: Callable[..., Any], *args: Any) -> Any:
         """Run ``fn(*args)``, charging its exclusive time to (node, kind)."""
-        now = time.perf_counter()
+        now = self.clock()
         if self._stack:  # pause the caller
             outer = self._stack[-1]
             self.seconds[outer[0]] += now - outer[1]
@@ -39,7 +41,7 @@ class Profiler:
         try:
             return fn(*args)
         finally:
-            end = time.perf_counter()
+            end = self.clock()
             self._stack.pop()
             self.seconds[key] += end - frame[1]
             self.calls[key] += 1

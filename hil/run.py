@@ -20,7 +20,6 @@ from hil.runtime import Runtime, make_clock
 from hil.scenario.assemble import RECORDER, STREAMS, Assembly, assemble
 from hil.scenario.model import Scenario
 from hil.streams import StreamReport
-from hil.trace import rows_to_table
 
 
 @dataclass(frozen=True)
@@ -74,7 +73,7 @@ def run_scenario(sc: Scenario, *, realtime: bool = False,
     t0 = time.perf_counter()
     runtime.run(sc.duration_s, progress)
     wall = time.perf_counter() - t0
-    table = rows_to_table(runtime.contexts[RECORDER].state)
+    table = runtime.contexts[RECORDER].state.table()
     scores = assembly.task.metrics(table, assembly.task_params, sc.metrics, assembly.path_mm,
                                    assembly.closed) if table else {}
     lateness = clock.max_lateness_s if isinstance(clock, WallClock) else 0.0
