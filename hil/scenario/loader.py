@@ -189,10 +189,11 @@ def validate(data: dict[str, Any], file: str = "") -> Scenario:
     for required in ("plant", "controller"):
         if required not in data:
             raise ScenarioError(file, required, "a table with a 'type' key (required)")
-    fusers = _components("fusers", "fusers", data.get("fusers", {}), file)
+    tables = data.get("fusers", {})
+    if "fusion" in data and isinstance(tables, dict) and "fusion" in tables:
+        raise ScenarioError(file, "fusion", "either [fusion] or [fusers.fusion], not both")
+    fusers = _components("fusers", "fusers", tables, file)
     if "fusion" in data:
-        if "fusion" in fusers:
-            raise ScenarioError(file, "fusion", "either [fusion] or [fusers.fusion], not both")
         fusers = {"fusion": _component("fusers", "fusion", data["fusion"], file)} | fusers
     task = data.get("task")
     return Scenario(

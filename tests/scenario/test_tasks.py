@@ -126,3 +126,14 @@ sensor_offset_mm = [0.0, 0.0, -13.0]
         bad.write_text(text.replace("[controller]", f"[controller]\ninputs = {inputs}"))
         with pytest.raises(HilError, match=error):
             assemble(load(str(bad)))
+
+
+def test_fuser_tables_are_named_and_checked(tmp_path: Path) -> None:
+    base = CIRCLE
+    path = tmp_path / "f.toml"
+    path.write_text(base + '\n[fusers.gtsam_a]\ntype = "no_such_fuser"\n')
+    with pytest.raises(HilError, match=r"fusers\.gtsam_a\.type.*registered fuser"):
+        load(str(path))
+    path.write_text(base + '\n[fusion]\ntype = "x"\n\n[fusers.fusion]\ntype = "x"\n')
+    with pytest.raises(HilError, match="either \\[fusion\\] or \\[fusers.fusion\\]"):
+        load(str(path))
