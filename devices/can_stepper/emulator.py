@@ -71,8 +71,30 @@ class DriveBus:
         return self._out([f for d in self.drives for f in d.handle(frame, t_s)], t_s)
 
     def advance(self, t_s: float) -> list[CanFrame]:
-        self._time_faults(t_s)
-        return self._out([f for d in self.drives for f in d.advance(t_s)], t_s)
+        """One motion tick of every drive up to ``t_s``; the frames that became due."""
+        if self.faults.stuck_position_after_s is not None:
+            self._time_faults(t_s)
+        frames: list[CanFrame] = []
+        for d in self.drives:
+            out = d.advance(t_s)
+            if out:
+                frames += out
+        return self._out(frames, t_s) if frames else frames
+
+    @property
+    def quiet(self) -> bool:
+        """True while no drive moves and no drive timer runs (a tick changes no output)."""
+        return all(d.quiet for d in self.drives)
+
+    @property
+    def motion_gen(self) -> int:
+        """Changes whenever a rotor position or velocity changed (sum of the drives' counters)."""
+        return sum(d.motion_gen for d in self.drives)
+
+    def next_due_s(self) -> float:
+        """Earliest time the bus needs a tick: now while a drive moves, else the next heartbeat
+        or event-TPDO timer (a frame in wakes the drives by itself: ``handle`` advances them)."""
+        return min(d.next_due_s() for d in self.drives)
 
     def _time_faults(self, t_s: float) -> None:
         after = self.faults.stuck_position_after_s

@@ -41,15 +41,24 @@ def profile_step(state: ProfileState, target_steps: float, v_max_steps_s: float,
     target (the braking distance v^2 / (2 decel) is checked every step). Lands exactly on the
     target once within half a step at braking speed (the drive counts whole steps).
     """
-    x, v = state.position_steps, state.velocity_steps_s
     if dt_s <= 0:
         return state
-    v_max = max(float(v_max_steps_s), 0.0)
-    a, d = max(float(accel_steps_s2), 1e-9), max(float(decel_steps_s2), 1e-9)
+    x, v = profile_advance(state.position_steps, state.velocity_steps_s, target_steps,
+                           max(float(v_max_steps_s), 0.0), max(float(accel_steps_s2), 1e-9),
+                           max(float(decel_steps_s2), 1e-9), dt_s)
+    return ProfileState(x, v)
+
+
+def profile_advance(x: float, v: float, target_steps: float, v_max: float, a: float, d: float,
+                    dt_s: float) -> tuple[float, float]:
+    """`profile_step` on plain floats (the drive's 1 kHz hot path): (position, velocity).
+
+    ``v_max`` >= 0, ``a`` and ``d`` > 0 (already clamped) and ``dt_s`` > 0.
+    """
     err = target_steps - x
     direction = 1.0 if err > 0 else -1.0 if err < 0 else 0.0
     if direction == 0.0 and abs(v) < 1e-9:
-        return ProfileState(target_steps, 0.0)
+        return target_steps, 0.0
     # Speed we may have now and still stop on the target (v^2 = 2 d s).
     v_stop = math.sqrt(2.0 * d * abs(err))
     if v * direction < 0:  # moving away from the target: brake first
@@ -62,16 +71,22 @@ def profile_step(state: ProfileState, target_steps: float, v_max_steps_s: float,
     x_new = x + 0.5 * (v + v_new) * dt_s
     rest = (target_steps - x_new) * direction
     if abs(rest) <= SNAP_STEPS and abs(v_new) <= math.sqrt(2.0 * d * SNAP_STEPS) + d * dt_s:
-        return ProfileState(target_steps, 0.0)  # within half a step at braking speed: arrived
-    return ProfileState(x_new, v_new)
+        return target_steps, 0.0  # within half a step at braking speed: arrived
+    return x_new, v_new
 
 
 def brake_step(state: ProfileState, decel_steps_s2: float, dt_s: float) -> ProfileState:
     """Decelerate to standstill at ``decel`` (halt, quick stop, fault reaction)."""
-    v = state.velocity_steps_s
-    dv = max(float(decel_steps_s2), 1e-9) * dt_s
+    x, v = brake_advance(state.position_steps, state.velocity_steps_s,
+                         max(float(decel_steps_s2), 1e-9), dt_s)
+    return ProfileState(x, v)
+
+
+def brake_advance(x: float, v: float, d: float, dt_s: float) -> tuple[float, float]:
+    """`brake_step` on plain floats, ``d`` > 0 already clamped: (position, velocity)."""
+    dv = d * dt_s
     v_new = 0.0 if abs(v) <= dv else v - math.copysign(dv, v)
-    return ProfileState(state.position_steps + 0.5 * (v + v_new) * dt_s, v_new)
+    return x + 0.5 * (v + v_new) * dt_s, v_new
 
 
 @dataclass(frozen=True)
@@ -90,9 +105,19 @@ def rotor_step(actual_steps: float, demand_steps: float, load_fraction: float, d
     """
     if load_fraction >= 1.0:
         return actual_steps  # pulled out of step: the rotor stops while the demand runs on
+    return actual_steps + rotor_alpha(load_fraction, dt_s, params) * (demand_steps - actual_steps)
+
+
+def rotor_alpha(load_fraction: float, dt_s: float,
+                params: StepperParams = StepperParams()) -> float:
+    """Fraction of the following error the rotor closes in ``dt_s`` (0 when stalled, load >= 1).
+
+    ``rotor_step`` is ``actual + rotor_alpha(...) * (demand - actual)``; the drive caches it.
+    """
+    if load_fraction >= 1.0:
+        return 0.0
     tau = params.lag_time_constant_s / max(1.0 - max(load_fraction, 0.0), 1e-6)
-    alpha = 1.0 - math.exp(-dt_s / tau) if tau > 0 else 1.0
-    return actual_steps + alpha * (demand_steps - actual_steps)
+    return 1.0 - math.exp(-dt_s / tau) if tau > 0 else 1.0
 
 
 def quantize_steps(position_steps: float) -> int:
