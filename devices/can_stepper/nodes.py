@@ -5,7 +5,9 @@ Contract (simulated time, ``link = "memory"``; real time drops the emulator node
 * ``<name>_emulator`` (`DrivesEmulatorNode`): link endpoint ``wire`` (one unit = one CAN frame,
   ``codec.encode_frame``), optional input ``plant`` (PlantState, not used by the drives), output
   ``actuator_position`` (ActuatorState: the rotor positions / velocities in plant actuator
-  units, every ``tick_s``) - the plant reads this as its actuator input.
+  units, ``t_sample_s`` = the motion tick) - the plant reads this as its actuator input. It is
+  emitted at a tick (every ``tick_s``) only when a position or velocity differs from the last
+  one emitted (the first tick always emits), so an idle bus sends nothing.
 * ``<name>`` (`Cia402DriverNode`): link endpoint ``wire``, optional input ``command``
   (ActuatorCommand, plant units, one value per drive), output ``state`` (ActuatorState measured
   from the TPDOs, ``t_sample_s`` = the SYNC time). It is the SYNC producer: every 1/rate_hz it
@@ -26,6 +28,20 @@ from hil.messages import ActuatorCommand, ActuatorState, PlantState, frozen_arra
 from hil.node import Context, Node
 
 
+class _EmulatedBus(DriveBus):
+    """The emulator node's run state: the bus plus what it last reported to the plant."""
+
+    reported_gen = -1
+    reported: tuple[list[float], list[float]] | None = None
+
+
+def _readonly_rows(a: list[float], b: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    """Two read-only float64 arrays (rows of one array: one allocation)."""
+    arr = np.array((a, b), dtype=np.float64)
+    arr.setflags(write=False)
+    return arr[0], arr[1]
+
+
 class DrivesEmulatorNode(Node):
     """N CiA 402 stepper drives on one CAN bus, moving the plant's actuators."""
 
@@ -34,6 +50,7 @@ class DrivesEmulatorNode(Node):
         super().__init__(name)
         self.n_drives = n_drives
         self.steps_per_unit = np.asarray(steps_per_unit, dtype=float)
+        self._spu = tuple(float(s) for s in self.steps_per_unit)
         self.faults = faults or EmulatorFaults()
         self.declare_input("plant", PlantState, required=False, feedthrough=False)
         self.declare_output("actuator_position", ActuatorState)
@@ -41,7 +58,7 @@ class DrivesEmulatorNode(Node):
         self.declare_periodic(tick_s, self._tick, name="motion")
 
     def initial_state(self, rng: np.random.Generator) -> DriveBus:
-        return DriveBus(self.n_drives, faults=self.faults, rng=rng)
+        return _EmulatedBus(self.n_drives, faults=self.faults, rng=rng)
 
     def start(self, ctx: Context) -> None:
         self._send(ctx, ctx.state.boot(ctx.time_s))
@@ -54,13 +71,23 @@ class DrivesEmulatorNode(Node):
         self._send(ctx, ctx.state.handle_bytes(data, ctx.time_s))
 
     def _tick(self, ctx: Context) -> None:
-        bus: DriveBus = ctx.state
-        self._send(ctx, bus.advance(ctx.time_s))
-        pos = np.array([d.actual_steps for d in bus.drives]) / self.steps_per_unit
-        vel = np.array(bus.velocities_steps_s(), dtype=float) / self.steps_per_unit
-        ctx.emit("actuator_position", ActuatorState(t_sample_s=ctx.time_s,
-                                                    position=frozen_array(pos),
-                                                    velocity=frozen_array(vel)))
+        bus: _EmulatedBus = ctx.state
+        t_s = ctx.time_s
+        frames = bus.advance(t_s)
+        if frames:
+            self._send(ctx, frames)
+        gen = bus.motion_gen
+        if gen == bus.reported_gen:
+            return  # no rotor moved since the last report
+        bus.reported_gen = gen
+        pos = [d.actual_steps / s for d, s in zip(bus.drives, self._spu, strict=True)]
+        vel = [d.velocity_steps_s / s for d, s in zip(bus.drives, self._spu, strict=True)]
+        if bus.reported is not None and bus.reported == (pos, vel):
+            return
+        bus.reported = (pos, vel)
+        position, velocity = _readonly_rows(pos, vel)
+        ctx.emit("actuator_position", ActuatorState(t_sample_s=t_s, position=position,
+                                                    velocity=velocity))
 
 
 @dataclass

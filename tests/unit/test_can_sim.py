@@ -122,3 +122,22 @@ def test_following_error_fault_emcy_and_reset() -> None:
     emu = rt.contexts["drives_emulator"].state
     assert emu.drives[1].errors["following_error"] >= 1
     assert emu.drives[0].position_steps > 1000  # the unloaded drives kept moving
+
+
+def test_idle_bus_sends_the_plant_nothing() -> None:
+    params = Cia402Params(steps_per_unit=(10.0, 10.0, 20.0), profile_velocity_steps_s=2000,
+                          profile_acceleration_steps_s2=4000)
+    rt = run(params, [3.0, -1.0, 0.5], 3.0)
+    got = rt.contexts["plant"].state
+    assert got[0].t_sample_s == 0.0  # the first tick reports the power-on position
+    # reports only at motion ticks (1 ms grid), each one differs from the one before
+    assert all(abs(m.t_sample_s * 1e3 - round(m.t_sample_s * 1e3)) < 1e-6 for m in got)
+    assert all(not (np.array_equal(a.position, b.position)
+                    and np.array_equal(a.velocity, b.velocity))
+               for a, b in zip(got, got[1:], strict=False))
+    # the move ends early: nothing after it, while the master keeps its SYNC / TPDO cycle
+    np.testing.assert_allclose(got[-1].position, [3.0, -1.0, 0.5], atol=0.11)
+    np.testing.assert_array_equal(got[-1].velocity, [0.0, 0.0, 0.0])
+    assert got[-1].t_sample_s < 2.0 and 20 < len(got) < 2000
+    assert rt.contexts["ctrl"].state[-1].t_sample_s > 2.9
+    assert rt.contexts["drives_emulator"].state.quiet
