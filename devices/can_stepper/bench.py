@@ -4,6 +4,10 @@ Starts ``hil can-hub`` and ``hil serve stepper`` as their own processes, runs th
 `Cia402Master` in this process on python-can's ``socketcand`` interface, brings the drives
 to OPERATION ENABLED, streams profile-position targets, and reports bus frames/s and the
 SYNC-to-TPDO latency (SYNC sent -> TPDO2 of each drive received; and -> the last of the three).
+
+First it times the emulator alone in simulated time (`measure_ticks`): the drives' 1 ms motion
+ticks, with the master's SYNC, RPDOs and TPDOs delivered in-process, while every drive moves
+and while the bus is idle (the simulated run's hot path).
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ import argparse
 import math
 import sys
 import time
+from collections.abc import Callable
 
 import numpy as np
 from rich.console import Console
@@ -19,10 +24,87 @@ from rich.table import Table
 
 from devices.can_stepper.codec import CanFrame
 from devices.can_stepper.driver import Cia402Master, MasterConfig, run_master_on_bus
+from devices.can_stepper.emulator import DriveBus
 from hil.links.can import open_bus
 from hil.process import served
 
 START_TIMEOUT_S = 10.0
+
+
+def measure_ticks(n_drives: int = 3, sim_s: float = 10.0, sync_hz: float = 20.0,
+                  tick_s: float = 1e-3) -> dict[str, float]:
+    """Emulated motion ticks in simulated time: wall cost of the bus (ticks + frames in).
+
+    The master (in-process, frames delivered at once) brings the drives to OPERATION ENABLED,
+    streams targets that keep every drive moving at its profile velocity for ``sim_s``, then
+    holds them for ``sim_s`` (idle bus, after 0.5 s to settle). What reaches the bus (ticks,
+    frames) is recorded, then replayed on a fresh bus and timed alone, so the master's own work
+    does not count. Figures: motion ticks/s of the whole bus and microseconds per drive and
+    tick, moving and idle.
+    """
+    master = Cia402Master(MasterConfig(node_ids=tuple(range(1, n_drives + 1)),
+                                       steps_per_unit=(1.0,) * n_drives,
+                                       profile_velocity_steps_s=1000,
+                                       profile_acceleration_steps_s2=20000))
+    bus = DriveBus(n_drives)
+    log: list[tuple[float, CanFrame | None]] = []  # (t, frame in) or (t, None) = a motion tick
+
+    def deliver(frames: list[CanFrame], t_s: float) -> None:
+        while frames:
+            replies: list[CanFrame] = []
+            for f in frames:
+                log.append((t_s, f))
+                replies += bus.handle(f, t_s)
+            frames = [m for r in replies for m in master.on_frame(r, t_s)]
+
+    def run(k0: int, k1: int, target: Callable[[float, int], int]) -> int:
+        sync_every = round(1.0 / (sync_hz * tick_s))
+        for k in range(k0, k1):
+            t_s = k * tick_s
+            log.append((t_s, None))
+            deliver([m for r in bus.advance(t_s) for m in master.on_frame(r, t_s)], t_s)
+            if k % sync_every == 0:
+                for i, n in enumerate(master.config.node_ids):
+                    master.set_target(n, target(t_s, i))
+                deliver(master.cycle(t_s), t_s)
+        return len(log)
+
+    log.append((0.0, None))
+    bus.boot(0.0)
+    deliver(master.start(0.0), 0.0)
+    k = 1
+    while not master.all_enabled:
+        run(k, k + 100, lambda t, i: 0)
+        k += 100
+        if k * tick_s > START_TIMEOUT_S:
+            raise RuntimeError(f"drives not enabled within {START_TIMEOUT_S} s (simulated)")
+    n, settle = round(sim_s / tick_s), round(0.5 / tick_s)
+    marks = [len(log), run(k, k + n, lambda t, i: int(1000.0 * t) * (1 if i % 2 else -1))]
+    held = [d.position_steps for d in bus.drives]
+    marks.append(run(k + n, k + n + settle, lambda t, i: held[i]))
+    marks.append(run(k + n + settle, k + 2 * n + settle, lambda t, i: held[i]))
+    if any(d.errors for d in bus.drives):
+        raise RuntimeError(f"drive errors during the bench: {[d.errors for d in bus.drives]}")
+
+    replay = DriveBus(n_drives)
+    spent: list[float] = []
+    start = 0
+    for stop in marks:
+        t0 = time.perf_counter()
+        for t_s, frame in log[start:stop]:
+            if frame is None and t_s == 0.0:
+                replay.boot(t_s)
+            elif frame is None:
+                replay.advance(t_s)
+            else:
+                replay.handle(frame, t_s)
+        spent.append(time.perf_counter() - t0)
+        start = stop
+    if replay.positions_steps() != bus.positions_steps():
+        raise RuntimeError("the replayed bus did not end where the recorded one did")
+    moving_s, idle_s = spent[1], spent[3]
+    return {"moving_ticks_per_s": n / moving_s, "moving_us": moving_s / n / n_drives * 1e6,
+            "idle_ticks_per_s": n / idle_s, "idle_us": idle_s / n / n_drives * 1e6}
 
 
 def measure(url: str, n_drives: int, rate_hz: float, duration_s: float) -> dict[str, float]:
@@ -97,6 +179,16 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--rate", type=float, default=100.0, help="SYNC rate (Hz)")
     parser.add_argument("--nodes", type=int, default=3)
     args = parser.parse_args(argv)
+    ticks = measure_ticks(args.nodes)
+    sim = Table(title=f"emulated CiA 402 bus in simulated time: {args.nodes} drives, 1 ms motion "
+                      "ticks, SYNC 20 Hz (in-process)")
+    sim.add_column("figure")
+    sim.add_column("value", justify="right")
+    sim.add_row(f"motion ticks/s, {args.nodes} drives moving / idle",
+                f"{ticks['moving_ticks_per_s']:.0f} / {ticks['idle_ticks_per_s']:.0f}")
+    sim.add_row("us per drive-tick, moving / idle (incl. SYNC, RPDO, TPDO frames)",
+                f"{ticks['moving_us']:.2f} / {ticks['idle_us']:.2f}")
+    Console().print(sim)
     with served("devices.can_stepper.hub", "--port", "0", what="can-hub",
                 deadline_s=START_TIMEOUT_S) as (_, addr):
         url = f"socketcand://{addr}/can0"
