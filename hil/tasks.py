@@ -286,16 +286,10 @@ class _Operator:
     seen: list[tuple[float, FloatArray]] = field(default_factory=list)
 
 
-class TeleoperatorNode(Node):
+class TeleoperatorNode(LesionTargetsNode):
     """The scripted operator: delayed view of the measured tip in, hand set-point out."""
 
-    def __init__(self, name: str, params: TeleopParams) -> None:
-        super().__init__(name)
-        self.params = params
-        self.targets = np.asarray(params.targets_mm, dtype=float)
-        self.declare_input("feedback", TipPose, required=False)
-        self.declare_output("target", Target)
-        self.declare_periodic(1.0 / params.rate_hz, self._tick)
+    params: TeleopParams
 
     def initial_state(self, rng: np.random.Generator) -> Any:
         return _Operator()
