@@ -1,9 +1,11 @@
 """``hil bench sim``: how fast the simulator runs the ch3 scenarios, and where the time goes.
 
-For each scenario (and variant) it runs twice in simulated time with the scenario's seed:
+For each scenario (and variant) it runs three times in simulated time with the scenario's seed:
 
-1. a clean run, timed: the real-time factor (simulated seconds per wall second);
-2. a profiled run (`hil.profile.Profiler`): exclusive wall time per node and per event kind,
+1. a clean run, timed: the real-time factor (simulated seconds per wall and per CPU second);
+2. the same with ``plant_stepping = "eager"`` (the plant stepped at every physics period, as a
+   fixed-step simulator does): its cost, and how far its metrics are from the lazy run's;
+3. a profiled run (`hil.profile.Profiler`): exclusive CPU time per node and per event kind,
    and a log of everything the plant node was asked to do (set-points, samples).
 
 It then replays that log on a fresh plant with no other node (the plant model stepped alone,
@@ -16,9 +18,10 @@ under test, not overhead. Targets are for the users' reference machine (2-core 2
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from rich.console import Console
@@ -29,7 +32,7 @@ from hil.clock import SimClock
 from hil.graph import GraphBuilder
 from hil.profile import Profiler
 from hil.runtime import Runtime
-from hil.scenario.assemble import assemble
+from hil.scenario.assemble import RECORDER, assemble
 from hil.scenario.loader import load
 from hil.scenario.model import Scenario
 
@@ -84,6 +87,10 @@ class SimFigures:
     plant_alone_s: float
     profile: Profiler
     target_rtf: float
+    eager_cpu_s: float = math.nan
+    """CPU seconds of the same run with the plant stepped at every physics period."""
+    fidelity: float = math.nan
+    """Largest relative difference of any metric between the lazy and the eager run."""
 
     @property
     def rtf(self) -> float:
@@ -130,19 +137,42 @@ def replay_plant(sc: Scenario, log: PlantLog) -> float:
     return cpu
 
 
-def measure(name: str, variant: str, target_rtf: float, overrides: list[str]) -> SimFigures:
-    """Clean timed run, profiled run, plant replay of one scenario."""
-    sc = _scenario(name, variant, overrides)
-    clean = Runtime(assemble(sc).graph, SimClock(), sc.seed)
+def timed_run(sc: Scenario) -> tuple[float, float, dict[str, float]]:
+    """(wall s, CPU s, metrics) of one clean run in simulated time."""
+    assembly = assemble(sc)
+    rt = Runtime(assembly.graph, SimClock(), sc.seed)
     t0, c0 = time.perf_counter(), time.process_time()
-    clean.run(sc.duration_s)
+    rt.run(sc.duration_s)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    table = rt.contexts[RECORDER].state.table()
+    scores = assembly.task.metrics(table, assembly.task_params, sc.metrics, assembly.path_mm,
+                                   assembly.closed)
+    return wall, cpu, scores
+
+
+def max_relative_difference(a: dict[str, float], b: dict[str, float]) -> float:
+    """Largest |a - b| / |b| over the metrics both have (0 where b is 0 and a equals it)."""
+    diffs = [abs(a[k] - b[k]) / abs(b[k]) if b[k] else float(a[k] != b[k])
+             for k in a if k in b and math.isfinite(a[k]) and math.isfinite(b[k])]
+    return max(diffs, default=0.0)
+
+
+def measure(name: str, variant: str, target_rtf: float, overrides: list[str],
+            eager: bool = True) -> SimFigures:
+    """Clean timed run, profiled run, plant replay, and (``eager``) the fixed-step run."""
+    sc = _scenario(name, variant, overrides)
+    wall, cpu, scores = timed_run(sc)
+    eager_cpu, fidelity = math.nan, math.nan
+    if eager:
+        _, eager_cpu, eager_scores = timed_run(replace(sc, plant_stepping="eager"))
+        fidelity = max_relative_difference(scores, eager_scores)
     clock = SimClock()
     prof = LoggingProfiler(clock, PLANT)
     Runtime(assemble(sc).graph, clock, sc.seed, profiler=prof).run(sc.duration_s)
     alone = replay_plant(sc, prof.log)
     label = f"{name}" + (f" [{variant}]" if variant else "")
-    return SimFigures(label, sc.duration_s, wall, cpu, alone, prof, target_rtf)
+    return SimFigures(label, sc.duration_s, wall, cpu, alone, prof, target_rtf, eager_cpu,
+                      fidelity)
 
 
 def _breakdown(console: Console, f: SimFigures) -> None:
@@ -168,6 +198,8 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--speed-ratio", type=float, default=3.4,
                     help="this machine's speed / the 2-core 2.0 GHz reference (default 3.4)")
     ap.add_argument("--only", default="", help="run only scenarios whose label contains this")
+    ap.add_argument("--no-eager", action="store_true",
+                    help="skip the eager (fixed-step) comparison runs")
     ap.add_argument("--set", action="append", default=[], dest="overrides",
                     metavar="KEY=VALUE", help="override a scenario key (e.g. duration_s=20)")
     args = ap.parse_args(argv)
@@ -178,12 +210,12 @@ def main(argv: list[str]) -> int:
         if args.only and args.only not in label:
             continue
         console.print(f"running {escape(label)} ...")
-        figures.append(measure(name, variant, target, args.overrides))
+        figures.append(measure(name, variant, target, args.overrides, eager=not args.no_eager))
     for f in figures:
         _breakdown(console, f)
     t = Table(title=f"simulator speed (targets x{args.speed_ratio:g} for this machine)")
-    for col in ("scenario", "sim s", "wall s", "CPU s", "x RT wall", "x RT CPU", "target",
-                "plant alone s", "controller s", "overhead", ""):
+    for col in ("scenario", "sim s", "wall s", "CPU s", "x RT wall", "x RT CPU", "target", "",
+                "eager CPU s", "metrics vs eager", "plant alone s", "controller s", "overhead"):
         t.add_column(col, justify="left" if col == "scenario" else "right")
     for f in figures:
         target_here = f.target_rtf * args.speed_ratio
@@ -191,9 +223,14 @@ def main(argv: list[str]) -> int:
         over_ok = "ok" if f.overhead <= OVERHEAD_TARGET else f"> {OVERHEAD_TARGET:.0%}"
         t.add_row(escape(f.label), f"{f.simulated_s:g}", f"{f.wall_s:.2f}", f"{f.cpu_s:.2f}",
                   f"{f.rtf:.1f}x", f"{f.rtf_cpu:.1f}x",
-                  f"{target_here:.0f}x" if f.target_rtf else "-", f"{f.plant_alone_s:.3f}",
-                  f"{f.controller_s:.3f}", f"{f.overhead:.0%} ({over_ok})", ok)
+                  f"{target_here:.0f}x" if f.target_rtf else "-", ok,
+                  f"{f.eager_cpu_s:.2f}", f"{100 * f.fidelity:.2g} %",
+                  f"{f.plant_alone_s:.3f}", f"{f.controller_s:.3f}",
+                  f"{f.overhead:.0%} ({over_ok})")
     console.print(t)
+    console.print("eager = the same scenario and seed with plant_stepping = \"eager\" (the "
+                  "plant stepped at every physics period, as a fixed-step simulator does); "
+                  "'metrics vs eager' is the largest relative difference of any metric.")
     console.print("x RT = simulated s per wall / CPU second (the CPU figure is what a machine "
                   "that is not shared gives; targets are judged on it). overhead = (CPU - plant "
                   "alone - controller) / plant alone: the engine, devices, task and trace on top "

@@ -61,6 +61,7 @@ class AssemblyContext:
     #: ``"em.sensor0"``, ``"tip_from_fbg.pose"``... Estimators and fusers find their inputs here.
     outputs: dict[str, str] = field(default_factory=dict)
     physics_rate_hz: float = 1000.0
+    plant_stepping: str = "lazy"
 
     def output(self, name: str, wanted_by: str) -> str:
         """The node.port of a named output; HilError naming who wanted it and what exists."""
@@ -97,6 +98,13 @@ class Plant(Component):
     def add(cls, name: str, params: Any, ctx: AssemblyContext) -> dict[str, str]:
         node, info = cls.create(name, params, ctx.physics_rate_hz, ctx.disturbances,
                                 scenario_dir=ctx.scenario_dir)
+        if ctx.plant_stepping == "eager":
+            step_every_period = getattr(node, "step_every_period", None)
+            if step_every_period is None:
+                from hil.errors import HilError
+
+                raise HilError(f"plant {name!r} ({cls.__name__}) cannot step eagerly")
+            step_every_period()
         ctx.builder.add(node)
         ctx.plant, ctx.plant_actuators = info, info.actuator_names
         return {port: f"{name}.{port}" for port in node.outputs}

@@ -311,6 +311,10 @@ class FmuPlantNode(Node):
     def finish(self, ctx: Context) -> None:
         ctx.state["slave"].close()
 
+    def step_every_period(self) -> None:
+        """``plant_stepping = "eager"``: doStep at every physics period (see `PlantNode`)."""
+        self.declare_periodic(self.dt_s, self._advance, offset_s=self.dt_s, name="physics")
+
     def _advance(self, ctx: Context) -> None:
         st = ctx.state
         due = ctx.time_ns // self.dt_ns

@@ -91,6 +91,11 @@ class PlantNode(Node):
     def initial_state(self, rng: np.random.Generator) -> Any:
         return PlantRun(self.model.initial_state())
 
+    def step_every_period(self) -> None:
+        """Step at every physics period too (``plant_stepping = "eager"``): the same steps,
+        run when due instead of when read, to check the lazy engine against a fixed-step one."""
+        self.declare_periodic(self.dt_s, self.advance, offset_s=self.dt_s, name="physics")
+
     def finish(self, ctx: Context) -> None:
         close = getattr(self.model, "close", None)
         if close is not None:

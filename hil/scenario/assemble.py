@@ -90,7 +90,7 @@ def _assemble(sc: Scenario) -> Assembly:
     wiring: list[tuple[str, str, str]] = []  # (scenario key, source name, input path)
     scenario_dir = str(Path(sc.file).parent) if sc.file else "."
     ctx = AssemblyContext(b, "plant.state", (), sc.seed, disturbances, scenario_dir,
-                          physics_rate_hz=sc.physics_rate_hz)
+                          physics_rate_hz=sc.physics_rate_hz, plant_stepping=sc.plant_stepping)
     _add("plants", "plant", sc.plant, ctx, claimed, wiring)
     info = ctx.plant
     assert info is not None

@@ -154,6 +154,9 @@ class ScenarioHeader:
     feedback: str = "ground_truth"
     """What the controller sees: "ground_truth", or an output of an estimator / fuser / device
     by scenario name ("fusion.pose") or node path ("NODE.PORT"); its type must be a TipPose."""
+    plant_stepping: Literal["lazy", "eager"] = "lazy"
+    """"lazy": physics steps run when the plant is read or a set-point arrives (fast);
+    "eager": every physics period, as a fixed-step simulator does (same physics, for checking)."""
 
     def __post_init__(self) -> None:
         if not self.duration_s > 0:
