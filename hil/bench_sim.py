@@ -158,10 +158,13 @@ def max_relative_difference(a: dict[str, float], b: dict[str, float]) -> float:
 
 
 def measure(name: str, variant: str, target_rtf: float, overrides: list[str],
-            eager: bool = True) -> SimFigures:
-    """Clean timed run, profiled run, plant replay, and (``eager``) the fixed-step run."""
+            eager: bool = True, repeat: int = 3) -> SimFigures:
+    """Clean timed runs (the best of ``repeat``, as timeit does: other load only adds time),
+    profiled run, plant replay, and (``eager``) the fixed-step run."""
     sc = _scenario(name, variant, overrides)
-    wall, cpu, scores = timed_run(sc)
+    runs = [timed_run(sc) for _ in range(max(repeat, 1))]
+    wall, cpu = min(r[0] for r in runs), min(r[1] for r in runs)
+    scores = runs[0][2]
     eager_cpu, fidelity = math.nan, math.nan
     if eager:
         _, eager_cpu, eager_scores = timed_run(replace(sc, plant_stepping="eager"))
@@ -198,6 +201,8 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--speed-ratio", type=float, default=3.4,
                     help="this machine's speed / the 2-core 2.0 GHz reference (default 3.4)")
     ap.add_argument("--only", default="", help="run only scenarios whose label contains this")
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="clean runs per scenario; the best is reported (default 3)")
     ap.add_argument("--no-eager", action="store_true",
                     help="skip the eager (fixed-step) comparison runs")
     ap.add_argument("--set", action="append", default=[], dest="overrides",
@@ -210,7 +215,8 @@ def main(argv: list[str]) -> int:
         if args.only and args.only not in label:
             continue
         console.print(f"running {escape(label)} ...")
-        figures.append(measure(name, variant, target, args.overrides, eager=not args.no_eager))
+        figures.append(measure(name, variant, target, args.overrides, eager=not args.no_eager,
+                               repeat=args.repeat))
     for f in figures:
         _breakdown(console, f)
     t = Table(title=f"simulator speed (targets x{args.speed_ratio:g} for this machine)")
