@@ -208,7 +208,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--set", action="append", default=[], dest="overrides",
                     metavar="KEY=VALUE", help="override a scenario key (e.g. duration_s=20)")
     args = ap.parse_args(argv)
-    console = Console()
+    console = Console(width=max(Console().width, 170))  # the table is wide; never squash it
     figures = []
     for name, variant, target in RUNS:
         label = name + (f" [{variant}]" if variant else "")
