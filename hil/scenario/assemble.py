@@ -81,6 +81,69 @@ def _add(kind: str, name: str, spec: ComponentSpec, ctx: AssemblyContext,
     return comp, ports
 
 
+@dataclass
+class _Devices:
+    """What the devices added: trace taps, required streams, the actuator device's ports."""
+
+    taps: dict[str, str]  # trace column prefix -> output path
+    streams: list[tuple[StreamSpec, str]]  # required device streams -> output path
+    actuator: dict[str, str]
+    actuator_name: str = ""
+
+
+def _add_devices(sc: Scenario, ctx: AssemblyContext, claimed: set[str],
+                 wiring: list[tuple[str, str, str]]) -> _Devices:
+    out = _Devices({}, [], {})
+    for name, spec in sc.devices.items():
+        dev, ports = _add("devices", name, spec, ctx, claimed, wiring)
+        period, link = 1.0 / spec.params.rate_hz, spec.params.link
+        if dev.role == "actuator":
+            if out.actuator:
+                raise ScenarioError(sc.file, f"devices.{name}", "at most one actuator device")
+            out.actuator, out.actuator_name = ports, name
+            measured = {"state": ports["state"]} if "state" in ports else {}
+        else:
+            measured = ports
+            out.taps |= {f"dev.{name}.{port}": path for port, path in ports.items()}
+        out.streams += [(StreamSpec(name, port, link, period), path)
+                        for port, path in measured.items()]
+    return out
+
+
+def _wire_actuation(sc: Scenario, b: GraphBuilder, devs: _Devices, named: set[str]) -> None:
+    """controller.command -> the plant: through the drives' bytes, or after the delay."""
+    act = devs.actuator
+    if not act:
+        delay = sc.actuation_delay_s if sc.actuation_delay_s >= 0 else 1.0 / sc.physics_rate_hz
+        b.connect("controller.command", "plant.actuator_command", delay_s=delay)
+        return
+    b.connect("controller.command", act["command"])  # the link closes the loop
+    # emulated drives (memory link) move the simulated plant with their rotor positions;
+    # real drives (a real bus) move it with the position actual they report each SYNC
+    b.connect(act.get("actuators", act.get("state", "")), "plant.actuator_position")
+    if "state" in act:
+        devs.taps[f"dev.{devs.actuator_name}.state"] = act["state"]
+        if "actuator_state" in b.node("controller").inputs and \
+                "controller.actuator_state" not in named:
+            b.connect(act["state"], "controller.actuator_state")
+
+
+def _add_watch_and_trace(b: GraphBuilder, devs: _Devices, taps: dict[str, str],
+                         target: str) -> None:
+    if devs.streams:
+        b.add(StreamWatch(STREAMS, [(spec, b.output_port(p).msg_type)
+                                    for spec, p in devs.streams]))
+        for i, (_, path) in enumerate(devs.streams):
+            b.connect(path, f"{STREAMS}.{StreamWatch.port(i)}")
+    b.add(TraceRecorder(RECORDER, {k: b.output_port(v).msg_type for k, v in taps.items()},
+                        target_type=b.output_port(target).msg_type))
+    b.connect("controller.command", f"{RECORDER}.command")
+    b.connect(target, f"{RECORDER}.target")
+    b.connect("plant.state", f"{RECORDER}.ground_truth")
+    for prefix, path in taps.items():
+        b.connect(path, f"{RECORDER}.{TraceRecorder.port_name(prefix)}")
+
+
 def _assemble(sc: Scenario) -> Assembly:
     b = GraphBuilder()
     disturbances: dict[str, list[Any]] = {}
@@ -96,70 +159,33 @@ def _assemble(sc: Scenario) -> Assembly:
     assert info is not None
     ctx.outputs.pop("plant.state", None)  # ground truth is not a measurement: opt in explicitly
 
-    taps: dict[str, str] = {}  # trace column prefix -> output path
-    streams: list[tuple[StreamSpec, str]] = []  # required device streams -> output path
-    actuator: dict[str, str] = {}
-    actuator_name = ""
-    for name, spec in sc.devices.items():
-        dev, outputs = _add("devices", name, spec, ctx, claimed, wiring)
-        period, link = 1.0 / spec.params.rate_hz, spec.params.link
-        if dev.role == "actuator":
-            if actuator:
-                raise ScenarioError(sc.file, f"devices.{name}", "at most one actuator device")
-            actuator, actuator_name = outputs, name
-            measured = {"state": outputs["state"]} if "state" in outputs else {}
-        else:
-            measured = outputs
-            taps |= {f"dev.{name}.{out}": path for out, path in outputs.items()}
-        streams += [(StreamSpec(name, out, link, period), path) for out, path in measured.items()]
+    devs = _add_devices(sc, ctx, claimed, wiring)
     b.add(GroundTruthPose("ground_truth"))
     b.connect("plant.state", "ground_truth.plant")
     ctx.outputs["ground_truth.pose"] = "ground_truth.pose"
+    estimates: dict[str, str] = {}
     for kind, table in (("estimators", sc.estimators), ("fusers", sc.fusers)):
         for name, spec in table.items():
-            _, outputs = _add(kind, name, spec, ctx, claimed, wiring)
-            taps |= {f"est.{name}.{out}": path for out, path in outputs.items()
-                     if path in b.outputs_paths()}
+            _, ports = _add(kind, name, spec, ctx, claimed, wiring)
+            estimates |= {f"est.{name}.{port}": path for port, path in ports.items()
+                          if path in b.outputs_paths()}
 
     feedback = "ground_truth.pose" if sc.feedback == "ground_truth" else \
         ctx.outputs.get(sc.feedback, sc.feedback)
     task_spec = sc.task or ComponentSpec("path", sc.reference, "reference")
     task_cls, task_ports = _add("tasks", TASK, task_spec, ctx, claimed, wiring)
-    ctrl_cls, _ = _add("controllers", "controller", sc.controller, ctx, claimed, wiring)
+    _add("controllers", "controller", sc.controller, ctx, claimed, wiring)
     named = {w[2] for w in wiring}
     for dst in ("controller.feedback", task_ports.get("feedback", "")):
         if dst and dst not in named:
             b.connect(feedback, dst)
     if "controller.target" not in named:
         b.connect(task_ports["target"], "controller.target")
-    if actuator:  # commands reach the plant through the drives' bytes (the link closes the loop)
-        b.connect("controller.command", actuator["command"])
-        # emulated drives (memory link) move the simulated plant with their rotor positions;
-        # real drives (a real bus) move it with the position actual they report each SYNC
-        b.connect(actuator.get("actuators", actuator.get("state", "")), "plant.actuator_position")
-        if "state" in actuator:
-            taps[f"dev.{actuator_name}.state"] = actuator["state"]
-            if "actuator_state" in b.node("controller").inputs and \
-                    "controller.actuator_state" not in named:
-                b.connect(actuator["state"], "controller.actuator_state")
-    else:
-        delay = sc.actuation_delay_s if sc.actuation_delay_s >= 0 else 1.0 / sc.physics_rate_hz
-        b.connect("controller.command", "plant.actuator_command", delay_s=delay)
+    _wire_actuation(sc, b, devs, named)
     for key, src, dst in wiring:
         b.connect(ctx.output(src, wanted_by=key), dst)
     _check_disturbances(sc, claimed)
-
-    if streams:
-        b.add(StreamWatch(STREAMS, [(spec, b.output_port(p).msg_type) for spec, p in streams]))
-        for i, (_, path) in enumerate(streams):
-            b.connect(path, f"{STREAMS}.{StreamWatch.port(i)}")
-    taps = {"est.feedback": feedback} | taps
-    b.add(TraceRecorder(RECORDER, {k: b.output_port(v).msg_type for k, v in taps.items()},
-                        target_type=b.output_port(task_ports["target"]).msg_type))
-    b.connect("controller.command", f"{RECORDER}.command")
-    b.connect(task_ports["target"], f"{RECORDER}.target")
-    b.connect("plant.state", f"{RECORDER}.ground_truth")
-    for prefix, path in taps.items():
-        b.connect(path, f"{RECORDER}.{TraceRecorder.port_name(prefix)}")
+    _add_watch_and_trace(b, devs, {"est.feedback": feedback} | devs.taps | estimates,
+                         task_ports["target"])
     path_mm, closed = task_cls.path_mm(task_spec.params, scenario_dir, sc.file)
     return Assembly(b.build(), path_mm, closed, info, task_cls, task_spec.params)
