@@ -133,6 +133,8 @@ class RodSolution:
     """Frames (n,3,3) at the segment ends (kept from the solve: the backbone reuses them)."""
     ends_mm: FloatArray | None = None
     """Segment end points (n,3) mm."""
+    chain: FloatArray | None = None
+    """Homogeneous frames (n+1,4,4) at the base and the segment ends (for the backbone)."""
 
 
 # --------------------------------------------------------------------------- kinematics
@@ -177,79 +179,130 @@ def segment_transforms(q: FloatArray, length_mm: float) -> tuple[FloatArray, Flo
 
 def _homogeneous(q: FloatArray, length_mm: float) -> FloatArray:
     """Segment transforms as homogeneous matrices (n,4,4) (see segment_transforms)."""
-    n = q.shape[0]
-    u = q * length_mm
-    t2 = np.einsum("ij,ij->i", u, u)
-    a, b, c = _coefficients(np.sqrt(t2))
-    sk = (u @ _SKEW_BASIS).reshape(n, 3, 3)
-    out = np.zeros((n, 4, 4))
-    out[:, :3, :3] = (b[:, None] * u)[:, :, None] * u[:, None, :] + a[:, None, None] * sk
-    diag = 1 - b * t2
-    out[:, 0, 0] += diag
-    out[:, 1, 1] += diag
-    out[:, 2, 2] += diag
-    # p/s = e_z + B [u]x e_z + C (u u_z - |u|^2 e_z)
-    pos = b[:, None] * sk[:, :, 2] + (c * u[:, 2])[:, None] * u
-    pos[:, 2] += 1 - c * t2
-    out[:, :3, 3] = length_mm * pos
-    out[:, 3, 3] = 1.0
+    feats, h_map = _features(q * length_mm)
+    out = feats @ h_map
+    out[:, 3:12:4] *= length_mm
+    return out.reshape(q.shape[0], 4, 4)
+
+
+def _features(u: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Features of twists u (m,3) and the constant map from them to the flat transform (m,16),
+    positions per unit length.
+
+    Every entry is linear in w_a w_b k_c, w = (1, u), k = (1, A, B, C), and A, B, C are power
+    series in theta^2 = |u|^2, so a whole batch is one matrix product of the features
+    w_a w_b theta^(2k) with a constant map (a handful of numpy calls for any m). Beyond
+    theta = 1 the closed form of A, B, C is used instead.
+    """
+    m = u.shape[0]
+    w = np.concatenate((np.ones((m, 1)), u), axis=1)
+    ww = (w[:, :, None] * w[:, None, :]).reshape(m, 16)
+    t2 = ww @ _T2_PICK
+    if m and t2.max() > 1.0:
+        a, b, c = _coefficients(np.sqrt(t2))
+        abc = np.stack([np.ones_like(a), a, b, c], -1)
+        return (ww[:, :, None] * abc[:, None, :]).reshape(m, 64), _H_MAP
+    powers = np.power(t2[:, None], _SERIES_POWERS)
+    return (ww[:, :, None] * powers[:, None, :]).reshape(m, 16 * _N_TERMS), _H_SERIES_MAP
+
+
+def _series_table(n_terms: int) -> FloatArray:
+    """(n_terms, 4): coefficients of theta^(2k) in 1, A, B, C."""
+    out = np.zeros((n_terms, 4))
+    out[0, 0] = 1.0
+    for k in range(n_terms):
+        sign = -1.0 if k % 2 else 1.0
+        out[k, 1:] = [sign / math.factorial(2 * k + j) for j in (1, 2, 3)]
     return out
 
 
-def _prefix_products(t: FloatArray) -> FloatArray:
-    """Running products T_0 T_1 ... T_k of homogeneous transforms t (m,4,4) (log-depth scan)."""
-    out = t.copy()
+_N_TERMS = 10  # theta <= 1: the first term left out is theta^20 / 21! < 2e-20
+_SERIES = _series_table(_N_TERMS)
+_SERIES_POWERS = np.arange(_N_TERMS, dtype=float)
+_T2_PICK = np.zeros(16)
+_T2_PICK[[5, 10, 15]] = 1.0  # |u|^2 from w w^T, w = (1, u)
+
+
+def _h_map() -> FloatArray:
+    """(64, 16) map from the features w_a w_b k_c (index 16a + 4b + c) to the flat 4x4
+    transform (positions per unit length): R = I + A [u]x + B (u u^T - |u|^2 I),
+    p = e_z + B [u]x e_z + C (u u_z - |u|^2 e_z)."""
+    m = np.zeros((4, 4, 4, 16))
+    for r in range(3):
+        m[0, 0, 0, 4 * r + r] = 1.0
+        for c in range(3):
+            for i in range(3):
+                m[0, 1 + i, 1, 4 * r + c] += _SKEW_BASIS[i, 3 * r + c]      # A [u]x
+            m[1 + r, 1 + c, 2, 4 * r + c] += 1.0                            # B u u^T
+        for i in range(3):
+            m[1 + i, 1 + i, 2, 4 * r + r] -= 1.0                            # -B |u|^2 I
+            m[0, 1 + i, 2, 4 * r + 3] += _SKEW_BASIS[i, 3 * r + 2]          # B [u]x e_z
+        m[1 + r, 3, 3, 4 * r + 3] += 1.0                                    # C u u_z
+    m[0, 0, 0, 11] += 1.0                                                   # e_z
+    for i in range(3):
+        m[1 + i, 1 + i, 3, 11] -= 1.0                                       # -C |u|^2 e_z
+    m[0, 0, 0, 15] = 1.0
+    return m.reshape(64, 16)
+
+
+_H_MAP = _h_map()
+_H_SERIES_MAP = np.einsum("kc,xco->xko", _SERIES, _H_MAP.reshape(16, 4, 16)).reshape(
+    16 * _N_TERMS, 16)
+
+
+def _scan(out: FloatArray) -> None:
+    """Running products T_0 T_1 ... T_k of homogeneous transforms (m,4,4), in place
+    (log-depth scan)."""
     shift = 1
-    m = t.shape[0]
+    m = out.shape[0]
     while shift < m:
         out[shift:] = out[:-shift] @ out[shift:]
         shift *= 2
-    return out
+
+
+_I4 = np.eye(4)
+
+
+def _chain(q: FloatArray, segment_length_mm: float) -> tuple[FloatArray, FloatArray]:
+    """(starts (n+1,4,4): base, end_0, ..., end_{n-1} = tip; midpoints (n,4,4))."""
+    half = _homogeneous(q, segment_length_mm / 2)
+    chain = np.empty((q.shape[0] + 1, 4, 4))
+    chain[0] = _I4
+    ends = chain[1:]
+    np.matmul(half, half, out=ends)  # exp(x h) = exp(x h/2)^2 for a constant twist
+    _scan(ends)
+    return chain, chain[:-1] @ half
 
 
 def forward(q: FloatArray, segment_length_mm: float
             ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """Midpoint frames R (n,3,3), midpoints c (n,3), tip position (3,), tip frame (3,3)."""
-    chain = _forward_full(q, segment_length_mm)  # start->mid_0, ->end_0, ->mid_1 ...
-    mids = chain[0::2]
+    chain, mids = _chain(q, segment_length_mm)
     tip = chain[-1]
     return mids[:, :3, :3], mids[:, :3, 3], tip[:3, 3].copy(), tip[:3, :3].copy()
-
-
-def _forward_full(q: FloatArray, segment_length_mm: float) -> FloatArray:
-    """All 2n half-segment end transforms (2n,4,4): mid_0, end_0, mid_1, end_1, ..."""
-    half = _homogeneous(q, segment_length_mm / 2)
-    ends = _prefix_products(half @ half)  # exp(x h) = exp(x h/2)^2 for a constant twist
-    out = np.empty((2 * q.shape[0], 4, 4))
-    out[1::2] = ends
-    out[0] = half[0]
-    out[2::2] = ends[:-1] @ half[1:]
-    return out
 
 
 def backbone(q: FloatArray, segment_length_mm: float, n_points: int) -> FloatArray:
     """Backbone points (n_points, 3) mm evenly spaced in arc length, base to tip."""
     if n_points < 2:
         raise ValueError(f"n_points must be >= 2, got {n_points}")
-    seg = _prefix_products(_homogeneous(q, segment_length_mm))
-    return _sampled(q, segment_length_mm, n_points, seg[:, :3, :3], seg[:, :3, 3])
+    return _sampled(q, segment_length_mm, n_points, _chain(q, segment_length_mm)[0])
 
 
 def solution_backbone(sol: RodSolution, n_points: int) -> FloatArray:
     """``backbone`` of a solution, reusing the segment frames of its solve."""
     if n_points < 2:
         raise ValueError(f"n_points must be >= 2, got {n_points}")
-    if sol.end_frames is None or sol.ends_mm is None:
+    if sol.chain is None:
         return backbone(sol.q, sol.segment_length_mm, n_points)
-    return _sampled(sol.q, sol.segment_length_mm, n_points, sol.end_frames, sol.ends_mm)
+    return _sampled(sol.q, sol.segment_length_mm, n_points, sol.chain)
 
 
 _PLANS: dict[tuple[int, int], tuple[NDArray[np.intp], FloatArray]] = {}
 
 
-def _sampled(q: FloatArray, h: float, n_points: int, end_frames: FloatArray, ends: FloatArray
-             ) -> FloatArray:
-    """Points evenly spaced in arc length from the segment end frames (n,3,3), (n,3)."""
+def _sampled(q: FloatArray, h: float, n_points: int, chain: FloatArray) -> FloatArray:
+    """Points evenly spaced in arc length from the segment start frames ``chain`` (>=n,4,4)."""
     n = q.shape[0]
     plan = _PLANS.get((n, n_points))
     if plan is None:  # segment index and fraction into it: independent of h
@@ -257,21 +310,14 @@ def _sampled(q: FloatArray, h: float, n_points: int, end_frames: FloatArray, end
         idx = np.minimum(s.astype(int), n - 1)
         plan = _PLANS[(n, n_points)] = (idx, s - idx)
     idx, frac = plan
-    r_start = np.concatenate([np.eye(3)[None], end_frames[:-1]])
-    x_start = np.concatenate([np.zeros((1, 3)), ends[:-1]])
-    pos = _unit_positions(q[idx], frac * h)
-    return np.einsum("kab,kb->ka", r_start[idx], pos) + x_start[idx]
+    pos = np.concatenate((_unit_positions(q[idx], frac * h), np.ones((n_points, 1))), axis=1)
+    return (chain[idx, :3] @ pos[:, :, None])[:, :, 0]
 
 
 def _unit_positions(q: FloatArray, length: FloatArray) -> FloatArray:
     """Position (m,3) after arc length ``length`` (m,) of twist q (m,3) (per-row lengths)."""
-    u = q * length[:, None]
-    t2 = np.einsum("ij,ij->i", u, u)
-    _, b, c = _coefficients(np.sqrt(t2))
-    sk_z = np.stack([u[:, 1], -u[:, 0], np.zeros_like(t2)], -1)  # [u]x e_z
-    pos = b[:, None] * sk_z + (c * u[:, 2])[:, None] * u
-    pos[:, 2] += 1 - c * t2
-    return length[:, None] * pos
+    feats, h_map = _features(q * length[:, None])
+    return (feats @ h_map[:, 3:12:4]) * length[:, None]
 
 
 # ----------------------------------------------------------------------------- statics
@@ -280,9 +326,11 @@ def _unit_positions(q: FloatArray, length: FloatArray) -> FloatArray:
 def _loads(n: int, h: float, rho: float, tip_mass_g: float, load: RodLoad
            ) -> tuple[FloatArray, FloatArray]:
     """Point forces (N): one per segment midpoint (n,3) and the tip (3,)."""
-    g = np.asarray(load.gravity_m_s2, dtype=float) * 1e-3  # N per g
-    seg = np.tile(rho * h * g, (n, 1))
-    tip = (tip_mass_g + load.tip_mass_g) * g + np.asarray(load.tip_force_n, dtype=float)
+    g = [v * 1e-3 for v in load.gravity_m_s2]  # N per g
+    seg = np.empty((n, 3))
+    seg[:] = [rho * h * v for v in g]
+    mass = tip_mass_g + load.tip_mass_g
+    tip = np.array([mass * v + f for v, f in zip(g, load.tip_force_n, strict=True)])
     return seg, tip
 
 
@@ -314,29 +362,87 @@ def _moments(mids: FloatArray, tip: FloatArray, f_seg: FloatArray, f_tip: FloatA
     return upper @ _cross(pts, forces) - _cross(mids, upper @ forces)
 
 
+def _moment_map(f_seg: FloatArray, f_tip: FloatArray) -> FloatArray:
+    """(3n, 3n+3) matrix L with M.ravel() = L @ [c_0, ..., c_{n-1}, tip].ravel() (``_moments``
+    for these fixed forces: M_j = sum_{k>j} x_k x F_k - c_j x sum_{k>j} F_k)."""
+    n = f_seg.shape[0]
+    if (f_seg == f_seg[0]).all():  # uniform weight (as _loads makes): 6 force components
+        return (np.concatenate((f_seg[0], f_tip)) @ _MOMENT_BASIS[n][1]).reshape(
+            3 * n, 3 * (n + 1))
+    forces = np.concatenate([f_seg, f_tip[None]]).ravel()
+    return (forces @ _MOMENT_BASIS[n][0]).reshape(3 * n, 3 * (n + 1))
+
+
+class _MomentBasis(dict):
+    """n -> (basis (3(n+1), 3n * 3(n+1)), the same for uniform segment forces (6, ...)):
+    ``_moment_map`` is linear in the forces (per point and component)."""
+
+    def __missing__(self, n: int) -> tuple[FloatArray, FloatArray]:
+        eps = np.zeros((3, 3, 3))  # Levi-Civita: (x x e_a)_r = eps[r, s, a] x_s
+        for r, s_, a in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+            eps[r, s_, a], eps[s_, r, a] = 1.0, -1.0
+        basis = np.zeros((n + 1, 3, n, 3, n + 1, 3))
+        for k in range(n + 1):  # load point k (the tip is k = n), force component a
+            for j in range(min(k, n)):
+                for a in range(3):
+                    basis[k, a, j, :, k, :] += eps[:, :, a]
+                    basis[k, a, j, :, j, :] -= eps[:, :, a]
+        flat = basis.reshape(n + 1, 3, -1)
+        self[n] = (flat.reshape(3 * (n + 1), -1), np.concatenate([flat[:n].sum(0), flat[n]]))
+        return self[n]
+
+
+_MOMENT_BASIS = _MomentBasis()
+
+
 class _Eval(NamedTuple):
     """Residual (n,3) at q and the geometry it came from."""
 
     q: FloatArray
     resid: FloatArray
-    frames: FloatArray
-    mids: FloatArray
-    tip: FloatArray
-    tip_rotation: FloatArray
+    err: float
+    """max |resid / stiffness| (1/mm): the convergence measure."""
+    chain: FloatArray
+    """(n+1,4,4): base and segment end frames."""
+    mid_frames: FloatArray
+    """(n,4,4) midpoint frames."""
     moments: FloatArray
-    end_frames: FloatArray
-    ends: FloatArray
+
+    @property
+    def frames(self) -> FloatArray:
+        return self.mid_frames[:, :3, :3]
+
+    @property
+    def mids(self) -> FloatArray:
+        return self.mid_frames[:, :3, 3]
+
+    @property
+    def tip(self) -> FloatArray:
+        return self.chain[-1, :3, 3]
+
+    @property
+    def tip_rotation(self) -> FloatArray:
+        return self.chain[-1, :3, :3]
+
+    @property
+    def end_frames(self) -> FloatArray:
+        return self.chain[1:, :3, :3]
+
+    @property
+    def ends(self) -> FloatArray:
+        return self.chain[1:, :3, 3]
 
 
-def _evaluate(q: FloatArray, q0: FloatArray, h: float, stiff: FloatArray, f_seg: FloatArray,
-              f_tip: FloatArray) -> _Eval:
-    chain = _forward_full(q, h)
-    frames, mids = chain[0::2, :3, :3], chain[0::2, :3, 3]
-    tip, rtip = chain[-1, :3, 3].copy(), chain[-1, :3, :3].copy()
-    moments = _moments(mids, tip, f_seg, f_tip)
-    m_body = (moments[:, None, :] @ frames)[:, 0, :]  # R_j^T M_j
-    return _Eval(q, stiff * (q - q0) - m_body, frames, mids, tip, rtip, moments,
-                 chain[1::2, :3, :3], chain[1::2, :3, 3])
+def _evaluate(q: FloatArray, q0: FloatArray, h: float, stiff: FloatArray, moment_map: FloatArray
+              ) -> _Eval:
+    """Residual K (q - q0) - R_j^T M_j at q; ``moment_map`` from ``_moment_map``."""
+    n = q.shape[0]
+    chain, mid = _chain(q, h)
+    pts = np.concatenate((mid[:, :3, 3], chain[-1:, :3, 3]))
+    moments = (moment_map @ pts.reshape(-1)).reshape(n, 3)
+    m_body = (moments[:, None, :] @ mid[:, :3, :3]).reshape(n, 3)  # R_j^T M_j
+    resid = stiff * (q - q0) - m_body
+    return _Eval(q, resid, float(np.abs(resid / stiff).max()), chain, mid, moments)
 
 
 def _jacobian(ev: _Eval, h: float, stiff: FloatArray, f_seg: FloatArray, f_tip: FloatArray
@@ -412,39 +518,41 @@ class _Masks(dict):  # n -> (n,n,1,1) mask of i < j, built on first use
 _LOWER_MASK = _Masks()
 
 
-def _newton(q: FloatArray, q0: FloatArray, h: float, stiff: FloatArray, f_seg: FloatArray,
-            f_tip: FloatArray, params: RodParams, inv_jac: FloatArray | None
+def _newton(start: FloatArray | _Eval, q0: FloatArray, h: float, stiff: FloatArray,
+            f_seg: FloatArray, f_tip: FloatArray, params: RodParams, inv_jac: FloatArray | None
             ) -> tuple[_Eval, int, bool, FloatArray | None]:
-    """Damped quasi-Newton from q with an inverse Jacobian (3n,3n).
+    """Damped quasi-Newton from ``start`` (q or its evaluation) with an inverse Jacobian.
 
-    A given ``inv_jac`` is reused and kept current by Broyden rank-1 updates along the steps
-    taken (Sherman-Morrison form); it is recomputed when progress slows.
+    A given ``inv_jac`` (3n,3n) is reused and kept current by Broyden rank-1 updates along
+    the steps taken (Sherman-Morrison form); it is recomputed when progress slows.
     """
-    n = q.shape[0]
+    n = q0.shape[0]
     tol = params.tolerance_per_mm
-    ev = _evaluate(q, q0, h, stiff, f_seg, f_tip)
-    err = float(np.max(np.abs(ev.resid / stiff)))
+    lmat = _moment_map(f_seg, f_tip)
+    ev = start if isinstance(start, _Eval) else _evaluate(start, q0, h, stiff, lmat)
+    err = ev.err
     for it in range(1, params.max_iterations + 1):
         if err <= tol:
             return ev, it - 1, True, inv_jac
         if inv_jac is None:
             inv_jac = np.linalg.inv(_jacobian(ev, h, stiff, f_seg, f_tip))
-        step = -(inv_jac @ ev.resid.ravel()).reshape(n, 3)
+        step = (inv_jac @ ev.resid.reshape(-1)).reshape(n, 3)
         lam = 1.0
         while True:  # backtracking on the scaled residual
-            trial = _evaluate(ev.q + lam * step, q0, h, stiff, f_seg, f_tip)
-            err_t = float(np.max(np.abs(trial.resid / stiff)))
+            trial = _evaluate(ev.q - lam * step, q0, h, stiff, lmat)
+            err_t = trial.err
             if err_t < err or lam < 1e-3:
                 break
             lam *= 0.5
         if lam < 1.0 or err_t > 0.2 * err:
             inv_jac = None  # slow progress: recompute the Jacobian at the new point
         else:  # "good" Broyden update of J, applied to J^-1 by Sherman-Morrison
-            dq = (trial.q - ev.q).ravel()
-            hy = inv_jac @ (trial.resid - ev.resid).ravel()
-            denom = float(dq @ hy)
+            dq = (trial.q - ev.q).reshape(-1)
+            hy = inv_jac @ (trial.resid - ev.resid).reshape(-1)
+            dq_inv = dq @ inv_jac
+            denom = float(dq_inv @ (trial.resid - ev.resid).reshape(-1))
             if abs(denom) > 1e-300:
-                inv_jac = inv_jac + np.outer(dq - hy, dq @ inv_jac) / denom
+                inv_jac = inv_jac + np.outer((dq - hy) / denom, dq_inv)
         ev, err = trial, err_t
     return ev, params.max_iterations, err <= tol, inv_jac
 
@@ -453,7 +561,9 @@ def free_curvature(free_q: ArrayLike, n_segments: int) -> FloatArray:
     """Broadcast a free curvature (3,) or (n,3) to (n,3)."""
     arr = np.asarray(free_q, dtype=float)
     if arr.shape == (3,):
-        return np.tile(arr, (n_segments, 1))
+        out = np.empty((n_segments, 3))
+        out[:] = arr
+        return out
     if arr.shape != (n_segments, 3):
         raise ValueError(f"free curvature must have shape (3,) or ({n_segments}, 3), "
                          f"got {arr.shape}")
@@ -477,39 +587,45 @@ def solve(params: RodParams, free_q: ArrayLike, length_mm: float, chamber_offset
             and float(np.max(np.abs(q0 - guess.free_q))) <= 0.1 * params.tolerance_per_mm):
         return guess  # same loads and a free shape within a tenth of the tolerance
     h = length_mm / n
-    ei, gj, rho = _section(params, chamber_offset_mm)
-    stiff = np.array([ei, ei, gj])
+    stiff, rho = _stiffness(params, chamber_offset_mm)
     f_seg, f_tip = _loads(n, h, rho, params.tip_mass_g, load)
-    if not (np.any(f_seg) or np.any(f_tip)):
-        frames, mids, tip, rtip = forward(q0, h)
-        return RodSolution(q0, mids, tip, rtip, h, 0, None, q0, inputs)
+    if not (any(load.gravity_m_s2) or any(load.tip_force_n)):  # rho > 0: else f_seg != 0
+        chain, mid = _chain(q0, h)
+        return RodSolution(q0, mid[:, :3, 3], chain[-1, :3, 3].copy(), chain[-1, :3, :3].copy(),
+                           h, 0, None, q0, inputs, chain[1:, :3, :3], chain[1:, :3, 3], chain)
     ok = False
     total = 0
     if guess is not None and guess.q.shape == q0.shape:
         start = guess.q
         if guess.inverse_jacobian is not None and guess.free_q is not None:
             # predictor: r(q_prev; q0_new) = -K dq0 (r_prev ~ 0), one step with the old Jacobian
-            dq0 = (stiff * (q0 - guess.free_q)).ravel()
+            dq0 = (stiff * (q0 - guess.free_q)).reshape(-1)
             start = guess.q + (guess.inverse_jacobian @ dq0).reshape(n, 3)
         ev, total, ok, jac = _newton(start, q0, h, stiff, f_seg, f_tip, params,
                                      guess.inverse_jacobian)
     if not ok:  # continuation in load from the free shape
-        ev = _evaluate(q0, q0, h, stiff, f_seg, f_tip)
+        q = q0
         for frac in (0.25, 0.5, 0.75, 1.0):
-            ev, its, ok, jac = _newton(ev.q, q0, h, stiff, frac * f_seg, frac * f_tip, params,
+            ev, its, ok, jac = _newton(q, q0, h, stiff, frac * f_seg, frac * f_tip, params,
                                        None)
+            q = ev.q
             total += its
         if not ok:
             raise RodSolveError(f"soft rod static solve did not converge in {total} Newton "
                                 f"iterations (tip load {np.linalg.norm(f_tip):.3g} N is beyond "
                                 "what the body can carry)")
-    return RodSolution(ev.q, ev.mids, ev.tip, ev.tip_rotation, h, total, jac, q0, inputs,
-                       ev.end_frames, ev.ends)
+    chain = ev.chain
+    return RodSolution(ev.q, ev.mids, chain[-1, :3, 3].copy(), chain[-1, :3, :3].copy(), h, total,
+                       jac, q0, inputs, ev.end_frames, ev.ends, chain)
 
 
 @functools.lru_cache(maxsize=64)
-def _section(params: RodParams, chamber_offset_mm: float) -> tuple[float, float, float]:
-    return params.section(chamber_offset_mm)
+def _stiffness(params: RodParams, chamber_offset_mm: float) -> tuple[FloatArray, float]:
+    """(K = (EI, EI, GJ) read-only (3,), linear density g/mm) of the section."""
+    ei, gj, rho = params.section(chamber_offset_mm)
+    stiff = np.array([ei, ei, gj])
+    stiff.setflags(write=False)
+    return stiff, rho
 
 
 def potential_energy_mj(params: RodParams, sol: RodSolution, free_q: ArrayLike,

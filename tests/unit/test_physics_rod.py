@@ -151,3 +151,40 @@ def test_realistic_plant_is_deterministic() -> None:
         return robot.backbone_mm(state, 10)
 
     assert np.array_equal(run(), run())
+
+
+def _closed_form_transform(u: np.ndarray, length: float) -> np.ndarray:
+    """Rodrigues with the closed-form A, B, C (the reference for the series batch)."""
+    theta = float(np.linalg.norm(u))
+    a, b, c = np.sin(theta) / theta, (1 - np.cos(theta)) / theta**2, \
+        (theta - np.sin(theta)) / theta**3
+    sk = np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]])
+    out = np.eye(4)
+    out[:3, :3] += a * sk + b * sk @ sk
+    out[:3, 3] = length * (np.array([0, 0, 1.0]) + b * sk[:, 2] + c * (sk @ sk)[:, 2])
+    return out
+
+
+@pytest.mark.parametrize("scale", [0.02, 0.3, 1.5])
+def test_segment_transforms_match_rodrigues_closed_form(scale: float) -> None:
+    # the batched series (theta <= 1) and closed-form (beyond) paths give the exponential
+    rng = np.random.default_rng(7)
+    q = scale * rng.standard_normal((6, 3)) / 4.0
+    rot, pos = sr.segment_transforms(q, 4.0)
+    for j in range(q.shape[0]):
+        ref = _closed_form_transform(4.0 * q[j], 4.0)
+        np.testing.assert_allclose(rot[j], ref[:3, :3], atol=1e-12)
+        np.testing.assert_allclose(pos[j], ref[:3, 3], atol=1e-11)
+        np.testing.assert_allclose(rot[j] @ rot[j].T, np.eye(3), atol=1e-12)
+
+
+@pytest.mark.parametrize("uniform", [True, False])
+def test_moment_map_matches_direct_moments(uniform: bool) -> None:
+    rng = np.random.default_rng(11)
+    n = 7
+    mids, tip = rng.standard_normal((n, 3)), rng.standard_normal(3)
+    f_seg = np.tile(rng.standard_normal(3), (n, 1)) if uniform else rng.standard_normal((n, 3))
+    f_tip = rng.standard_normal(3)
+    lmat = sr._moment_map(f_seg, f_tip)
+    got = (lmat @ np.concatenate([mids, tip[None]]).ravel()).reshape(n, 3)
+    np.testing.assert_allclose(got, sr._moments(mids, tip, f_seg, f_tip), atol=1e-12)
