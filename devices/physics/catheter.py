@@ -98,7 +98,10 @@ class CatheterState(RobotState):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        object.__setattr__(self, "distal", frozen(self.distal))
+        d = self.distal
+        if not (isinstance(d, np.ndarray) and d.dtype == np.float64 and not d.flags.writeable
+                and d.base is None):  # own read-only array: share it
+            object.__setattr__(self, "distal", frozen(d))
 
 
 def tendon_displacement_mm(knob_rad: ArrayLike, cam_radius_mm: float) -> FloatArray:

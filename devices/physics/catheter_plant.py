@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -72,6 +72,25 @@ class CatheterPose:
     contact: la_phantom.Contact
 
 
+class _Planar(NamedTuple):
+    """The shape in its bending plane: curvatures, lengths (read-only), backbone point
+    features (x' mm, z mm, 1, (s/L)^2) (m,4), the tip's x', z and cos/sin of the tip bend."""
+
+    kappa: FloatArray
+    lengths: FloatArray
+    features: FloatArray
+    x_tip: float
+    z_tip: float
+    cos_theta: float
+    sin_theta: float
+
+
+def _frozen_own(arr: FloatArray) -> FloatArray:
+    """Make a freshly built array read-only (no copy)."""
+    arr.setflags(write=False)
+    return arr
+
+
 class CatheterRobot:
     """Pure plant model of the catheter (PlantModel protocol of devices.physics.nodes)."""
 
@@ -84,7 +103,9 @@ class CatheterRobot:
         self.backbone_points = backbone_points
         self._memo: tuple[Any, CatheterPose] | None = None
         self._plans: dict[tuple[float, ...], Any] = {}  # lengths -> backbone sampling plan
-        self._planar_memo: tuple[float, Any] | None = None
+        self._planar_memo: tuple[float, _Planar] | None = None
+        self._free_contact = la_phantom.contact(params.phantom, params.phantom.center_mm)
+        """The contact of a disabled phantom (free: the tip at the centre)."""
 
     def actuator_limits(self) -> tuple[FloatArray, FloatArray]:
         """(lower (3,), upper (3,)) limits of [knob rad, rotation rad, insertion mm]."""
@@ -136,8 +157,8 @@ class CatheterRobot:
         y_rot = cath.play(y_rot, q1[1], 0.5 * p.rotation_play_rad)
         y_ins = cath.play(y_ins, q1[2], 0.5 * p.insertion_play_mm)
         rest = n_steps - 1
-        q = [slew_scalar(q1[i], cmd[i], rest, speed[i] * dt_s, lower[i], upper[i])
-             for i in range(3)]
+        q = q1 if rest == 0 else [slew_scalar(q1[i], cmd[i], rest, speed[i] * dt_s, lower[i],
+                                              upper[i]) for i in range(3)]
         half_pi = 0.5 * math.pi
         if rest == 0:
             pass
@@ -168,41 +189,43 @@ class CatheterRobot:
         distal = getattr(state, "distal", None)
         if distal is None:
             distal = cath.transmit(p, np.zeros(3), state.actuator_position)
-        rot_tip = p.torsion_k * float(distal[1])
-        insertion = float(distal[2])
-        kappa, lengths, x_p, z_p = self._planar(float(distal[0]))
-        pts = np.empty((x_p.shape[0], 3))
-        pts[:, 0] = x_p * math.cos(rot_tip)
-        pts[:, 1] = x_p * math.sin(rot_tip)
-        pts[:, 2] = z_p + insertion
-        tip = pts[-1].copy()  # Eq. 5.10: the backbone ends at the rigid tip
-        # flow / push displace the distal part (weight (s/L)^2: the sheath holds the base)
-        shift = dist.pulse_displacement_mm(self.events, state.time_s)
-        for ev in self.events:
-            if ev.kind == "push" and ev.active(state.time_s):
-                shift = shift + p.push_compliance_mm_per_n * np.asarray(ev.params["force_n"]) \
-                    * ev.ramp(state.time_s)
-        contact = la_phantom.contact(p.phantom, tip + shift) if p.phantom_enabled else \
-            la_phantom.contact(p.phantom, np.asarray(p.phantom.center_mm))
-        total = shift + contact.correction_mm
-        if np.any(total):
-            w = np.linspace(0.0, 1.0, pts.shape[0]) ** 2
-            pts = pts + w[:, None] * total
-            tip = tip + total
+        dl, rot, insertion = distal.tolist()
+        rot_tip = p.torsion_k * rot
+        planar = self._planar(dl)
         c, s = math.cos(rot_tip), math.sin(rot_tip)
-        th = float(np.sum(kappa * lengths))
-        rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        cy, sy = math.cos(th), math.sin(th)
-        ry = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
-        pose = CatheterPose(frozen(tip), frozen(rz @ ry), frozen(pts), frozen(kappa),
-                            frozen(lengths), contact)
+        x_tip = planar.x_tip  # Eq. 5.10: the backbone ends at the rigid tip
+        tip = [x_tip * c, x_tip * s, planar.z_tip + insertion]
+        # flow / push displace the distal part (weight (s/L)^2: the sheath holds the base)
+        shift = [0.0, 0.0, 0.0]
+        if self.events:
+            t = state.time_s
+            moved = dist.pulse_displacement_mm(self.events, t)
+            for ev in self.events:
+                if ev.kind == "push" and ev.active(t):
+                    moved = moved + p.push_compliance_mm_per_n * np.asarray(
+                        ev.params["force_n"]) * ev.ramp(t)
+            shift = [float(v) for v in moved]
+        if p.phantom_enabled:
+            contact = la_phantom.contact(p.phantom, [tip[0] + shift[0], tip[1] + shift[1],
+                                                     tip[2] + shift[2]])
+        else:
+            contact = self._free_contact
+        corr = contact.correction_mm.tolist()
+        # points = x' (c, s, 0) + z (0, 0, 1) + (0, 0, insertion) + (s/L)^2 (shift + correction)
+        pts = planar.features @ np.array([c, s, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, insertion,
+                                          shift[0] + corr[0], shift[1] + corr[1],
+                                          shift[2] + corr[2]]).reshape(4, 3)
+        pts.setflags(write=False)
+        cy, sy = planar.cos_theta, planar.sin_theta
+        rotation = np.array([c * cy, -s, c * sy, s * cy, c, s * sy, -sy, 0.0, cy]).reshape(3, 3)
+        pose = CatheterPose(pts[-1], _frozen_own(rotation), pts, planar.kappa, planar.lengths,
+                            contact)
         self._memo = (state, pose)
         return pose
 
-    def _planar(self, distal_dl_mm: float) -> tuple[FloatArray, FloatArray, FloatArray,
-                                                      FloatArray]:
-        """(curvatures, lengths, x', z) of the shape in its bending plane for a distal tendon
-        displacement (memoised for the last one: it holds while the knob is in its play)."""
+    def _planar(self, distal_dl_mm: float) -> _Planar:
+        """The shape in its bending plane for a distal tendon displacement (memoised for the
+        last one: it holds while the knob is in its play)."""
         memo = self._planar_memo
         if memo is not None and memo[0] == distal_dl_mm:
             return memo[1]
@@ -218,7 +241,11 @@ class CatheterRobot:
             plan = self._plans[key] = cath.backbone_plan(p, lengths, self.backbone_points)
         x_p, z_p = cath.planar_points(np.append(kappa, 0.0), np.append(lengths, p.tip_length_mm),
                                       None, plan)
-        out = (kappa, lengths, x_p, z_p)
+        th = float(np.sum(kappa * lengths))
+        weight = np.linspace(0.0, 1.0, x_p.shape[0]) ** 2  # (s/L)^2 of the points
+        out = _Planar(frozen(kappa), frozen(lengths),
+                      np.stack([x_p, z_p, np.ones_like(x_p), weight], 1),
+                      float(x_p[-1]), float(z_p[-1]), math.cos(th), math.sin(th))
         self._planar_memo = (distal_dl_mm, out)
         return out
 

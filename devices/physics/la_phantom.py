@@ -80,32 +80,78 @@ def ostium_center_mm(params: PhantomParams) -> FloatArray:
     return np.asarray(params.center_mm) + params.radius_mm * d / np.linalg.norm(d)
 
 
+class _Geometry:
+    """Scalars of a PhantomParams used per sample (centre, unit ostium direction)."""
+
+    __slots__ = ("params", "center", "direction", "free")
+
+    def __init__(self, params: PhantomParams) -> None:
+        self.params = params
+        self.center = tuple(float(v) for v in params.center_mm)
+        d = [float(v) for v in params.ostium_direction]
+        norm = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        self.direction = (d[0] / norm, d[1] / norm, d[2] / norm)
+        self.free = Contact(False, 0.0, 0.0, params.blood_impedance_ohm, _ZERO3, _ZERO3)
+        """The (immutable) no-contact result, shared."""
+
+
+_GEOMETRY: dict[int, _Geometry] = {}
+
+
+def _geometry(params: PhantomParams) -> _Geometry:
+    geo = _GEOMETRY.get(id(params))
+    if geo is None or geo.params is not params:  # the entry keeps its params alive
+        if len(_GEOMETRY) > 64:
+            _GEOMETRY.clear()
+        geo = _GEOMETRY[id(params)] = _Geometry(params)
+    return geo
+
+
+_ZERO3 = np.zeros(3)
+_ZERO3.setflags(write=False)
+
+
 def in_ostium(params: PhantomParams, point_mm: ArrayLike) -> bool:
     """True if the radial line through ``point_mm`` passes through the PV opening."""
-    rel = np.asarray(point_mm, dtype=float) - np.asarray(params.center_mm)
-    r = float(np.linalg.norm(rel))
+    x, y, z = (float(v) for v in np.asarray(point_mm, dtype=float).ravel())
+    return _in_ostium(_geometry(params), x, y, z)
+
+
+def _in_ostium(geo: _Geometry, x: float, y: float, z: float) -> bool:
+    cx, cy, cz = geo.center
+    rx, ry, rz = x - cx, y - cy, z - cz
+    r = math.sqrt(rx * rx + ry * ry + rz * rz)
     if r == 0:
         return False
-    d = np.asarray(params.ostium_direction, dtype=float)
-    cos_a = float(rel @ d) / (r * float(np.linalg.norm(d)))
+    dx, dy, dz = geo.direction
+    cos_a = (rx * dx + ry * dy + rz * dz) / r
+    params = geo.params
     return math.acos(max(-1.0, min(1.0, cos_a))) * params.radius_mm < params.ostium_radius_mm
 
 
 def contact(params: PhantomParams, free_tip_mm: ArrayLike) -> Contact:
     """Contact state for a tip whose unobstructed position is ``free_tip_mm`` (3,)."""
-    tip = np.asarray(free_tip_mm, dtype=float)
-    rel = tip - np.asarray(params.center_mm)
-    r = float(np.linalg.norm(rel))
+    tip = free_tip_mm if isinstance(free_tip_mm, list | tuple) else \
+        np.asarray(free_tip_mm, dtype=float).ravel().tolist()
+    if len(tip) != 3:
+        raise ValueError(f"free_tip_mm must have 3 values, got {len(tip)}")
+    x, y, z = tip
+    geo = _geometry(params)
+    cx, cy, cz = geo.center
+    rx, ry, rz = x - cx, y - cy, z - cz
+    r = math.sqrt(rx * rx + ry * ry + rz * rz)
     pen = r - params.radius_mm
-    if pen <= 0 or r == 0 or in_ostium(params, tip):
-        return Contact(False, 0.0, 0.0, params.blood_impedance_ohm, np.zeros(3), np.zeros(3))
-    normal = rel / r
+    if pen <= 0 or r == 0 or _in_ostium(geo, x, y, z):
+        return geo.free
+    nx, ny, nz = rx / r, ry / r, rz / r
     kc, kt = params.catheter_stiffness_n_mm, params.tissue_stiffness_n_mm
     force = kc * kt / (kc + kt) * pen
     indent = force / kt
-    z = params.blood_impedance_ohm - (params.blood_impedance_ohm - params.tissue_impedance_ohm) \
+    zb = params.blood_impedance_ohm - (params.blood_impedance_ohm - params.tissue_impedance_ohm) \
         * (1.0 - math.exp(-force / params.force_ref_n))
-    return Contact(True, force, indent, z, normal, -(pen - indent) * normal)
+    back = -(pen - indent)
+    return Contact(True, force, indent, zb, np.array([nx, ny, nz]),
+                   np.array([back * nx, back * ny, back * nz]))
 
 
 def wall_point_mm(params: PhantomParams, polar_rad: float, azimuth_rad: float) -> FloatArray:

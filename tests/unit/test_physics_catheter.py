@@ -217,3 +217,28 @@ def test_disturbance_errors() -> None:
     node, _ = Pneumatic3ChamberPlant.create("plant", Pneumatic3ChamberParams(body="rod"),
                                             1000.0, table)
     assert node.name == "plant"
+
+
+def test_contact_matches_the_vector_formulas_of_the_wall_model() -> None:
+    ph = la_phantom.PhantomParams()
+    rng = np.random.default_rng(5)
+    center, d = np.asarray(ph.center_mm), np.asarray(ph.ostium_direction)
+    hits = 0
+    for tip in center + rng.uniform(-50.0, 50.0, (300, 3)):
+        rel = tip - center
+        r = np.linalg.norm(rel)
+        angle = np.arccos(np.clip(rel @ d / (r * np.linalg.norm(d)), -1.0, 1.0))
+        touching = r > ph.radius_mm and angle * ph.radius_mm >= ph.ostium_radius_mm
+        c = la_phantom.contact(ph, tip)
+        assert c.in_contact == touching
+        if touching:
+            hits += 1
+            kc, kt = ph.catheter_stiffness_n_mm, ph.tissue_stiffness_n_mm
+            force = kc * kt / (kc + kt) * (r - ph.radius_mm)
+            assert c.force_n == pytest.approx(force, rel=1e-12)
+            np.testing.assert_allclose(c.normal, rel / r, atol=1e-12)
+            np.testing.assert_allclose(c.correction_mm, -(r - ph.radius_mm - force / kt)
+                                       * rel / r, atol=1e-12)
+        else:
+            assert c.force_n == 0.0 and not np.any(c.correction_mm)
+    assert 20 < hits < 280
