@@ -20,6 +20,7 @@ Units: steps, mm, mm^3, kPa (kPa * mm^2 = mN), s.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -82,13 +83,13 @@ class ChamberParams:
         _triple("saturation_pressure_kpa", self.saturation_pressure_kpa)
         _triple("max_elongation_mm", self.max_elongation_mm)
 
-    @property
+    @functools.cached_property
     def volume_per_step_mm3(self) -> float:
         """Syringe volume displaced per step (mm^3/step)."""
         area = math.pi * self.syringe_bore_mm**2 / 4.0
         return area * self.lead_mm_per_rev / self.steps_per_rev
 
-    @property
+    @functools.cached_property
     def chamber_area_mm2(self) -> float:
         """Chamber cross-section A (mm^2)."""
         return math.pi * self.chamber_diameter_mm**2 / 4.0
@@ -277,6 +278,16 @@ def advance(params: ChamberParams, state: ChamberState, command_steps: Sequence[
     tau = params.time_constant_s
     decay = math.exp(-dt_s / tau) if tau > 0 else 0.0
     vps = params.volume_per_step_mm3
+    if n_steps == 1:  # one step (the 1 kHz sampling case): the loop below, unrolled
+        pos_t, vol_t = state.steps_t, state.volume_t
+        one_s, one_v = [0.0] * 3, [0.0] * 3
+        for i in range(3):
+            pos, d = pos_t[i], max_speed[i] * dt_s
+            pos = min(max(pos + min(max(command_steps[i] - pos, -d), d), lower[i]), upper[i])
+            v_syr = vps * pos
+            one_s[i], one_v[i] = pos, v_syr + (vol_t[i] - v_syr) * decay
+        end = ChamberState.deferred(params, tuple(one_s), tuple(one_v))
+        return end, (end if tick == 1 else None)
     steps, vols, t_steps, t_vols = [0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0] * 3
     for i in range(3):
         pos, v, c = state.steps_t[i], state.volume_t[i], command_steps[i]

@@ -179,6 +179,7 @@ class Pneumatic3ChamberRobot:
         self._config_memo: tuple[Any, tuple[float, float, float]] | None = None
         self._rotation_memo: tuple[Any, FloatArray] | None = None
         self._cold_memo: tuple[Any, RodSolution] | None = None
+        self._body_memo: tuple[Any, RodSolution] | None = None
         self._gravity_only = soft_rod.RodLoad(tuple(params.gravity_m_s2))  # type: ignore[arg-type]
         self._tick_s = (1.0 - 1e-9) / params.body_rate_hz
         self._limits = (tuple(map(float, params.max_actuator_speed)),
@@ -439,6 +440,14 @@ class Pneumatic3ChamberRobot:
         cached, so further reads in the same tick cost nothing. A state that records no tick
         (a bare ``RobotState``) is solved cold for itself.
         """
+        last = self._body_memo  # pure memo of the last state asked (3 outputs per sample)
+        if last is not None and last[0] is state:
+            return last[1]
+        sol = self._body_solution(state)
+        self._body_memo = (state, sol)
+        return sol
+
+    def _body_solution(self, state: RobotState) -> RodSolution:
         elong = getattr(state, "body_elongation_mm", None)
         memo = getattr(state, "body_memo", None)
         if elong is None or memo is None:

@@ -179,31 +179,34 @@ def segment_transforms(q: FloatArray, length_mm: float) -> tuple[FloatArray, Flo
 
 def _homogeneous(q: FloatArray, length_mm: float) -> FloatArray:
     """Segment transforms as homogeneous matrices (n,4,4) (see segment_transforms)."""
-    feats, h_map = _features(q * length_mm)
-    out = feats @ h_map
+    out = _exp_flat(q * length_mm, False)
     out[:, 3:12:4] *= length_mm
     return out.reshape(q.shape[0], 4, 4)
 
 
-def _features(u: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Features of twists u (m,3) and the constant map from them to the flat transform (m,16),
-    positions per unit length.
+def _exp_flat(u: FloatArray, position_only: bool) -> FloatArray:
+    """Exponentials of twists u (m,3) as flat 4x4 (m,16) or their positions (m,3), per unit
+    length.
 
-    Every entry is linear in w_a w_b k_c, w = (1, u), k = (1, A, B, C), and A, B, C are power
-    series in theta^2 = |u|^2, so a whole batch is one matrix product of the features
-    w_a w_b theta^(2k) with a constant map (a handful of numpy calls for any m). Beyond
-    theta = 1 the closed form of A, B, C is used instead.
+    Every entry is a quadratic form w^T Q_o(theta^2) w in w = (1, u), and A, B, C are power
+    series in theta^2 = |u|^2, so a whole batch is three matrix products with constant maps
+    (a handful of numpy calls for any m). Beyond theta = 1 the closed form of A, B, C is used.
     """
     m = u.shape[0]
     w = np.concatenate((np.ones((m, 1)), u), axis=1)
-    ww = (w[:, :, None] * w[:, None, :]).reshape(m, 16)
-    t2 = ww @ _T2_PICK
+    t2 = (w * w) @ _T2_PICK
     if m and t2.max() > 1.0:
         a, b, c = _coefficients(np.sqrt(t2))
-        abc = np.stack([np.ones_like(a), a, b, c], -1)
-        return (ww[:, :, None] * abc[:, None, :]).reshape(m, 64), _H_MAP
-    powers = np.power(t2[:, None], _SERIES_POWERS)
-    return (ww[:, :, None] * powers[:, None, :]).reshape(m, 16 * _N_TERMS), _H_SERIES_MAP
+        coef = np.stack([np.ones_like(a), a, b, c], -1)
+        maps = _Q_CLOSED
+    else:
+        coef = np.power(t2[:, None], _SERIES_POWERS)
+        maps = _Q_SERIES
+    q_map = maps[1] if position_only else maps[0]
+    cols = q_map.shape[1] // 16
+    wr = w[:, None, :]
+    half = (wr @ (coef @ q_map).reshape(m, 4, 4 * cols)).reshape(m, 4, cols)
+    return (wr @ half).reshape(m, cols)
 
 
 def _series_table(n_terms: int) -> FloatArray:
@@ -219,8 +222,7 @@ def _series_table(n_terms: int) -> FloatArray:
 _N_TERMS = 10  # theta <= 1: the first term left out is theta^20 / 21! < 2e-20
 _SERIES = _series_table(_N_TERMS)
 _SERIES_POWERS = np.arange(_N_TERMS, dtype=float)
-_T2_PICK = np.zeros(16)
-_T2_PICK[[5, 10, 15]] = 1.0  # |u|^2 from w w^T, w = (1, u)
+_T2_PICK = np.array([0.0, 1.0, 1.0, 1.0])  # |u|^2 from w * w, w = (1, u)
 
 
 def _h_map() -> FloatArray:
@@ -245,9 +247,17 @@ def _h_map() -> FloatArray:
     return m.reshape(64, 16)
 
 
-_H_MAP = _h_map()
-_H_SERIES_MAP = np.einsum("kc,xco->xko", _SERIES, _H_MAP.reshape(16, 4, 16)).reshape(
-    16 * _N_TERMS, 16)
+def _quadratic_maps(coef_map: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(K, 4*4*16) and (K, 4*4*3) maps Q[k, a, b, o] of ``_exp_flat`` (all entries, positions)
+    from the feature map (64,16) and the table (K,4) of (1, A, B, C) per coefficient k."""
+    h4 = _h_map().reshape(4, 4, 4, 16)  # [a, b, c, o]
+    q = np.einsum("kc,abco->kabo", coef_map, h4)
+    return (q.reshape(coef_map.shape[0], -1).copy(),
+            q[..., 3:12:4].reshape(coef_map.shape[0], -1).copy())
+
+
+_Q_SERIES = _quadratic_maps(_SERIES)
+_Q_CLOSED = _quadratic_maps(np.eye(4))
 
 
 def _scan(out: FloatArray) -> None:
@@ -316,8 +326,7 @@ def _sampled(q: FloatArray, h: float, n_points: int, chain: FloatArray) -> Float
 
 def _unit_positions(q: FloatArray, length: FloatArray) -> FloatArray:
     """Position (m,3) after arc length ``length`` (m,) of twist q (m,3) (per-row lengths)."""
-    feats, h_map = _features(q * length[:, None])
-    return (feats @ h_map[:, 3:12:4]) * length[:, None]
+    return _exp_flat(q * length[:, None], True) * length[:, None]
 
 
 # ----------------------------------------------------------------------------- statics
