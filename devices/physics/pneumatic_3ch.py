@@ -335,6 +335,9 @@ class Pneumatic3ChamberRobot:
         t0, thr = state.time_s, self._tick_s
         if getattr(state, "body_elongation_mm", None) is None:
             first = 1
+        elif n_steps == 1 and dt_s > 0:  # one step (1 kHz sampling): the rule below for k = 1
+            t1 = t0 + 1 * dt_s
+            return (1, t1) if t1 - state.body_time_s >= thr else (0, 0.0)
         else:
             last = state.body_time_s
             if dt_s <= 0:

@@ -557,11 +557,11 @@ def _newton(start: FloatArray | _Eval, q0: FloatArray, h: float, stiff: FloatArr
             inv_jac = None  # slow progress: recompute the Jacobian at the new point
         else:  # "good" Broyden update of J, applied to J^-1 by Sherman-Morrison
             dq = (trial.q - ev.q).reshape(-1)
-            hy = inv_jac @ (trial.resid - ev.resid).reshape(-1)
+            dr = (trial.resid - ev.resid).reshape(-1)
             dq_inv = dq @ inv_jac
-            denom = float(dq_inv @ (trial.resid - ev.resid).reshape(-1))
+            denom = float(dq_inv @ dr)
             if abs(denom) > 1e-300:
-                inv_jac = inv_jac + np.outer((dq - hy) / denom, dq_inv)
+                inv_jac = inv_jac + ((dq - inv_jac @ dr) / denom)[:, None] * dq_inv
         ev, err = trial, err_t
     return ev, params.max_iterations, err <= tol, inv_jac
 
