@@ -183,16 +183,19 @@ def planar_points(curvatures: FloatArray, lengths: FloatArray, s_mm: FloatArray 
             raise ValueError("planar_points needs s_mm or a plan")
         plan = sampling_plan(lens, s_mm)
     idx, u = plan
+    n = k.shape[0]
     turn = k * lens
-    theta0 = np.concatenate([[0.0], np.cumsum(turn)[:-1]])
     half = 0.5 * turn
-    chord = lens * _sinc(half)
-    x0 = np.concatenate([[0.0], np.cumsum(chord * np.sin(theta0 + half))[:-1]])
-    z0 = np.concatenate([[0.0], np.cumsum(chord * np.cos(theta0 + half))[:-1]])
+    theta0 = np.zeros(n)  # segment start angles
+    np.cumsum(turn[:-1], out=theta0[1:])
+    mid = theta0 + half  # direction of each segment's chord
+    chord = np.stack((np.sin(mid), np.cos(mid))) * (lens * _sinc(half))
+    starts = np.zeros((2, n))  # (x0, z0) of each segment start
+    np.cumsum(chord[:, :-1], axis=1, out=starts[:, 1:])
     hu = 0.5 * k[idx] * u
     c = u * _sinc(hu)
     ang = theta0[idx] + hu
-    return x0[idx] + c * np.sin(ang), z0[idx] + c * np.cos(ang)
+    return starts[0, idx] + c * np.sin(ang), starts[1, idx] + c * np.cos(ang)
 
 
 def planar_shape(params: CatheterParams, curvatures: FloatArray, lengths: FloatArray
