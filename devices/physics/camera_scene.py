@@ -26,14 +26,18 @@ computed on a coarse grid and upsampled; textures without fine detail (liver) ar
 * ``gain`` multiplies the tip lighting (dim light < 1, darkness = 0);
 * an external LED: a saturating bright spot with a halo, added in the image;
 * an occluder: a skin-coloured "hand" whose silhouette (palm edge with finger lobes) covers
-  exactly the requested fraction of the image, entering from a given direction;
+  exactly the requested fraction of the image, entering from a given direction; its soft mask
+  and colour are as smooth as the shading, so they are blended into the shading layers on the
+  coarse grid (into the image only where the horizon crosses it);
 * motion blur: a line kernel along the image motion of the centre ray's scene point between the
-  previous and current pose, times ``exposure_fraction`` (exposure time × frame rate);
+  previous and current pose, times ``exposure_fraction`` (exposure time × frame rate); long
+  lines rotate into a canvas sampled every 1.5 px along the motion, box-average, rotate back;
 * sensor noise: Gaussian, ``noise_std_dn`` (8-bit digital numbers): a window of a fixed noise
   tile at an offset and sign drawn from the caller's rng.
 
 Images are (H, W, 3) uint8 BGR (OpenCV order); the pipeline is uint8, so values saturate at 255
-before the hand's soft edge and the blur. Pure numpy/OpenCV; no I/O.
+before the blur (and before the hand's soft edge where the horizon is in view). Pure
+numpy/OpenCV; no I/O.
 """
 
 from __future__ import annotations
@@ -65,6 +69,12 @@ EXPOSURE = 1.7
 MAX_BLUR_PX = 41
 #: Longer blur kernels than this go through rotate + box average instead of ``cv2.filter2D``.
 DIRECT_BLUR_PX = 11
+#: Box lengths (px) from which the long blur samples the motion line every ~BLUR_SAMPLE_PX.
+SPARSE_BLUR_PX = 24
+#: Spacing (px) of the samples along a long motion line: the bilinear taps still cover every
+#: pixel (about as close to the line kernel as 1 px sampling; at 2 px they alias), with 2/3 of
+#: the canvas to warp.
+BLUR_SAMPLE_PX = 1.5
 #: Mip levels below the full-resolution texture.
 MIP_LEVELS = 4
 #: Step (px) of the coarse grid the smooth shading of flat textures is computed on.
@@ -228,6 +238,23 @@ def _texture_tables(tex: Texture) -> _TextureTables:
     return _TextureTables(scale, albedo, normals)
 
 
+@dataclass(frozen=True, eq=False)
+class _HandLayers:
+    """The occluding hand on its coarse (H // 4, W // 4) grid."""
+
+    alpha: F32
+    """(h, w) coverage 0..1."""
+    colour: F32
+    """(h, w, 3) BGR colour premultiplied by alpha (DN)."""
+
+    def on_grid(self, size: tuple[int, int]) -> tuple[F32, F32]:
+        """(alpha (h, w, 1)-broadcastable (h, w), colour (h, w, 3)) resampled to ``size``."""
+        if (self.alpha.shape[1], self.alpha.shape[0]) == tuple(size):
+            return self.alpha, self.colour
+        return (cv2.resize(self.alpha, size, interpolation=cv2.INTER_LINEAR),
+                cv2.resize(self.colour, size, interpolation=cv2.INTER_LINEAR))
+
+
 class CameraScene:
     """Render a named scene (``lego`` / ``liver``) from a tip pose.
 
@@ -302,9 +329,12 @@ class CameraScene:
             raise ValueError("render: noise_std_dn > 0 needs an rng")
         c = np.asarray(position_mm, float).reshape(3)
         rot = np.asarray(rotation, float).reshape(3, 3)
-        img = self._shade(c, rot, conditions.gain)
-        if conditions.occluder is not None and conditions.occluder.coverage > 0:
-            img = self._occlude(img, conditions.occluder, conditions.gain)
+        occ = conditions.occluder
+        hand = (self._hand_layers(occ, conditions.gain)
+                if occ is not None and occ.coverage > 0 else None)
+        img, hand_drawn = self._shade(c, rot, conditions.gain, hand)
+        if hand is not None and not hand_drawn:
+            img = self._occlude(img, hand)
         if conditions.led is not None:
             img = self._led(img, conditions.led)
         if previous is not None and conditions.exposure_fraction > 0:
@@ -313,8 +343,13 @@ class CameraScene:
             img = self._add_noise(img, conditions.noise_std_dn, rng)
         return img
 
-    def _shade(self, c: NDArray[np.float64], rot: NDArray[np.float64], gain: float) -> Image:
-        """The lit plane as uint8 BGR; black where the rays miss it.
+    def _shade(self, c: NDArray[np.float64], rot: NDArray[np.float64], gain: float,
+               hand: _HandLayers | None = None) -> tuple[Image, bool]:
+        """The lit plane as uint8 BGR, black where the rays miss it; and whether ``hand`` is in.
+
+        The hand is blended into the smooth shading layers (its mask and colour are as smooth),
+        before they are upsampled: that costs next to nothing. Where the horizon crosses the
+        image (or the plane is out of view) the caller blends it into the image instead.
 
         The pixel -> hit-point map of a plane is a homography, so the texture lookup is one
         ``cv2.warpPerspective``: with ``d = R K⁻¹ (x, y, 1)`` and ``h = z_p - C_z`` the hit point
@@ -329,8 +364,10 @@ class CameraScene:
                             [1, 1, 1, 1]], float)
         dz_corners = ray[2] @ corners
         if h_mm <= 0 or dz_corners.max() <= RAY_DZ_MIN:
-            return black
+            return black, False
         partial = bool(dz_corners.min() <= RAY_DZ_MIN)  # the horizon crosses the image
+        if partial:
+            hand = None
 
         step = self.render_step if tex.has_relief else 1
         grid = self._grid(step)
@@ -361,24 +398,38 @@ class CameraScene:
             lit = lit_gain * grid.beam * np.minimum(distance_gain * cos_inc * cos_inc, 4.0)
             np.clip(n_dot_v, 0.0, 1.0, out=n_dot_v)
             diffuse = (dn_per_albedo * (lit * n_dot_v + AMBIENT * gain)).astype(np.float32)
+            keep = colour = None
+            if hand is not None:  # the hand hides (1 - alpha) of both layers, adds its colour
+                alpha, colour = hand.on_grid(grid.size)
+                keep = 1.0 - alpha
+                diffuse *= keep
             img = albedo * diffuse[..., None]
             if tex.specular > 0:
                 with np.errstate(divide="ignore"):
                     spec = np.exp(np.float32(tex.shininess) * np.log(n_dot_v))
-                img += (255.0 * tex.specular * lit * spec).astype(np.float32)[..., None]
+                spec_dn = (255.0 * tex.specular * lit * spec).astype(np.float32)
+                img += (spec_dn if keep is None else spec_dn * keep)[..., None]
+            if colour is not None:
+                img += colour
             img8 = cv2.convertScaleAbs(img)
             if img8.shape[:2] != (out_h, out_w):
                 img8 = cv2.resize(img8, (out_w, out_h), interpolation=cv2.INTER_LINEAR)
         else:
-            img8 = self._shade_flat(albedo, rot, lit_gain, distance_gain, gain, dn_per_albedo)
+            img8 = self._shade_flat(albedo, rot, lit_gain, distance_gain, gain, dn_per_albedo,
+                                    hand)
         if partial:
             yy, xx = np.mgrid[0:out_h, 0:out_w]
             img8[ray[2, 0] * xx + ray[2, 1] * yy + ray[2, 2] <= RAY_DZ_MIN] = 0
-        return img8
+        return img8, hand is not None
 
     def _shade_flat(self, albedo: Image, rot: NDArray[np.float64], lit_gain: float,
-                    distance_gain: float, gain: float, dn_per_albedo: float) -> Image:
-        """Flat texture: the shading is smooth, so it is computed on a 4x coarser grid."""
+                    distance_gain: float, gain: float, dn_per_albedo: float,
+                    hand: _HandLayers | None) -> Image:
+        """Flat texture: the shading is smooth, so it is computed on a 4x coarser grid.
+
+        ``albedo × diffuse + specular``; a hand scales both layers by ``1 - alpha`` and adds
+        its colour to the additive one, still on the coarse grid.
+        """
         cam, tex = self.camera, self.texture
         coarse = self._grid(SHADING_STEP_PX)
         cos_inc = coarse.rays @ rot[2].astype(np.float32)
@@ -387,58 +438,98 @@ class CameraScene:
         diffuse = dn_per_albedo * (lit * cos_inc + AMBIENT * gain)
         q = max(float(diffuse.max()), 1e-9) / 255.0
         size = (cam.width_px, cam.height_px)
-        d8 = np.rint(diffuse / q).astype(np.uint8)
-        d8 = cv2.resize(cv2.merge([d8, d8, d8]), size, interpolation=cv2.INTER_LINEAR)
-        img8 = cv2.multiply(albedo, d8, scale=q)
+        alpha = colour = None
+        if hand is not None:
+            alpha, colour = hand.on_grid(coarse.size)
+            diffuse = diffuse * (1.0 - alpha)
+        d8 = cv2.resize(np.rint(diffuse / q).astype(np.uint8), size,
+                        interpolation=cv2.INTER_LINEAR)  # grey: upsampled as one channel
+        img8 = cv2.multiply(albedo, cv2.merge([d8, d8, d8]), scale=q)
+        extra: F32 | None = None  # the additive layer (DN): specular, hand colour
         if tex.specular > 0:
             spec = 255.0 * tex.specular * lit * cos_inc ** np.float32(tex.shininess)
             if spec.max() >= 0.5:
-                s8 = np.rint(np.minimum(spec, 255.0)).astype(np.uint8)
-                img8 = cv2.add(img8, cv2.resize(cv2.merge([s8, s8, s8]), size,
-                                                interpolation=cv2.INTER_LINEAR))
+                extra = np.minimum(spec, 255.0).astype(np.float32)
+        if alpha is not None and colour is not None:
+            extra = colour if extra is None else cv2.merge([extra * (1.0 - alpha)] * 3) + colour
+        if extra is not None:
+            e8 = cv2.resize(cv2.convertScaleAbs(extra), size, interpolation=cv2.INTER_LINEAR)
+            img8 = cv2.add(img8, e8 if e8.ndim == 3 else cv2.merge([e8, e8, e8]))
         return img8
 
-    def _occlude(self, img: Image, occ: Occluder, gain: float) -> Image:
-        """Blend a skin-coloured hand silhouette covering ``occ.coverage`` of the image.
-
-        The silhouette is computed on a 4x coarser grid (exact coverage there) and upsampled
-        linearly, which also gives the soft, out-of-focus edge of a hand close to the lens.
-        """
+    def _hand_layers(self, occ: Occluder, gain: float) -> _HandLayers:
+        """The hand on a 4x coarser grid: alpha covering exactly ``occ.coverage`` of the cells,
+        Gaussian-softened (the out-of-focus edge of a hand close to the lens, ~6 px), and its
+        colour premultiplied by alpha (DN): bright, smoothly shaded, untextured skin lit by
+        the LED right next to it."""
         cam = self.camera
         h, w = max(cam.height_px // 4, 1), max(cam.width_px // 4, 1)
-        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+        xx, yy = _hand_grid(h, w)
         size = float(max(h, w))
         ca, sa = math.cos(occ.angle_rad), math.sin(occ.angle_rad)
         # s: depth into the image from the entry edge; p: position across the entry edge.
-        s = ((xx - (w - 1) / 2) * ca + (yy - (h - 1) / 2) * sa) / size
-        p = (-(xx - (w - 1) / 2) * sa + (yy - (h - 1) / 2) * ca) / size
+        s = xx * np.float32(ca / size) + yy * np.float32(sa / size)
+        p = yy * np.float32(ca / size) - xx * np.float32(sa / size)
         # Finger lobes: the boundary reaches further where the fingers are.
         shift = 0.05 * math.sin(occ.phase)
-        fingers = np.zeros_like(s)
+        score = s.copy()
         for k in range(4):
-            fingers += np.exp(-(((p - (k - 1.5) * 0.16 - shift) / 0.05) ** 2))
-        score = s - 0.18 * fingers
+            z = (p - np.float32((k - 1.5) * 0.16 + shift)) * np.float32(1 / 0.05)
+            # (exp(-40) ~ 4e-18: capped so the far cells never reach slow float32 denormals)
+            score -= np.float32(0.18) * cv2.exp(-np.minimum(z * z, np.float32(40.0)))
         if occ.coverage >= 1.0:
-            small = np.ones_like(score)
+            alpha = np.ones_like(score)
         else:
             k_cov = round(occ.coverage * score.size)
             if k_cov > 0:
                 kth = np.partition(score, k_cov, axis=None)[k_cov]
-                small = (score < kth).astype(np.float32)
+                alpha = (score < kth).astype(np.float32)
             else:
-                small = np.zeros_like(s)
-            small = cv2.GaussianBlur(small, (0, 0), 1.5)  # out of focus: ~6 px soft edge
-        full = (cam.width_px, cam.height_px)
-        m8 = cv2.convertScaleAbs(cv2.resize(small, full, interpolation=cv2.INTER_LINEAR),
-                                 alpha=255.0)
-        # The hand is close to the LED: bright, smoothly shaded, no texture. Both it and the
-        # mask are smooth, so the hand is premultiplied by the mask on the coarse grid.
-        shade_small = 0.9 - 0.25 * (s - s.min()) / max(float(np.ptp(s)), 1e-6)
-        hand_small = 255.0 * SKIN_BGR * (shade_small * small * occ.brightness
-                                         * max(gain, 0.0))[..., None]
-        hand = cv2.resize(np.clip(np.rint(hand_small), 0, 255).astype(np.uint8), full,
-                          interpolation=cv2.INTER_LINEAR)
-        return cv2.add(cv2.multiply(img, cv2.merge([255 - m8] * 3), scale=1 / 255), hand)
+                alpha = np.zeros_like(s)
+            alpha = cv2.GaussianBlur(alpha, (0, 0), 1.5)
+        s_min = float(s.min())
+        shade = 0.9 - 0.25 * (s - s_min) / max(float(s.max()) - s_min, 1e-6)
+        weight = shade * alpha * np.float32(255.0 * occ.brightness * max(gain, 0.0))
+        colour = cv2.merge([weight * np.float32(b) for b in SKIN_BGR])
+        return _HandLayers(alpha, colour)
+
+    def _occlude(self, img: Image, hand: _HandLayers) -> Image:
+        """Blend the hand into a finished image (where it could not go into the shading).
+
+        Only the bounding box of the coarse cells the hand touches is upsampled and blended
+        (outside it the image is unchanged), when the image is a whole number of cells.
+        """
+        cam = self.camera
+        h, w = hand.alpha.shape
+        r0, r1, c0, c1 = 0, h, 0, w
+        whole_cells = cam.height_px == 4 * h and cam.width_px == 4 * w
+        if whole_cells:
+            # Cells below half a DN and their neighbours upsample to 0: the image is unchanged.
+            seen = hand.alpha >= 0.5 / 255
+            rows, cols = np.flatnonzero(seen.any(axis=1)), np.flatnonzero(seen.any(axis=0))
+            if rows.size == 0:
+                return img
+            r0, r1 = max(rows[0] - 1, 0), min(rows[-1] + 2, h)
+            c0, c1 = max(cols[0] - 1, 0), min(cols[-1] + 2, w)
+        # Crop with one more cell each side: a 4x bilinear resize of the crop is then the
+        # full upsampling on the inner cells (same weights, same source cells).
+        m0, m1, n0, n1 = max(r0 - 1, 0), min(r1 + 1, h), max(c0 - 1, 0), min(c1 + 1, w)
+        cell = (slice(m0, m1), slice(n0, n1))
+        if whole_cells:
+            up = ((n1 - n0) * 4, (m1 - m0) * 4)
+            inner = (slice(4 * (r0 - m0), 4 * (r1 - m0)), slice(4 * (c0 - n0), 4 * (c1 - n0)))
+            roi = (slice(4 * r0, 4 * r1), slice(4 * c0, 4 * c1))
+        else:
+            up, inner = (cam.width_px, cam.height_px), (slice(None), slice(None))
+            roi = inner
+        m8 = cv2.convertScaleAbs(cv2.resize(hand.alpha[cell], up, interpolation=cv2.INTER_LINEAR),
+                                 alpha=255.0)[inner]
+        colour = cv2.resize(cv2.convertScaleAbs(hand.colour[cell]), up,
+                            interpolation=cv2.INTER_LINEAR)[inner]
+        out = img.copy()
+        out[roi] = cv2.add(cv2.multiply(img[roi], cv2.merge([255 - m8] * 3), scale=1 / 255),
+                           colour)
+        return out
 
     def _led(self, img: Image, led: LedSpot) -> Image:
         """Add a saturating LED spot (Gaussian core + wide halo), white-blue.
@@ -489,6 +580,13 @@ class CameraScene:
 _SUM3 = np.ones((1, 3), np.float32)
 
 
+@cache
+def _hand_grid(h: int, w: int) -> tuple[F32, F32]:
+    """Coarse-grid (x, y) cell coordinates about the image centre for the hand silhouette."""
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    return xx - np.float32((w - 1) / 2), yy - np.float32((h - 1) / 2)
+
+
 def _tile_shift(homography: NDArray[np.float64], size: tuple[int, int],
                 tex_shape: tuple[int, ...], partial: bool) -> tuple[NDArray[np.float64], int]:
     """Shift the texel map by whole texture periods so the footprint lies inside the texture.
@@ -515,7 +613,11 @@ def _line_blur(img: Image, direction: NDArray[np.float64], length_px: float, k: 
     """Average along a line of ``length_px`` in ``direction`` (unit, image x/y), kernel k x k.
 
     Short lines: the rasterised line kernel with ``cv2.filter2D``. Long ones (where a dense
-    k x k filter gets slow): rotate so the motion is along x, box-average, rotate back.
+    k x k filter gets slow): rotate so the motion is along x, box-average, rotate back. Lines of
+    ``SPARSE_BLUR_PX`` or more are sampled every ~``BLUR_SAMPLE_PX`` along the motion in the
+    rotated canvas (the box of n px is then ~n / 1.5 samples of exactly the same length): the
+    average along the line removes those frequencies anyway, and detail across the motion keeps
+    full resolution.
     """
     if k <= DIRECT_BLUR_PX:
         kernel = np.zeros((k, k), np.float32)
@@ -525,21 +627,25 @@ def _line_blur(img: Image, direction: NDArray[np.float64], length_px: float, k: 
         kernel /= kernel.sum()
         return cv2.filter2D(img, -1, kernel, borderType=cv2.BORDER_REFLECT)
     h, w = img.shape[:2]
+    n = max(round(length_px) + 1, 1)  # box length (px)
+    n_samples = max(round(n / BLUR_SAMPLE_PX), 1) if n >= SPARSE_BLUR_PX else n
+    step = n / n_samples  # px along the motion per canvas column
     angle = math.atan2(direction[1], direction[0])
     ca, sa = abs(math.cos(angle)), abs(math.sin(angle))
-    cw, ch = math.ceil(w * ca + h * sa) + 2 * k, math.ceil(w * sa + h * ca) + 2  # canvas
+    cw = math.ceil((w * ca + h * sa + 2 * k) / step)  # canvas
+    ch = math.ceil(w * sa + h * ca) + 2
     # Reflect-pad by what the box can reach (warpAffine's own border modes are slow); canvas
     # pixels further out are never averaged into the image.
     pad = k // 2 + 2
     src = cv2.copyMakeBorder(img, pad, pad, pad, pad, cv2.BORDER_REFLECT)
     centre = np.array([(w - 1) / 2, (h - 1) / 2])
-    to_canvas = cv2.getRotationMatrix2D(tuple(centre), math.degrees(angle), 1.0)  # dir -> +x
-    to_canvas[:, 2] += np.array([(cw - 1) / 2, (ch - 1) / 2]) - centre
+    squeeze = np.diag([1.0 / step, 1.0])  # canvas column = ``step`` px along the motion
+    to_canvas = squeeze @ cv2.getRotationMatrix2D(tuple(centre), math.degrees(angle), 1.0)
+    to_canvas[:, 2] += np.array([(cw - 1) / 2, (ch - 1) / 2]) - squeeze @ centre
     from_padded = to_canvas.copy()
     from_padded[:, 2] -= to_canvas[:, :2] @ np.array([pad, pad], float)
     canvas = cv2.warpAffine(src, from_padded, (cw, ch), flags=cv2.INTER_LINEAR)
-    n = max(round(length_px) + 1, 1)
-    canvas = cv2.blur(canvas, (n, 1), borderType=cv2.BORDER_REFLECT)
+    canvas = cv2.blur(canvas, (n_samples, 1), borderType=cv2.BORDER_REFLECT)
     return cv2.warpAffine(canvas, to_canvas, (w, h),
                           flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                           borderMode=cv2.BORDER_REPLICATE)

@@ -228,9 +228,12 @@ def test_effects_match_the_reference(scene: CameraScene, effect: str) -> None:
                       exposure_fraction=1.0 if prev is not None else 0.0)
     fast = scene.render(pos, rot, cond, previous=prev)
     ref = reference_render(scene, pos, rot, cond, prev)
-    # The fast pipeline is uint8: it saturates at 255 *before* the hand's soft edge and the
-    # blur average (the reference averaged unclipped values), which shows at the edges of
-    # saturated bricks / highlights; long blurs are box averages along the exact direction.
+    # The fast pipeline is uint8: it saturates at 255 *before* the blur average (the reference
+    # averaged unclipped values), which shows at the edges of saturated bricks / highlights;
+    # long blurs are box averages along the exact direction. The hand goes into the shading
+    # layers before anything clips, so alone it matches as closely as the plain frames.
+    if effect in ("hand", "led"):
+        _assert_close(fast, ref)
     _assert_close(fast, ref, mean_dn=2.0, p99_dn=20.0, max_dn=255, frac_over_8=0.04)
     assert not np.array_equal(fast, scene.render(pos, rot, Conditions()))
 

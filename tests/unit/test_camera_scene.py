@@ -4,16 +4,19 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 
 from devices.physics.camera_scene import (
+    MAX_BLUR_PX,
     CameraModel,
     CameraScene,
     Conditions,
     LedSpot,
     Occluder,
     Pose,
+    _line_blur,
     orb_feature_count,
 )
 from hil import kinematics as km
@@ -92,6 +95,58 @@ def test_occluder_covers_the_requested_fraction(lego: CameraScene, coverage: flo
     plain = lego.render(*STRAIGHT, Conditions())
     changed = np.abs(img.astype(int) - plain).sum(axis=-1) > 30
     assert changed.mean() == pytest.approx(coverage, abs=0.06)
+
+
+@pytest.mark.parametrize("scene", ["lego", "liver"])
+def test_hand_in_the_shading_matches_the_hand_over_the_image(scene: str) -> None:
+    """The hand blended into the smooth shading layers looks like the hand blended over the
+    finished image (the latter also covers what clipped at 255 before, hence a few DN)."""
+    cam = CameraScene(scene)
+    pos, rot = _bent(8.0)
+    occ = Occluder(0.45, 0.9, 0.7)
+    hand = cam._hand_layers(occ, 1.0)
+    fused = cam.render(pos, rot, Conditions(occluder=occ)).astype(int)
+    over = cam._occlude(cam.render(pos, rot, Conditions()), hand).astype(int)
+    d = np.abs(fused - over)
+    assert d.mean() < 0.5 and np.percentile(d, 99) <= 4
+
+
+def test_the_hand_covers_the_sky_too(lego: CameraScene) -> None:
+    """Where the horizon crosses the view, the hand is drawn over the black sky as well."""
+    pos, rot = _bent(90.0, 0.5)
+    plain = lego.render(pos, rot, Conditions())
+    img = lego.render(pos, rot, Conditions(occluder=Occluder(1.0)))
+    sky = ~plain.any(axis=-1)
+    assert sky.mean() > 0.2
+    assert img[sky].min() > 60  # skin, not black
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 30.0, 45.0, 100.0])
+@pytest.mark.parametrize("length_px", [14.0, 30.0, 40.0])
+def test_long_blur_matches_the_line_kernel(lego: CameraScene, angle_deg: float,
+                                           length_px: float) -> None:
+    """The rotated box average (sampled every ~1.5 px along long lines) against the rasterised
+    line kernel applied directly: a few DN apart, and as blurred along the motion."""
+    img = lego.render(*_bent(8.0), Conditions())
+    a = math.radians(angle_deg)
+    direction = np.array([math.cos(a), math.sin(a)])
+    k = int(min(MAX_BLUR_PX, 2 * math.ceil(length_px / 2) + 1))
+    kernel = np.zeros((k, k), np.float32)
+    pts = np.linspace(-0.5, 0.5, 4 * k)[:, None] * length_px * direction + (k - 1) / 2
+    np.add.at(kernel, (np.rint(pts[:, 1]).astype(int), np.rint(pts[:, 0]).astype(int)), 1.0)
+    ref = cv2.filter2D(img.astype(np.float32), -1, kernel / kernel.sum(),
+                       borderType=cv2.BORDER_REFLECT)
+    fast = _line_blur(img, direction, length_px, k).astype(np.float32)
+    d = np.abs(fast - ref)
+    assert d.mean() < 2.0 and np.percentile(d, 99) < 12.0
+    # Sharpness left along / across the motion: the same ratio as the reference (within 15 %).
+    def grad(x: np.ndarray, v: np.ndarray) -> float:
+        g = x.mean(axis=-1)
+        gx, gy = np.gradient(g, axis=1), np.gradient(g, axis=0)
+        return float(np.abs(gx * v[0] + gy * v[1]).mean())
+    across = np.array([-direction[1], direction[0]])
+    assert grad(fast, direction) == pytest.approx(grad(ref, direction), rel=0.15)
+    assert grad(fast, across) == pytest.approx(grad(ref, across), rel=0.15)
 
 
 def test_occlusion_reduces_orb_features(lego: CameraScene) -> None:
