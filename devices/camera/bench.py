@@ -1,14 +1,17 @@
 """``hil bench devices`` (camera): render cost, JPEG size and the sustained HTTP stream rate.
 
 1. Render + encode in this process, per scene and OpenCV thread count (1 and the default):
-   render time per frame (median / p95) plain, with the emulator's conditions (noise, blur)
-   and with every effect on (moving hand, LED, fast-motion blur); JPEG encode time and size,
-   ORB features per frame.
+   render time per frame (median / p95) plain, with the emulator's conditions (noise, blur),
+   with every effect on (moving hand over half the view, LED, noise, the ~5 px blur of a fast
+   tip) and the same with a long 30 px blur at 45 deg; JPEG encode time and size, ORB features
+   per frame. The render target of issue 8 is <= 5 ms per frame on a 2-core 2.0 GHz machine;
+   here that is 5 ms / ``--speed-ratio`` (this machine's speed relative to that one, default
+   3.4, measured with the same code on both).
 2. ``python -m devices.camera.serve --port 0 --fps 30`` as its own process (lego, liver, lego
-   with hand + LED, the latter also with single-threaded OpenCV), read by our driver through
-   `HttpStreamLink` under a `WallClock` for ``--seconds``: sustained fps, dropped frames
-   (counter gaps), reconnects, capture-to-driver latency (driver time.time() minus the part's
-   X-Timestamp, same host).
+   with every effect on: moving hand, LED, fast tip; the latter also with 1 and with OpenCV's
+   default thread count), read by our driver through `HttpStreamLink` under a `WallClock` for
+   ``--seconds``: sustained fps, dropped frames (counter gaps), reconnects, capture-to-driver
+   latency (driver time.time() minus the part's X-Timestamp, same host).
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from devices.camera import codec
 from devices.camera.emulator import CameraConfig, CameraEmulator
 from devices.camera.messages import CameraFrame
 from devices.camera.nodes import CameraDriverNode
-from devices.camera.serve import circular_pose
+from devices.camera.serve import DEFAULT_CV_THREADS, circular_pose
 from devices.physics.camera_scene import Conditions, LedSpot, Occluder, Pose, orb_feature_count
 from hil.clock import WallClock
 from hil.graph import GraphBuilder
@@ -38,8 +41,12 @@ from hil.node import Context, Node
 from hil.process import served
 from hil.runtime import Runtime
 
-#: Environment variable OpenCV reads for its worker-thread count at start-up.
-CV_THREADS_ENV = "OPENCV_FOR_THREADS_NUM"
+#: Issue 8: render time per 400 x 400 frame on the 2-core 2.0 GHz reference machine (ms).
+REFERENCE_TARGET_MS = 5.0
+#: This machine's speed over the reference machine's (same code, measured on both).
+SPEED_RATIO = 3.4
+#: The long blur of the last render column: image motion (px) during the exposure, at 45 deg.
+LONG_BLUR_PX = 30.0
 
 
 @dataclass
@@ -72,25 +79,32 @@ def _pct(samples_ms: list[float]) -> tuple[float, float]:
 def render_figures(scene: str, n_frames: int) -> dict[str, float]:
     """Render + encode ``n_frames`` along the serve animation; timings in ms, size in kB.
 
-    Three render timings per frame: ``plain`` (no effects), ``emulator`` (the emulator's own
-    conditions: sensor noise, motion blur of the animation) and ``effects`` (noise, a moving
-    hand covering half the view, the external LED and a ~4 px motion blur of a fast tip).
+    Four render timings per frame: ``plain`` (no effects), ``emulator`` (the emulator's own
+    conditions: sensor noise, motion blur of the animation), ``effects`` (noise, a moving
+    hand covering half the view, the external LED and the ~5 px motion blur of a fast tip) and
+    ``long`` (the same with a ``LONG_BLUR_PX`` blur at 45 deg: the tip moving sideways).
     """
     emu = CameraEmulator(CameraConfig(scene=scene))
     state = emu.initial_state()
     rng = np.random.default_rng(0)
     rate = emu.config.rate_hz
     length = emu.config.robot_length_mm
-    times: dict[str, list[float]] = {"plain": [], "emulator": [], "effects": [], "encode": []}
+    exposure = 0.5
+    # Sideways tip shift (mm, tip frame) that moves the scene LONG_BLUR_PX in the exposure.
+    shift_mm = (LONG_BLUR_PX / exposure * emu.scene.nominal_distance_mm
+                / emu.camera.focal_px / np.sqrt(2))
+    keys = ("plain", "emulator", "effects", "long", "encode")
+    times: dict[str, list[float]] = {k: [] for k in keys}
     size_kb, feats = [], []
     for k in range(n_frames + 3):
         t = k / rate
         pos, rot = circular_pose(t, length, 15.0, 10.0)
         fast_prev = Pose(*circular_pose(t - 1 / rate, length, 15.0, 2.0))
         fast = circular_pose(t, length, 15.0, 2.0)
+        sideways_prev = Pose(fast[0] + fast[1] @ np.array([shift_mm, shift_mm, 0.0]), fast[1])
         effects = Conditions(gain=1.0, led=LedSpot((200 + 120 * np.cos(t), 200 + 120 * np.sin(t))),
                              occluder=Occluder(0.5, 0.6 * np.sin(t), 2 * t),
-                             noise_std_dn=emu.config.noise_std_dn, exposure_fraction=0.5)
+                             noise_std_dn=emu.config.noise_std_dn, exposure_fraction=exposure)
         t0 = time.perf_counter()
         emu.scene.render(pos, rot, Conditions())
         t1 = time.perf_counter()
@@ -100,50 +114,50 @@ def render_figures(scene: str, n_frames: int) -> dict[str, float]:
         t3 = time.perf_counter()
         emu.scene.render(*fast, effects, rng, fast_prev)
         t4 = time.perf_counter()
+        emu.scene.render(*fast, effects, rng, sideways_prev)
+        t5 = time.perf_counter()
         state.previous = Pose(np.asarray(pos), np.asarray(rot))
         if k < 3:
             continue  # warm-up (texture mips, caches)
         for key, dt in (("plain", t1 - t0), ("emulator", t2 - t1), ("encode", t3 - t2),
-                        ("effects", t4 - t3)):
+                        ("effects", t4 - t3), ("long", t5 - t4)):
             times[key].append(1e3 * dt)
         size_kb.append(len(jpeg) / 1024)
         if k % 10 == 0:
             feats.append(orb_feature_count(img))
     out = {"encode_mean": float(np.mean(times["encode"])), "jpeg_kb": float(np.mean(size_kb)),
            "orb": float(np.mean(feats))}
-    for key in ("plain", "emulator", "effects"):
+    for key in ("plain", "emulator", "effects", "long"):
         out[f"{key}_med"], out[f"{key}_p95"] = _pct(times[key])
     return out
 
 
-#: ``hil serve camera`` flags that keep every image effect on for the whole stream.
-EFFECT_FLAGS = ("--occlusion", "0", "1e9", "0.5", "--moving", "--led", "0", "1e9")
+#: ``hil serve camera`` flags that keep every image effect on for the whole stream: a moving
+#: hand over half the view, the LED, and a tip circling every 2 s (a ~5 px motion blur).
+EFFECT_FLAGS = ("--occlusion", "0", "1e9", "0.5", "--moving", "--led", "0", "1e9",
+                "--period", "2")
 
 
 @contextlib.contextmanager
-def opencv_threads(n: int | None) -> Iterator[None]:
-    """OpenCV worker threads in this process and in the servers it starts (None = default)."""
-    before_env, before = os.environ.get(CV_THREADS_ENV), cv2.getNumThreads()
-    if n is not None:
-        os.environ[CV_THREADS_ENV] = str(n)
-        cv2.setNumThreads(n)
+def opencv_threads(n: int) -> Iterator[None]:
+    """OpenCV worker threads in this process (0 = OpenCV's default, one per core)."""
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(n if n > 0 else -1)
     try:
         yield
     finally:
         cv2.setNumThreads(before)
-        if before_env is None:
-            os.environ.pop(CV_THREADS_ENV, None)
-        else:
-            os.environ[CV_THREADS_ENV] = before_env
 
 
-def stream_figures(scene: str, fps: float, seconds: float,
-                   extra: tuple[str, ...] = ()) -> dict[str, float]:
+def stream_figures(scene: str, fps: float, seconds: float, extra: tuple[str, ...] = (),
+                   cv_threads: int = DEFAULT_CV_THREADS) -> dict[str, float]:
     """Serve in a subprocess (``extra`` serve flags), read with HttpStreamLink + driver."""
     with served("devices.camera.serve", "--port", "0", "--fps", str(fps), "--scene", scene,
-                *extra, what="camera server", deadline_s=20.0) as (_, url):
+                "--cv-threads", str(cv_threads), *extra, what="camera server",
+                deadline_s=20.0) as (proc, url):
         if not url.startswith("http://"):
             raise RuntimeError(f"camera server printed {url!r}, expected its URL")
+        cpu0, wall0 = _cpu_s(proc.pid), time.perf_counter()
         b = GraphBuilder()
         b.add(CameraDriverNode("camera"))
         b.add(_LatencySink("sink"))
@@ -153,6 +167,7 @@ def stream_figures(scene: str, fps: float, seconds: float,
         rt.run(seconds)
         stats = rt.contexts["camera"].state.stats
         arr: _Arrivals = rt.contexts["sink"].state
+        cpu_pct = 100 * (_cpu_s(proc.pid) - cpu0) / (time.perf_counter() - wall0)
     wall = arr.wall_s
     span = wall[-1] - wall[0] if len(wall) > 1 else float("nan")
     lat = np.array(arr.latency_s) * 1e3
@@ -160,7 +175,23 @@ def stream_figures(scene: str, fps: float, seconds: float,
             "dropped": stats.dropped, "reconnects": stats.reconnects, "errors": stats.errors,
             "lat_median": float(np.median(lat)) if lat.size else float("nan"),
             "lat_p95": float(np.percentile(lat, 95)) if lat.size else float("nan"),
-            "mbit_s": stats.bytes_received * 8 / 1e6 / seconds}
+            "mbit_s": stats.bytes_received * 8 / 1e6 / seconds, "cpu_pct": cpu_pct}
+
+
+def _cpu_s(pid: int) -> float:
+    """CPU time (user + system, s) of a process from /proc (Linux), NaN elsewhere."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return float("nan")
+
+
+def _verdict(median_ms: float, p95_ms: float, target_ms: float) -> str:
+    """The cell text coloured against the target: green p95 within, yellow median, else red."""
+    colour = "green" if p95_ms <= target_ms else "yellow" if median_ms <= target_ms else "red"
+    return f"[{colour}]{median_ms:.2f} / {p95_ms:.2f}[/]"
 
 
 def main(argv: list[str]) -> int:
@@ -169,42 +200,75 @@ def main(argv: list[str]) -> int:
     p.add_argument("--frames", type=int, default=60, help="frames rendered per scene")
     p.add_argument("--seconds", type=float, default=5.0, help="stream duration (s)")
     p.add_argument("--fps", type=float, default=30.0)
+    p.add_argument("--speed-ratio", type=float, default=SPEED_RATIO,
+                   help=f"this machine's speed over the 2-core 2.0 GHz reference machine's "
+                        f"(default {SPEED_RATIO:g})")
     args = p.parse_args(argv)
-    console = Console(width=max(Console().width, 100))
+    if not args.speed_ratio > 0:
+        print(f"hil bench devices.camera: --speed-ratio must be > 0, got {args.speed_ratio}",
+              file=sys.stderr)
+        return 2
+    console = Console(width=max(Console().width, 120))
+    target_ms = REFERENCE_TARGET_MS / args.speed_ratio
 
     default_threads = cv2.getNumThreads()
     t = Table(title="tip camera: render 400x400, 90 deg diagonal FOV (this process), ms per "
                     "frame, median / p95")
-    for col in ("scene", "cv threads", "plain", "emulator (noise, blur)",
-                "+ hand, LED, fast blur", "JPEG enc.", "JPEG kB", "ORB feats"):
+    for col in ("scene", "cv thr.", "plain", "emulator", "all effects",
+                f"all, {LONG_BLUR_PX:g} px blur", "JPEG ms", "JPEG kB", "ORB"):
         t.add_column(col, justify="right")
     for scene in ("lego", "liver"):
-        for threads in (1, default_threads):
+        for threads in sorted({1, default_threads}):
             with opencv_threads(threads):
                 f = render_figures(scene, args.frames)
-            t.add_row(scene, str(threads), *(f"{f[k + '_med']:.2f} / {f[k + '_p95']:.2f}"
-                                              for k in ("plain", "emulator", "effects")),
+            t.add_row(scene, str(threads),
+                      *(_verdict(f[k + "_med"], f[k + "_p95"], target_ms)
+                        for k in ("plain", "emulator", "effects", "long")),
                       f"{f['encode_mean']:.1f}", f"{f['jpeg_kb']:.1f}", f"{f['orb']:.0f}")
     console.print(t)
+    console.print("emulator: its own conditions (noise, the animation's blur); all effects: "
+                  "noise, moving hand over half the view, LED, ~5 px blur of a fast tip; the "
+                  f"last column with a {LONG_BLUR_PX:g} px blur at 45 deg instead.", markup=False)
+    console.print(f"render target (issue 8): <= {REFERENCE_TARGET_MS:g} ms per frame on the "
+                  f"2-core 2.0 GHz reference machine = <= {target_ms:.2f} ms here, assuming this "
+                  f"machine is {args.speed_ratio:g}x faster (--speed-ratio); green: p95 within, "
+                  f"yellow: median within, red: over. Load now: {_load()}.", markup=False)
 
     s = Table(title=f"tip camera: MJPEG over HTTP at {args.fps:g} fps -> HttpStreamLink -> "
                     f"driver ({args.seconds:g} s, loopback)")
-    for col in ("scene", "effects", "cv threads", "frames", "fps", "lost", "reconn.", "errors",
-                "lat. med ms", "lat. p95 ms", "Mbit/s"):
+    for col in ("scene", "effects", "cv thr.", "frames", "fps", "lost", "reconn.", "errors",
+                "lat. med ms", "lat. p95 ms", "Mbit/s", "server CPU %"):
         s.add_column(col, justify="right")
-    runs = (("lego", False, None), ("liver", False, None), ("lego", True, None),
-            ("lego", True, 1))
+    runs = (("lego", False, DEFAULT_CV_THREADS), ("liver", False, DEFAULT_CV_THREADS),
+            ("lego", True, DEFAULT_CV_THREADS), ("liver", True, DEFAULT_CV_THREADS),
+            ("lego", True, 1 if DEFAULT_CV_THREADS != 1 else 0))
+    held = []
     for scene, fx, threads in runs:
-        with opencv_threads(threads):
-            f = stream_figures(scene, args.fps, args.seconds, EFFECT_FLAGS if fx else ())
-        s.add_row(scene, "hand+LED" if fx else "-",
-                  str(threads if threads is not None else default_threads), str(f["frames"]),
-                  f"{f['fps']:.1f}", str(f["dropped"]), str(f["reconnects"]), str(f["errors"]),
-                  f"{f['lat_median']:.1f}", f"{f['lat_p95']:.1f}", f"{f['mbit_s']:.1f}")
+        f = stream_figures(scene, args.fps, args.seconds, EFFECT_FLAGS if fx else (), threads)
+        s.add_row(scene, "all" if fx else "-",
+                  str(threads) if threads > 0 else f"0 ({default_threads})",
+                  str(f["frames"]), f"{f['fps']:.1f}", str(f["dropped"]), str(f["reconnects"]),
+                  str(f["errors"]), f"{f['lat_median']:.1f}", f"{f['lat_p95']:.1f}",
+                  f"{f['mbit_s']:.1f}", f"{f['cpu_pct']:.0f}")
+        if fx and threads == DEFAULT_CV_THREADS:
+            held.append(f["fps"] >= 0.97 * args.fps and f["dropped"] == 0 and f["errors"] == 0)
     console.print(s)
-    console.print("latency = driver arrival (time.time) minus X-Timestamp (capture start); it "
-                  "includes the render + JPEG encode in the server.")
+    console.print("effects 'all': moving hand over half the view, LED, tip circling every 2 s "
+                  "(~5 px blur); latency = driver arrival (time.time) minus X-Timestamp (capture "
+                  "start), it includes the render + JPEG encode in the server.", markup=False)
+    console.print(f"stream with every effect on (server default --cv-threads "
+                  f"{DEFAULT_CV_THREADS}): "
+                  + ("holds" if all(held) else "does NOT hold")
+                  + f" {args.fps:g} fps with 0 lost frames", markup=False)
     return 0
+
+
+def _load() -> str:
+    """1-minute load average / cores (other processes share the CPU), or '?'."""
+    try:
+        return f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
+    except OSError:
+        return "?"
 
 
 if __name__ == "__main__":

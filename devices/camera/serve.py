@@ -13,7 +13,9 @@ with nobody watching, the counter advances but nothing is rendered (no CPU burnt
 A stream cut closes every client connection and answers 503 for ``--cut-duration`` s.
 Disturbances as in a scenario: ``--occlusion START END COVERAGE [--moving]``,
 ``--darkness START END``, ``--lighting START END GAIN``, ``--led START END`` (seconds since the
-server started). Ctrl-C or SIGTERM stops it with exit code 0.
+server started). ``--cv-threads`` sets OpenCV's worker threads for the render + JPEG encode
+(default `DEFAULT_CV_THREADS`; 0 = OpenCV's own default, one per core). Ctrl-C or SIGTERM stops
+it with exit code 0.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import threading
 import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
+import cv2
 import numpy as np
 
 from devices.camera import codec
@@ -40,6 +43,8 @@ from hil.process import announce, stop_on_signals
 
 #: Parts a client may wait for before its connection is called dead (s).
 CLIENT_WAIT_S = 2.0
+#: OpenCV worker threads of the server (see below for the choice).
+DEFAULT_CV_THREADS = 1
 
 
 class CameraServer(ThreadingHTTPServer):
@@ -161,6 +166,11 @@ class CameraHandler(BaseHTTPRequestHandler):
             self.close_connection = True
 
 
+def set_cv_threads(n: int) -> None:
+    """OpenCV worker threads of this process: n >= 1, or 0 for OpenCV's default (per core)."""
+    cv2.setNumThreads(n if n > 0 else -1)  # -1: OpenCV's default
+
+
 def circular_pose(t_s: float, length_mm: float, bend_deg: float,
                   period_s: float) -> tuple[np.ndarray, np.ndarray]:
     """Tip pose of a constant-curvature bend whose plane turns once per period (mm, R)."""
@@ -187,6 +197,9 @@ def _parser() -> argparse.ArgumentParser:
                    default=(-1.0, -1.0), help="freeze the image from START to END s")
     p.add_argument("--latency", type=float, default=0.0, help="capture-to-wire delay (s)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after S s (0 = never)")
+    p.add_argument("--cv-threads", type=int, default=DEFAULT_CV_THREADS,
+                   help=f"OpenCV worker threads for render + JPEG (default {DEFAULT_CV_THREADS}; "
+                        "0 = OpenCV's default, one per core)")
     p.add_argument("--occlusion", type=float, nargs=3, metavar=("START", "END", "COVERAGE"),
                    action="append", default=[], help="a hand covering COVERAGE (0..1) of the view")
     p.add_argument("--moving", action="store_true", help="the --occlusion hands move")
@@ -216,6 +229,11 @@ def main(argv: list[str]) -> int:
     if not args.fps > 0:
         print("hil serve camera: --fps must be > 0", file=sys.stderr)
         return 2
+    if args.cv_threads < 0:
+        print(f"hil serve camera: --cv-threads must be >= 0, got {args.cv_threads}",
+              file=sys.stderr)
+        return 2
+    set_cv_threads(args.cv_threads)
     try:
         faults = CameraFaults(args.drop, (), args.cut_every, args.cut_duration,
                               args.stuck[0], args.stuck[1], args.latency)

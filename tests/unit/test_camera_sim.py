@@ -193,3 +193,10 @@ def test_driver_survives_garbage_between_parts() -> None:
     assert [f.frame_counter for f in frames] == [0, 2]
     assert drv.stats.errors == 2 and "frame 1" in drv.stats.last_error
     assert drv.stats.dropped == 1
+
+
+def test_serve_rejects_a_negative_thread_count(capsys: pytest.CaptureFixture[str]) -> None:
+    from devices.camera import serve
+
+    assert serve.main(["--port", "0", "--cv-threads", "-1"]) == 2
+    assert "--cv-threads must be >= 0" in capsys.readouterr().err
