@@ -542,9 +542,19 @@ class CameraScene:
         sigma2 = max(led.radius_px, 1.0) ** 2
         cols = np.stack([np.exp(-x * x / (0.5 * sigma2)), np.exp(-x * x / (6 * sigma2))])
         rows = np.stack([np.exp(-y * y / (0.5 * sigma2)), np.exp(-y * y / (6 * sigma2))], 1)
-        spot = (rows * np.float32(255.0 * led.intensity) * np.float32((1.0, 0.25))) @ cols
-        spot8 = cv2.merge([cv2.convertScaleAbs(spot, alpha=a) for a in LED_BGR])
-        return cv2.add(img, spot8)
+        rows *= np.float32(255.0 * led.intensity) * np.float32((1.0, 0.25))
+        # Only the rows / columns where the spot can reach half a DN (it rounds to 0 elsewhere;
+        # the profiles are <= 1, so a row's sum bounds the spot along it).
+        ys = np.flatnonzero(rows.sum(axis=1) >= 0.5)
+        xs = np.flatnonzero((cols * rows.max(axis=0)[:, None]).sum(axis=0) >= 0.5)
+        if ys.size == 0 or xs.size == 0:
+            return img
+        y0, y1, x0, x1 = int(ys[0]), int(ys[-1]) + 1, int(xs[0]), int(xs[-1]) + 1
+        spot = rows[y0:y1] @ cols[:, x0:x1]
+        out = img.copy()
+        out[y0:y1, x0:x1] = cv2.add(img[y0:y1, x0:x1], cv2.merge(
+            [cv2.convertScaleAbs(spot, alpha=a) for a in LED_BGR]))
+        return out
 
     def _motion_blur(self, img: Image, c: NDArray[np.float64], rot: NDArray[np.float64],
                      previous: Pose, exposure_fraction: float) -> Image:
