@@ -43,7 +43,10 @@ from hil.process import announce, stop_on_signals
 
 #: Parts a client may wait for before its connection is called dead (s).
 CLIENT_WAIT_S = 2.0
-#: OpenCV worker threads of the server (see below for the choice).
+#: OpenCV worker threads of the server. One: a frame is ~2-4 ms of render + JPEG here, its
+#: parallel parts are short, and on a 2-core machine the sim and the client need the other
+#: core. `hil bench devices.camera` (2 cores, busy) measured no difference with OpenCV's
+#: default of 2 threads: 30 fps, 0 lost, latency 8-16 ms median, server CPU 20-31 % either way.
 DEFAULT_CV_THREADS = 1
 
 
