@@ -71,9 +71,10 @@ class _LatencySink(Node):
         ctx.state.wall_s.append(now)
 
 
-def _pct(samples_ms: list[float]) -> tuple[float, float]:
-    """(median, p95) in ms."""
-    return float(np.median(samples_ms)), float(np.percentile(samples_ms, 95))
+def _pct(samples_ms: list[float]) -> tuple[float, float, float]:
+    """(best, median, p95) in ms."""
+    return (float(np.min(samples_ms)), float(np.median(samples_ms)),
+            float(np.percentile(samples_ms, 95)))
 
 
 def render_figures(scene: str, n_frames: int) -> dict[str, float]:
@@ -128,7 +129,7 @@ def render_figures(scene: str, n_frames: int) -> dict[str, float]:
     out = {"encode_mean": float(np.mean(times["encode"])), "jpeg_kb": float(np.mean(size_kb)),
            "orb": float(np.mean(feats))}
     for key in ("plain", "emulator", "effects", "long"):
-        out[f"{key}_med"], out[f"{key}_p95"] = _pct(times[key])
+        out[f"{key}_min"], out[f"{key}_med"], out[f"{key}_p95"] = _pct(times[key])
     return out
 
 
@@ -188,10 +189,10 @@ def _cpu_s(pid: int) -> float:
         return float("nan")
 
 
-def _verdict(median_ms: float, p95_ms: float, target_ms: float) -> str:
+def _verdict(best_ms: float, median_ms: float, p95_ms: float, target_ms: float) -> str:
     """The cell text coloured against the target: green p95 within, yellow median, else red."""
     colour = "green" if p95_ms <= target_ms else "yellow" if median_ms <= target_ms else "red"
-    return f"[{colour}]{median_ms:.2f} / {p95_ms:.2f}[/]"
+    return f"[{colour}]{best_ms:.2f} {median_ms:.2f} / {p95_ms:.2f}[/]"
 
 
 def main(argv: list[str]) -> int:
@@ -213,16 +214,16 @@ def main(argv: list[str]) -> int:
 
     default_threads = cv2.getNumThreads()
     t = Table(title="tip camera: render 400x400, 90 deg diagonal FOV (this process), ms per "
-                    "frame, median / p95")
+                    "frame: best median / p95 (wall clock)")
     for col in ("scene", "cv thr.", "plain", "emulator", "all effects",
-                f"all, {LONG_BLUR_PX:g} px blur", "JPEG ms", "JPEG kB", "ORB"):
-        t.add_column(col, justify="right")
+                f"all, {LONG_BLUR_PX:g} px blur", "JPEG ms", "kB", "ORB"):
+        t.add_column(col, justify="right", no_wrap=col not in ("JPEG ms", "kB", "ORB"))
     for scene in ("lego", "liver"):
         for threads in sorted({1, default_threads}):
             with opencv_threads(threads):
                 f = render_figures(scene, args.frames)
             t.add_row(scene, str(threads),
-                      *(_verdict(f[k + "_med"], f[k + "_p95"], target_ms)
+                      *(_verdict(f[k + "_min"], f[k + "_med"], f[k + "_p95"], target_ms)
                         for k in ("plain", "emulator", "effects", "long")),
                       f"{f['encode_mean']:.1f}", f"{f['jpeg_kb']:.1f}", f"{f['orb']:.0f}")
     console.print(t)
