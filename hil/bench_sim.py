@@ -102,7 +102,10 @@ class SimFigures:
 
     @property
     def controller_s(self) -> float:
-        return self.profile.by_node().get(CONTROLLER, 0.0)
+        """The controller's share of the profiled run, applied to the clean run's CPU time
+        (the profiler's own cost inflates every node alike, so shares are what carry over)."""
+        total = self.profile.total_s()
+        return self.cpu_s * self.profile.by_node().get(CONTROLLER, 0.0) / total if total else 0.0
 
     @property
     def overhead(self) -> float:
@@ -172,7 +175,7 @@ def measure(name: str, variant: str, target_rtf: float, overrides: list[str],
     clock = SimClock()
     prof = LoggingProfiler(clock, PLANT)
     Runtime(assemble(sc).graph, clock, sc.seed, profiler=prof).run(sc.duration_s)
-    alone = replay_plant(sc, prof.log)
+    alone = min(replay_plant(sc, prof.log) for _ in range(max(repeat, 1)))
     label = f"{name}" + (f" [{variant}]" if variant else "")
     return SimFigures(label, sc.duration_s, wall, cpu, alone, prof, target_rtf, eager_cpu,
                       fidelity)
