@@ -4,7 +4,8 @@
     python -m devices.camera.serve --port 0          # any free port
 
 Serves ``/stream`` (``multipart/x-mixed-replace`` MJPEG, one part per frame with
-X-Frame-Counter and X-Timestamp = Unix time of the capture, s) and ``/snapshot.jpg`` (the
+X-Frame-Counter = k and X-Timestamp = Unix time of exposure k, at k / fps s; a machine too
+slow to render every frame skips slots, seen as counter gaps) and ``/snapshot.jpg`` (the
 latest frame) on 127.0.0.1, and prints the stream URL as one flushed line. No plant runs in this
 process, so the tip follows a slow circular motion (constant-curvature bend of
 ``--bend-deg`` whose plane turns once every ``--period`` s). Each client gets the newest frame
@@ -252,11 +253,18 @@ def main(argv: list[str]) -> int:
 
 def _capture_loop(server: CameraServer, emulator: CameraEmulator,
                   args: argparse.Namespace) -> None:
-    """Capture at --fps on a drift-free schedule; publish each part to the clients."""
+    """Capture at --fps on a drift-free schedule; publish each part to the clients.
+
+    Frame k is exposed at ``k / fps`` s: its X-Frame-Counter is k and its X-Timestamp the Unix
+    time of that instant, however late its rendering ran. A machine that renders slower than
+    the frame period skips the slots that passed meanwhile (counter gaps, as a real camera read
+    too slowly shows), so counters and timestamps always agree with the nominal rate.
+    """
     rng = np.random.default_rng(args.seed)
     state = emulator.initial_state()
     period = 1.0 / args.fps
     t0 = time.monotonic()
+    unix_t0 = time.time() - (time.monotonic() - t0)
     k = 0
     while not server.stopping.is_set():
         t_s = k * period
@@ -265,17 +273,15 @@ def _capture_loop(server: CameraServer, emulator: CameraEmulator,
         delay = t0 + t_s - time.monotonic()
         if delay > 0 and server.stopping.wait(delay):
             break
-        stamp = time.time()
+        state.counter = k  # the sensor's frame index (skipped slots are gaps)
         pos, rot = circular_pose(t_s, emulator.config.robot_length_mm, args.bend_deg, args.period)
-        cap = emulator.capture(state, t_s, pos, rot, rng, stamp_s=stamp,
+        cap = emulator.capture(state, t_s, pos, rot, rng, stamp_s=unix_t0 + t_s,
                                render=server.watched())
         if emulator.config.faults.latency_s > 0:
             server.stopping.wait(min(emulator.config.faults.latency_s, period))
         server.publish(cap.part, state.last_jpeg, cap.cut, cap.down)
-        k += 1
-        behind = (time.monotonic() - t0) / period - k
-        if behind > 3:  # fell behind (slow machine): skip the missed capture slots
-            k += int(behind)
+        # the next slot: the newest one already exposed (or the next one to come)
+        k = max(k + 1, int((time.monotonic() - t0) / period))
     with contextlib.suppress(Exception):
         server.publish(None, None, True, True)
 
