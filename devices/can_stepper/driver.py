@@ -511,6 +511,9 @@ def move_to(node: BaseNode402, target_steps: int, *, timeout_s: float = 10.0,
     Raises RuntimeError on timeout (no acknowledge, or target not reached).
     """
     node.rpdo[2]["Target position"].raw = int(target_steps)
+    # the cyclic RPDOs are separate threads: send the target now, so that it is on the wire
+    # before the new set-point bit (else a busy machine may latch the old target)
+    node.rpdo[2].transmit()
     node.controlword = CW_ENABLE | CW_IMMEDIATE
     deadline = time.monotonic() + timeout_s
     node.controlword = CW_ENABLE | CW_IMMEDIATE | CW_NEW_SETPOINT

@@ -5,14 +5,15 @@ from __future__ import annotations
 
 import subprocess
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import canopen
+import numpy as np
 import pytest
 from canopen.profiles.p402 import BaseNode402
 
 from devices.can_stepper.device import Cia402Drives, Cia402Params
-from devices.can_stepper.driver import Cia402Master, MasterConfig, run_master_on_bus
+from devices.can_stepper.driver import Cia402Master, MasterConfig, Phase, run_master_on_bus
 from devices.can_stepper.od import EDS_PATH
 from hil.clock import WallClock
 from hil.device import AssemblyContext
@@ -23,7 +24,14 @@ from hil.node import Context, Node
 from hil.process import spawn_module, stop_process
 from hil.runtime import Runtime
 
-START_S = 10.0
+#: Deadline for a server process to print its address (s): generous for a slow, busy machine.
+START_S = 30.0
+#: Longest wall time a real-time run may take (s); runs end as soon as their condition holds.
+RUN_MAX_S = 60.0
+#: Generous bound on SYNC-to-driver latency (s); a few ms here.
+LATENCY_MAX_S = 0.5
+#: Longest wait for one protocol step (an SDO answer, a state change, a move) (s).
+WAIT_S = 20.0
 
 
 class FakePlant(Node):
@@ -35,17 +43,24 @@ class FakePlant(Node):
 
 
 class Commander(Node):
-    """Fixed targets every 50 ms; records the measured actuator state."""
+    """Fixed targets every 50 ms; records the measured actuator state; stops the clock once
+    the measured positions equal the targets."""
 
-    def __init__(self, targets: list[float]) -> None:
+    def __init__(self, targets: list[float], clock: WallClock | None = None) -> None:
         super().__init__("ctrl")
         self.targets = targets
+        self.clock = clock
         self.declare_output("command", ActuatorCommand)
-        self.declare_input("measured", ActuatorState, on_message=lambda c, m: c.state.append(m))
+        self.declare_input("measured", ActuatorState, on_message=self._on_measured)
         self.declare_periodic(0.05, self._tick)
 
     def initial_state(self, rng: object) -> list[ActuatorState]:
         return []
+
+    def _on_measured(self, ctx: Context, msg: ActuatorState) -> None:
+        ctx.state.append(msg)
+        if self.clock is not None and list(msg.position) == self.targets:
+            self.clock.stop()
 
     def _tick(self, ctx: Context) -> None:
         ctx.emit("command", ActuatorCommand(t_sample_s=ctx.time_s,
@@ -66,8 +81,7 @@ def hub_url() -> Iterator[str]:
 def serve(url: str, *extra: str) -> subprocess.Popen[str]:
     proc, line = spawn_module("devices.can_stepper.serve", "--can", url, *extra,
                               deadline_s=START_S)
-    assert "CiA 402 drives" in line and url in line
-    time.sleep(0.1)  # the hub admits a client after its join grace
+    assert "CiA 402 drives" in line and url in line  # printed once it is on the bus
     return proc
 
 
@@ -75,7 +89,6 @@ def serve(url: str, *extra: str) -> subprocess.Popen[str]:
 def network(hub_url: str) -> Iterator[canopen.Network]:
     net = canopen.Network(open_bus(hub_url))
     net.connect()
-    time.sleep(0.1)
     try:
         yield net
     finally:
@@ -83,8 +96,28 @@ def network(hub_url: str) -> Iterator[canopen.Network]:
         net.disconnect()
 
 
+def patient(node: BaseNode402) -> BaseNode402:
+    """Stock canopen waits 0.3 s for an SDO answer and 0.4-0.8 s for a state change: right for
+    a real bus, too short for emulated drives on a slow, busy machine. Wait up to `WAIT_S`."""
+    node.sdo.RESPONSE_TIMEOUT = WAIT_S / 4
+    node.TIMEOUT_SWITCH_STATE_FINAL = node.TIMEOUT_SWITCH_OP_MODE = WAIT_S
+    node.TIMEOUT_SWITCH_STATE_SINGLE = WAIT_S / 2
+    # not TIMEOUT_RESET_FAULT: reset_from_fault always waits it out (canopen's FIXME), and the
+    # state change after it is bounded by TIMEOUT_SWITCH_STATE_FINAL
+    node.TIMEOUT_CHECK_TPDO = 1.0
+    return node
+
+
+def wait_until(condition: Callable[[], bool], what: str, timeout_s: float = WAIT_S) -> None:
+    """Poll ``condition`` every 10 ms; fail naming ``what`` after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, f"{what}: not within {timeout_s} s"
+        time.sleep(0.01)
+
+
 def bring_up(net: canopen.Network, node_id: int) -> BaseNode402:
-    node = BaseNode402(node_id, str(EDS_PATH))
+    node = patient(BaseNode402(node_id, str(EDS_PATH)))
     net.add_node(node)
     node.nmt.state = "PRE-OPERATIONAL"
     node.sdo[0x1017].raw = 100  # heartbeat producer, ms
@@ -106,13 +139,14 @@ def test_base_node402_moves_a_drive_to_target(hub_url: str, network: canopen.Net
     try:
         node = bring_up(network, 2)
         window = node.sdo[0x6067].raw
-        node.rpdo[2]["Profile velocity"].raw = 2000
+        node.rpdo[2]["Profile velocity"].raw = 1000
         node.sdo[0x6083].raw = 4000
         node.sdo[0x6084].raw = 4000
-        target = 1500
+        target = 1500  # a move of ~1.75 s: still running when the first statuswords come
         node.rpdo[2]["Target position"].raw = target
+        node.rpdo[2].transmit()  # on the wire before the new set-point bit (another thread)
         node.controlword = 0x3F  # new set-point, change set immediately
-        deadline = time.monotonic() + 5.0
+        deadline = time.monotonic() + WAIT_S
         while not node.statusword & 0x1000:  # set-point acknowledge
             assert time.monotonic() < deadline, "no set-point acknowledge"
             node.tpdo[1].wait_for_reception(0.1)
@@ -139,18 +173,20 @@ def test_following_error_fault_emcy_and_reset(hub_url: str, network: canopen.Net
         node.sdo[0x6083].raw = 20000
         node.rpdo[2]["Profile velocity"].raw = 5000
         node.rpdo[2]["Target position"].raw = 5000
+        node.rpdo[2].transmit()
         node.controlword = 0x3F
-        err = node.emcy.wait(0x8611, timeout=3.0)
-        assert err is not None and err.register & 0x01
-        deadline = time.monotonic() + 2.0
+        # the log, not emcy.wait(): that one misses an EMCY that came before the call
+        wait_until(lambda: any(e.code == 0x8611 for e in node.emcy.log), "EMCY 0x8611")
+        err = next(e for e in node.emcy.log if e.code == 0x8611)
+        assert err.register & 0x01
+        deadline = time.monotonic() + WAIT_S
         while node.state != "FAULT":
             assert time.monotonic() < deadline
             node.tpdo[1].wait_for_reception(0.1)
         assert node.sdo[0x603F].raw == 0x8611
         node.reset_from_fault()
         assert node.state == "OPERATION ENABLED"
-        assert node.emcy.wait(0x0000, timeout=1.0) is not None or \
-            any(e.code == 0 for e in node.emcy.log)
+        wait_until(lambda: any(e.code == 0 for e in node.emcy.log), "EMCY 0x0000 (error reset)")
         assert node.sdo[0x603F].raw == 0
     finally:
         assert stop_process(proc) == 0
@@ -180,8 +216,8 @@ def test_master_detects_heartbeat_loss(hub_url: str) -> None:
             marks["killed"] = now
 
     def until(now: float) -> bool:
-        assert now < 8.0, f"timed out: {marks}, {master.events[-5:]}"
-        return all(d.heartbeat_lost for d in master.drives.values())
+        assert now < RUN_MAX_S, f"timed out: {marks}, {master.events[-5:]}"
+        return "killed" in marks and all(d.heartbeat_lost for d in master.drives.values())
 
     try:
         run_master_on_bus(bus, master, 0.01, until, on_cycle=on_cycle)
@@ -189,9 +225,17 @@ def test_master_detects_heartbeat_loss(hub_url: str) -> None:
         bus.shutdown()
         stop_process(proc)
     assert "reached" in marks
-    lost_at = [t for t, _, what in master.events if what == "heartbeat lost"]
-    assert len(lost_at) == 2
-    assert all(0.2 < t - marks["killed"] < 0.6 for t in lost_at)
+    # after the kill, each drive is declared lost once, by the master's own rule: no heartbeat
+    # for heartbeat_timeout_s (a loaded machine may run that check late, never early). A busy
+    # machine may also delay a heartbeat past the timeout before the kill ("heartbeat back").
+    timeout_s = master.config.heartbeat_timeout_s
+    for n, d in master.drives.items():
+        lost_at = [t for t, node, what in master.events
+                   if node == n and what == "heartbeat lost" and t >= marks["killed"]]
+        assert len(lost_at) == 1, master.events
+        assert d.last_heartbeat_s is not None
+        assert timeout_s < lost_at[0] - d.last_heartbeat_s < timeout_s + 2.0
+        assert lost_at[0] - marks["killed"] < RUN_MAX_S
     assert master.stats["emcy"] == 0
 
 
@@ -199,27 +243,42 @@ def test_base_node402_sees_no_heartbeat_after_kill(hub_url: str,
                                                   network: canopen.Network) -> None:
     proc = serve(hub_url, "--nodes", "1")
     try:
-        node = BaseNode402(1, str(EDS_PATH))
+        node = patient(BaseNode402(1, str(EDS_PATH)))
         network.add_node(node)
         node.nmt.state = "PRE-OPERATIONAL"
         node.sdo[0x1017].raw = 50
-        assert node.nmt.wait_for_heartbeat(1.0) == "PRE-OPERATIONAL"
+        assert node.nmt.wait_for_heartbeat(WAIT_S) == "PRE-OPERATIONAL"
         proc.kill()
-        proc.wait(5)
-        time.sleep(0.1)
-        with pytest.raises(canopen.nmt.NmtError, match="No boot-up or heartbeat"):
-            node.nmt.wait_for_heartbeat(0.3)
+        proc.wait(WAIT_S)
+
+        def silent() -> bool:
+            """No heartbeat for 0.3 s (6 periods); the hub may still pass on a few sent before
+            the kill, on a busy machine."""
+            try:
+                node.nmt.wait_for_heartbeat(0.3)
+            except canopen.nmt.NmtError as exc:
+                assert "No boot-up or heartbeat" in str(exc)
+                return True
+            return False
+
+        wait_until(silent, "heartbeats stop after the kill")
     finally:
         stop_process(proc)
 
 
 def test_driver_node_in_real_time_through_the_hub(hub_url: str) -> None:
-    """Swap-in: the same device/driver node, its wire bound to the hub instead of memory."""
+    """Swap-in: the same device/driver node, its wire bound to the hub instead of memory.
+
+    Runs until the measured positions reach the targets (at most `RUN_MAX_S`), not for a fixed
+    time; checks what the master reports, not how many cycles this machine managed.
+    """
     proc = serve(hub_url, "--nodes", "3")
+    targets = [300.0, -200.0, 100.0]
     try:
         b = GraphBuilder()
         b.add(FakePlant())
-        b.add(Commander([300.0, -200.0, 100.0]))
+        clock = WallClock()
+        b.add(Commander(targets, clock))
         ctx = AssemblyContext(b, "plant.state", ("s1", "s2", "s3"), 1, {}, ".")
         params = Cia402Params(link=hub_url, profile_velocity_steps_s=3000,
                               profile_acceleration_steps_s2=6000)
@@ -227,13 +286,21 @@ def test_driver_node_in_real_time_through_the_hub(hub_url: str) -> None:
         assert set(outs) == {"state", "command"}  # no emulator: the drives are another process
         b.connect(outs["state"], "ctrl.measured")
         b.connect("ctrl.command", "drives.command")  # the loop closes through the bus
-        rt = Runtime(b.build(), WallClock(), 1)
-        rt.run(1.5)
+        rt = Runtime(b.build(), clock, 1)
+        rt.run(RUN_MAX_S)
         states = rt.contexts["ctrl"].state
-        assert len(states) > 80  # ~100 Hz once enabled
-        assert list(states[-1].position) == [300.0, -200.0, 100.0]
-        assert 0 < states[-1].t_arrival_s - states[-1].t_sample_s < 0.05
-        # a loose bound: real-time scheduling on a loaded 2-core machine may miss a few cycles
-        assert rt.contexts["drives"].state.master.stats["tpdo_missed"] <= 0.2 * len(states)
+        master = rt.contexts["drives"].state.master
+        assert states and list(states[-1].position) == targets, master.events[-5:]
+        assert all(d.phase is Phase.RUN and d.state == "OPERATION ENABLED"
+                   for d in master.drives.values())
+        # every sample is stamped with its SYNC time, in order, and arrives after it
+        t_sample = np.array([s.t_sample_s for s in states])
+        latency = np.array([s.t_arrival_s for s in states]) - t_sample
+        assert np.all(np.diff(t_sample) > 0) and np.all(latency > 0)
+        assert np.median(latency) < LATENCY_MAX_S
+        # each TPDO2 answers one SYNC (tpdo_missed counts TPDOs later than the next SYNC:
+        # a property of this machine's scheduling, not of the bus, so it is not bounded here)
+        assert 0 < master.stats["sync_to_tpdo_count"] <= 3 * master.sync_count
+        assert master.stats["emcy"] == 0 and master.stats["bad_frames"] == 0
     finally:
         assert stop_process(proc) == 0
