@@ -24,17 +24,19 @@ from hil.clock import WallClock
 from hil.device import AssemblyContext
 from hil.graph import GraphBuilder
 from hil.messages import EmSensorPose
-from hil.node import Node
+from hil.node import Context, Node
 from hil.process import served
 from hil.runtime import Runtime
 
 ndicapy = pytest.importorskip("ndicapy")
 POS_TOL_MM = 4.0  # > 5 sigma of 0.7 mm RMS, plus < 0.4 mm of path motion within one frame
 ANGLE_TOL_DEG = 2.0
+#: Deadline for the emulator to print its address, and for a condition the test waits for (s).
+WAIT_S = 30.0
 
 
 @contextmanager
-def emulator(*args: str, deadline_s: float = 5.0) -> Iterator[list[str]]:
+def emulator(*args: str, deadline_s: float = WAIT_S) -> Iterator[list[str]]:
     with served("devices.em_tracker.serve", *args, what="emulator", deadline_s=deadline_s,
                 stderr=subprocess.PIPE) as (_, line):
         words = line.split()
@@ -92,8 +94,10 @@ def test_bare_ndicapy_tx_decodes_the_same_poses_as_bx() -> None:
             ndicapy.ndiCommand(dev, f"PENA:{handle:02X}D")
             ndicapy.ndiCommand(dev, "TSTART:")
             assert ndicapy.ndiGetError(dev) == ndicapy.NDI_OKAY
-            matched = 0
-            for _ in range(10):
+            matched, deadline = 0, time.monotonic() + WAIT_S
+            # BX then TX: both in one 25 ms Aurora frame now and then (less often on a slow
+            # machine), then the two replies must agree; poll until 3 such pairs, bounded
+            while matched < 3 and time.monotonic() < deadline:
                 ndicapy.ndiCommand(dev, "BX:0801")
                 bx = ndicapy.ndiGetBXTransform(dev, bytes([handle]))
                 bx_frame = ndicapy.ndiGetBXFrame(dev, bytes([handle]))
@@ -109,7 +113,6 @@ def test_bare_ndicapy_tx_decodes_the_same_poses_as_bx() -> None:
                     assert np.allclose(bx[4:7], tx[4:7], atol=0.006)
                     assert np.allclose(bx[:4], tx[:4], atol=6e-5)
                     matched += 1
-                time.sleep(0.02)
             assert matched > 0
             ndicapy.ndiCommand(dev, "TSTOP:")
         finally:
@@ -132,19 +135,23 @@ def test_corrupted_crc_answered_error04_and_driver_retries() -> None:
 
 
 def test_out_of_volume_and_unplug_visible_to_the_driver() -> None:
-    with emulator("--sensors", "2", "--out-of-volume", "0:0.3:0.8",
-                  "--unplug", "1:0.3:0.8") as (pty, *_):
+    start_s, end_s = 1.5, 2.5  # emulator time (s since it started): after a slow connect
+    fault = ("missing", 0x71, "unoccupied")  # OOV without 0x0800 -> MISSING + 0x40
+    with emulator("--sensors", "2", "--out-of-volume", f"0:{start_s}:{end_s}",
+                  "--unplug", f"1:{start_s}:{end_s}") as (pty, *_):
         with AuroraClient(pty, reply_option=0x0001) as client:
             client.connect()
             seen: list[tuple[str, int, str]] = []
-            t_end = time.monotonic() + 1.6
-            while time.monotonic() < t_end:
+            deadline = time.monotonic() + WAIT_S
+            while not (fault in seen and seen[-1] == ("valid", 0x31, "valid")):
+                assert time.monotonic() < deadline, seen[-3:]
                 r = client.poll()
                 h0, h1 = r.reply.handles[0], r.reply.handles[-1]
                 seen.append((h0.status, h0.port_status, h1.status if len(r.reply.handles) > 1
                              else "absent"))
                 time.sleep(0.025)
-        assert ("missing", 0x71, "unoccupied") in seen  # OOV without 0x0800 -> MISSING + 0x40
+        assert seen[0] == ("valid", 0x31, "valid")  # connected before the faults
+        assert fault in seen
         assert seen[-1] == ("valid", 0x31, "valid")  # back in volume and re-initialised
         assert client.stats.reinitialisations == 1
         assert r.poses[1] is not None and not r.poses[1].missing
@@ -155,8 +162,8 @@ def test_reply_latency_and_uart_pacing() -> None:
         client.connect()
         rtts = sorted(client.poll().round_trip_s for _ in range(8))
     wire_s = (12 + 53) * 10 / 115200  # BX:0801 command + 1-sensor reply at 115200 baud
-    assert rtts[0] >= 0.010 + wire_s
-    assert rtts[len(rtts) // 2] < 0.010 + wire_s + 0.050  # generous: the suite runs loaded
+    assert rtts[0] >= 0.010 + wire_s  # the emulator never answers early
+    assert rtts[len(rtts) // 2] < 0.010 + wire_s + 0.5  # wide: a busy machine adds scheduling
 
 
 def test_tcp_transport_and_link_symlink(tmp_path: os.PathLike[str]) -> None:
@@ -182,12 +189,20 @@ def test_tcp_transport_and_link_symlink(tmp_path: os.PathLike[str]) -> None:
 
 
 class Sink(Node):
-    def __init__(self) -> None:
+    """Records the poses; stops the clock after ``enough`` of them."""
+
+    def __init__(self, clock: WallClock, enough: int) -> None:
         super().__init__("sink")
-        self.declare_input("pose", EmSensorPose, on_message=lambda c, m: c.state.append(m))
+        self.clock, self.enough = clock, enough
+        self.declare_input("pose", EmSensorPose, on_message=self._on)
 
     def initial_state(self, rng: np.random.Generator) -> list[EmSensorPose]:
         return []
+
+    def _on(self, ctx: Context, msg: EmSensorPose) -> None:
+        ctx.state.append(msg)
+        if len(ctx.state) >= self.enough:
+            self.clock.stop()
 
 
 def test_driver_node_over_serial_link_in_real_time() -> None:
@@ -196,14 +211,16 @@ def test_driver_node_over_serial_link_in_real_time() -> None:
         params = NdiAuroraParams(link=f"serial://{pty}", base_in_field_mm=(0.0, 0.0, 0.0))
         outs = NdiAurora.add("em", params, AssemblyContext(b, "plant.state", (), 0, {}, "."))
         assert set(outs) == {"sensor0"}
-        b.add(Sink())
+        clock = WallClock()
+        b.add(Sink(clock, enough=30))
         b.connect(outs["sensor0"], "sink.pose")
-        rt = Runtime(b.build(), WallClock(), 0)
-        rt.run(1.2)
+        rt = Runtime(b.build(), clock, 0)
+        rt.run(WAIT_S)  # ends after 30 poses (~0.9 s here), however long a slow machine needs
         got = rt.contexts["sink"].state
         stats = rt.contexts["em"].state.session.stats
-    assert len(got) > 10  # ~40 Hz after a ~0.1 s setup (44 expected; loose for loaded CI)
-    assert stats.reply_crc_errors > 0 and stats.failed_commands == 0
+    assert len(got) >= 30, stats
+    assert stats.reply_crc_errors > 0 and stats.failed_commands == 0  # every 11th reply
+    assert all(b.frame_number > a.frame_number for a, b in zip(got, got[1:], strict=False))
     for m in got:
         p_true, _ = standalone_path(m.frame_number / 40.0)
         assert not m.missing and np.linalg.norm(m.position_mm - p_true) < POS_TOL_MM

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
 import re
 import socket
 import struct
 import subprocess
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import numpy as np
 import pytest
@@ -20,6 +21,8 @@ from devices.fbg.serve import demo_profile
 from devices.physics.fiber import make_fiber
 from hil.process import served
 
+#: Deadline for the server to print its address, and for a condition the test waits for (s).
+WAIT_S = 30.0
 READY = re.compile(r"maintenance <- udp://([\d.]+):(\d+)")
 STOPPED = re.compile(r"(\d+) dropped, (\d+) duplicated, (\d+) reordered")
 
@@ -32,7 +35,7 @@ def free_udp_socket() -> socket.socket:
 
 
 @contextlib.contextmanager
-def serve(port: int, *args: str, timeout_s: float = 8.0
+def serve(port: int, *args: str, timeout_s: float = WAIT_S
           ) -> Iterator[tuple[subprocess.Popen[str], tuple[str, int]]]:
     """Start the server sending to 127.0.0.1:port; yield it and its maintenance address."""
     with served("devices.fbg.serve", "--dest", f"127.0.0.1:{port}", "--maintenance-port", "0",
@@ -55,13 +58,30 @@ def recv_for(sock: socket.socket, seconds: float) -> list[bytes]:
     return out
 
 
+def recv_until(sock: socket.socket, done: Callable[[bytes], bool],
+               timeout_s: float = WAIT_S) -> list[bytes]:
+    """Datagrams until ``done(datagram)`` holds for one (called once per datagram); fails after
+    ``timeout_s``: a slow machine may take long, but never forever."""
+    out: list[bytes] = []
+    end = time.monotonic() + timeout_s
+    while True:
+        left = end - time.monotonic()
+        assert left > 0, f"condition not met within {timeout_s} s ({len(out)} datagrams)"
+        sock.settimeout(left)
+        with contextlib.suppress(TimeoutError):
+            out.append(sock.recv(65535))
+            if done(out[-1]):
+                return out
+
+
 @pytest.mark.parametrize("fiber,channels", [("helical_16", 1), ("multicore_3x21", 4)])
 def test_raw_datagrams_match_the_documented_layout_and_the_physics(fiber: str, channels: int
                                                                    ) -> None:
     rx = free_udp_socket()
     try:
         with serve(rx.getsockname()[1], "--fiber", fiber, "--noise-pm", "0", "--rate", "2000"):
-            raw = recv_for(rx, 0.6)
+            count = itertools.count(1)
+            raw = recv_until(rx, lambda _: next(count) >= 5)
     finally:
         rx.close()
     assert len(raw) >= 5
@@ -97,13 +117,13 @@ def test_dropped_duplicated_reordered_datagrams_are_counted() -> None:
     try:
         with serve(rx.getsockname()[1], "--rate", "5000", "--duration", "1.5", "--drop", "0.1",
                    "--duplicate", "0.1", "--reorder", "0.1", "--seed", "4") as (proc, _):
-            end = time.monotonic() + 6.0
+            end = time.monotonic() + WAIT_S + 1.5
             while time.monotonic() < end and proc.poll() is None:
                 for data in recv_for(rx, 0.2):
                     drv.feed(data)
             for data in recv_for(rx, 0.3):  # drain what is left
                 drv.feed(data)
-            assert proc.wait(5) == 0
+            assert proc.wait(WAIT_S) == 0
             assert proc.stderr is not None
             m = STOPPED.search(proc.stderr.read())
     finally:
@@ -124,19 +144,22 @@ def test_standby_and_back_via_the_maintenance_port() -> None:
     drv = FbgDriver()
     try:
         with serve(rx.getsockname()[1], "--rate", "2000") as (_, maint):
-            first = [drv.feed(d) for d in recv_for(rx, 0.3)]
-            assert any(b is not None for b in first)
+            recv_until(rx, lambda d: drv.feed(d) is not None)  # peaks flow
             rx.sendto(FbgDriver.standby(), maint)  # from the data socket: replies come here
-            for d in recv_for(rx, 0.3):  # the reply, and datagrams already in flight
-                drv.feed(d)
-            assert drv.stats.device_state == codec.STATE_STANDBY
+
+            def state_is(state: int) -> Callable[[bytes], bool]:
+                def done(d: bytes) -> bool:
+                    drv.feed(d)
+                    return drv.stats.device_state == state
+                return done
+
+            recv_until(rx, state_is(codec.STATE_STANDBY))  # after datagrams already in flight
             before = drv.stats.datagrams
             quiet = recv_for(rx, 0.4)
             assert quiet == []  # standby: no data
             rx.sendto(FbgDriver.configure(scan_rate_hz=5000), maint)
-            back = recv_for(rx, 0.5)
-            for d in back:
-                drv.feed(d)
+            back = recv_until(rx, lambda d: state_is(codec.STATE_OPERATIONAL)(d) and
+                              drv.stats.datagrams > before + 3)
     finally:
         rx.close()
     assert drv.stats.device_state == codec.STATE_OPERATIONAL
@@ -156,9 +179,12 @@ def test_driver_node_in_real_time_over_udp() -> None:
     from hil.node import Context, Node
     from hil.runtime import Runtime
 
+    enough = 1000  # scans: 0.5 s at 2 kHz here; the run stops once they are in
+
     class Sink(Node):
-        def __init__(self) -> None:
+        def __init__(self, clock: WallClock) -> None:
             super().__init__("sink")
+            self.clock = clock
             self.declare_input("peaks", FbgPeaks, on_message=self._on)
 
         def initial_state(self, rng: np.random.Generator) -> list[FbgPeaks]:
@@ -166,26 +192,32 @@ def test_driver_node_in_real_time_over_udp() -> None:
 
         def _on(self, ctx: Context, msg: object) -> None:
             ctx.state.append(msg)
+            if len(ctx.state) >= enough:
+                self.clock.stop()
 
     probe = free_udp_socket()
     port = probe.getsockname()[1]
     probe.close()
     with serve(port, "--rate", "1000", "--standby") as (_, maint):
         b = GraphBuilder()
-        b.add(Sink())
+        clock = WallClock()
+        b.add(Sink(clock))
         ctx = AssemblyContext(builder=b, plant_state="plant.state", plant_actuators=(), seed=0,
                               disturbances={}, scenario_dir=".")
         link = f"udp://127.0.0.1:{port}?remote={maint[0]}:{maint[1]}"
         out = FbgInterrogator.add("fbg", FbgParams(link=link, rate_hz=2000.0), ctx)
         b.connect(out["peaks"], "sink.peaks")
-        rt = Runtime(b.build(), WallClock(), seed=0)
-        rt.run(1.0)
+        rt = Runtime(b.build(), clock, seed=0)
+        rt.run(WAIT_S)  # until `enough` scans, however long a slow machine takes
     peaks: list[FbgPeaks] = rt.contexts["sink"].state
     stats = rt.contexts["fbg"].state.driver.stats
     # the server started in standby: the driver's start-up configuration switched it on at 2 kHz
     assert stats.device_state == codec.STATE_OPERATIONAL
-    assert len(peaks) > 800 and stats.lost_frames == 0
+    assert len(peaks) >= enough and stats.lost_frames == 0
+    # the interrogator's own timestamps: one scan every 0.5 ms, none missing
     dt = np.diff([p.t_sample_s for p in peaks])
     np.testing.assert_allclose(dt, 0.5e-3, atol=1e-6)
-    assert all(-0.05 < p.t_sample_s < 1.05 for p in peaks)  # UTC mapped to graph time
+    # UTC mapped to graph time: sampled after the start, before it arrived (wide margin)
+    age = np.array([p.t_arrival_s - p.t_sample_s for p in peaks])
+    assert peaks[0].t_sample_s > -0.05 and np.all(age > -0.05) and np.median(age) < 1.0
     assert math.isfinite(peaks[-1].t_arrival_s)
