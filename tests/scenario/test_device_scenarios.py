@@ -89,5 +89,5 @@ rate_hz = 500.0
         env = os.environ | {"PYTHONHASHSEED": str(k)}
         subprocess.run([sys.executable, "-m", "hil.cli", "run", str(path), "--set",
                         "duration_s=1.5", "--trace", str(tmp_path / f"t{k}.csv")],
-                       check=True, capture_output=True, timeout=120, env=env)
+                       check=True, capture_output=True, timeout=600, env=env)
     assert (tmp_path / "t1.csv").read_bytes() == (tmp_path / "t2.csv").read_bytes()

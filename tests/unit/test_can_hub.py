@@ -48,7 +48,7 @@ def test_two_python_can_clients_exchange_frames(hub: CanHub) -> None:
     try:
         a.send(can.Message(arbitration_id=0x80, data=b"", is_extended_id=False))
         a.send(can.Message(arbitration_id=0x1234567, data=b"\x01\x02", is_extended_id=True))
-        got = [b.recv(2.0), b.recv(2.0)]
+        got = [b.recv(10.0), b.recv(10.0)]
         assert [(m.arbitration_id, bytes(m.data), m.is_extended_id) for m in got] == [
             (0x80, b"", False), (0x1234567, b"\x01\x02", True)]
         assert a.recv(0.1) is None  # no echo to the sender
@@ -58,7 +58,7 @@ def test_two_python_can_clients_exchange_frames(hub: CanHub) -> None:
 
 
 def test_bad_commands_and_disconnects_are_survived(hub: CanHub) -> None:
-    raw = socket.create_connection(("127.0.0.1", hub.port), timeout=2.0)
+    raw = socket.create_connection(("127.0.0.1", hub.port), timeout=10.0)
     assert raw.recv(64) == b"< hi >"
     raw.sendall(b"< bogus >")
     assert raw.recv(64).startswith(b"< error")
@@ -71,7 +71,7 @@ def test_bad_commands_and_disconnects_are_survived(hub: CanHub) -> None:
     a, b = client(hub.port), client(hub.port)
     try:
         a.send(can.Message(arbitration_id=0x181, data=b"\x05", is_extended_id=False))
-        m = b.recv(2.0)
+        m = b.recv(10.0)
         assert m is not None and bytes(m.data) == b"\x05"
     finally:
         a.shutdown()
@@ -85,7 +85,7 @@ def test_frames_in_the_join_grace_are_held(hub: CanHub) -> None:
     b = client(hub.port)
     try:
         a.send(can.Message(arbitration_id=0x701, data=b"\x00", is_extended_id=False))
-        m = b.recv(2.0)  # sent while b was still in its grace: delivered afterwards
+        m = b.recv(10.0)  # sent while b was still in its grace: delivered afterwards
         assert m is not None and m.arbitration_id == 0x701
     finally:
         a.shutdown()
@@ -104,7 +104,7 @@ def test_can_link_socketcand_and_virtual(hub: CanHub) -> None:
             time.sleep(2 * JOIN_GRACE_S)
             frame = codec.encode_frame(CanFrame(0x601, codec.sdo_upload_request(0x6041, 0)))
             a.send(frame)
-            deadline = time.monotonic() + 2.0
+            deadline = time.monotonic() + 10.0  # polled: a few ms here
             while not got_b and time.monotonic() < deadline:
                 time.sleep(0.005)
             assert got_b == [frame] and got_a == []

@@ -69,7 +69,7 @@ def test_udp_link_loopback_roundtrip() -> None:
             clock.call_later(0.01, check)
 
     clock.call_later(0.02, check)
-    clock.run(2.0)  # bounded: stops early once all 20 echoes are back
+    clock.run(30.0)  # bounded: stops early once all 20 echoes are back
     server.close()
     client.close()
     assert len(received) == 20

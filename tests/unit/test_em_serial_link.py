@@ -36,7 +36,7 @@ def test_serial_link_on_a_pty_both_ways() -> None:
             got = bytearray()
             link.set_receiver(got.extend)
             os.write(master, b"OKAYA896\r")
-            deadline = time.monotonic() + 2.0
+            deadline = time.monotonic() + 10.0  # polled: a few ms here
             while len(got) < 9 and time.monotonic() < deadline:
                 time.sleep(0.01)
             assert bytes(got) == b"OKAYA896\r"

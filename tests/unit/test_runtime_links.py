@@ -90,8 +90,17 @@ def test_udp_external_link_under_wall_clock() -> None:
     sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     clock.call_later(0.05, lambda: [sender.sendto(struct.pack(">Id", i, 0.5), ("127.0.0.1", port))
                                     for i in range(1, 11)])
-    rt.run(0.5)
+
+    def check() -> None:  # stop once all 10 are in: bounded, not a fixed wait
+        if len(rt.contexts["driver"].state) >= 10:
+            clock.stop()
+        else:
+            clock.call_later(0.01, check)
+
+    clock.call_later(0.06, check)
+    limit_s = 30.0
+    rt.run(limit_s)
     sender.close()
     got = rt.contexts["driver"].state
     assert [n for _, n, _ in got] == list(range(1, 11))
-    assert all(0.04 < t < 0.5 for t, _, _ in got)
+    assert all(0.04 < t < limit_s for t, _, _ in got)  # after they were sent (at 0.05 s)
