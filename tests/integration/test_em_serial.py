@@ -220,7 +220,9 @@ def test_driver_node_over_serial_link_in_real_time() -> None:
         stats = rt.contexts["em"].state.session.stats
     assert len(got) >= 30, stats
     assert stats.reply_crc_errors > 0 and stats.failed_commands == 0  # every 11th reply
-    assert all(b.frame_number > a.frame_number for a, b in zip(got, got[1:], strict=False))
+    # the tracker's own frame numbers: never backwards (two polls may fall in one 25 ms frame)
+    frames = [m.frame_number for m in got]
+    assert all(b >= a for a, b in zip(frames, frames[1:], strict=False)) and frames[-1] > frames[0]
     for m in got:
         p_true, _ = standalone_path(m.frame_number / 40.0)
         assert not m.missing and np.linalg.norm(m.position_mm - p_true) < POS_TOL_MM
