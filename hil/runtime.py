@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from hil.clock import NS_PER_S, Clock, SimClock, WallClock, to_ns
+from hil.clock import Clock, SimClock, WallClock, to_ns
 from hil.errors import GraphError
 from hil.graph import Graph
 from hil.links.base import Link, open_link, parse_link_address
@@ -108,12 +108,14 @@ class Runtime:
         """Deliver ``msg`` to every input fed by ``out``, one event per connection delay."""
         now_ns = self.clock.now_ns
         for delay_ns, dests in self._fanout.get((out.node, out.name), ()):
-            arrived = msg.arrived((now_ns + delay_ns) / NS_PER_S)
             self.clock.call_at_ns(now_ns + delay_ns,
-                                  lambda d=dests, m=arrived: self._deliver_all(d, m))
+                                  lambda d=dests: self._deliver_all(d, msg))
 
     def _deliver_all(self, dests: list[tuple[Context, InputPort]], msg: Message) -> None:
+        """Stamp ``msg`` with the time it really arrives (late in real time, if it is) once,
+        and hand it to each destination in fan-out order."""
         prof = self.profiler
+        msg = msg.arrived(self.clock.now_s)
         for ctx, port in dests:
             if prof is None:
                 ctx._deliver(port, msg)
