@@ -122,31 +122,38 @@ class WallClock(Clock):
     def _wall_ns(self) -> int:
         return int((time.perf_counter() - self._t0) * NS_PER_S)
 
+    def _run_due(self, wall_ns: int) -> None:
+        """Every timer due by ``wall_ns``, and what they schedule for now, recording lateness."""
+        while self._queue and self._queue[0][0] <= wall_ns and not self._stopped:
+            t_ns, _, fn = heapq.heappop(self._queue)
+            self.max_lateness_s = max(self.max_lateness_s, (self._wall_ns() - t_ns) / NS_PER_S)
+            self._now_ns = max(self._now_ns, t_ns)
+            fn()
+
     def post_threadsafe(self, fn: Callback) -> None:
         """Run ``fn`` on the scheduler thread as soon as possible (from any thread)."""
         self._inbox.put(fn)
 
     def run(self, until_s: float, progress: Callable[[float], None] | None = None) -> None:
+        """Run due timers first (oldest first), then one callback from the I/O threads, so a
+        busy link (an FBG streaming at kHz rates) cannot starve the periodic updates."""
         self._t0 = time.perf_counter()
         until_ns = to_ns(until_s)
         while not self._stopped:
             wall = self._wall_ns()
             if wall > until_ns:
                 break
+            self._run_due(min(wall, until_ns))
+            if self._stopped:
+                break
             next_t = self._queue[0][0] if self._queue else until_ns
-            timeout = max(0.0, (min(next_t, until_ns) - wall) / NS_PER_S)
+            timeout = max(0.0, (min(next_t, until_ns) - self._wall_ns()) / NS_PER_S)
             try:
-                fn = self._inbox.get(timeout=min(timeout, 0.05))
-                self._now_ns = max(self._now_ns, self._wall_ns())
-                fn()
-                continue
+                fn: Callback | None = self._inbox.get(timeout=min(timeout, 0.05))
             except queue.Empty:
-                pass
-            wall = self._wall_ns()
-            if self._queue and self._queue[0][0] <= wall:
-                t_ns, _, fn = heapq.heappop(self._queue)
-                self.max_lateness_s = max(self.max_lateness_s, (wall - t_ns) / NS_PER_S)
-                self._now_ns = max(self._now_ns, t_ns)
+                fn = None
+            if fn is not None:
+                self._now_ns = max(self._now_ns, self._wall_ns())
                 fn()
             if progress is not None:
                 progress(self.now_s)

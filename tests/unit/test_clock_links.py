@@ -83,3 +83,23 @@ def test_bad_addresses_are_clear() -> None:
         parse_link_address("udp://127.0.0.1:99999")
     with pytest.raises(LinkError, match="cannot bind"):
         open_link(parse_link_address("udp://127.0.0.2.5:1"), lambda fn: None)
+
+
+def test_wall_clock_runs_timers_while_io_callbacks_keep_coming() -> None:
+    """A link that always has another callback queued must not starve periodic updates."""
+    from hil.clock import WallClock
+
+    clock = WallClock()
+    ticks: list[float] = []
+    handled = [0]
+
+    def busy() -> None:  # an I/O callback that is always followed by another
+        handled[0] += 1
+        clock.post_threadsafe(busy)
+
+    clock.post_threadsafe(busy)
+    clock.every(0.01, 0.0, lambda: ticks.append(clock.now_s))
+    clock.run(0.5)
+    assert handled[0] > 100
+    # 51 ticks are due in 0.5 s; a busy machine may run some late, never none
+    assert len(ticks) >= 10 and ticks == sorted(ticks)
