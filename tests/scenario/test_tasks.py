@@ -137,3 +137,45 @@ def test_fuser_tables_are_named_and_checked(tmp_path: Path) -> None:
     path.write_text(base + '\n[fusion]\ntype = "x"\n\n[fusers.fusion]\ntype = "x"\n')
     with pytest.raises(HilError, match="either \\[fusion\\] or \\[fusers.fusion\\]"):
         load(str(path))
+
+
+def test_two_fusers_side_by_side_one_feeding_the_controller(tmp_path: Path) -> None:
+    text = CIRCLE.replace("duration_s = 130.0", "duration_s = 4.0") + """
+[devices.em]
+type = "ndi_aurora"
+n_sensors = 2
+
+[estimators.em_front]
+type = "em_tip"
+sensor = "em.sensor0"
+
+[estimators.em_back]
+type = "em_tip"
+sensor = "em.sensor1"
+sensor_offset_mm = [0.0, 0.0, -13.0]
+
+[fusers.both]
+type = "covariance_weighted"
+estimates = ["em_front.pose", "em_back.pose"]
+
+[fusers.front_only]
+type = "covariance_weighted"
+estimates = ["em_front.pose"]
+"""
+    path = tmp_path / "fusers.toml"
+    path.write_text(text.replace('feedback = "ground_truth"', 'feedback = "both.pose"'))
+    t = run_scenario(load(str(path))).table
+    gt = np.column_stack([t[f"gt.tip_position_mm[{i}]"] for i in range(3)])
+    late = t["t_s"] > 1.0
+    err = {}
+    for name in ("both", "front_only"):
+        est = np.column_stack([t[f"est.{name}.pose.position_mm[{i}]"] for i in range(3)])
+        err[name] = float(np.sqrt(np.nanmean(np.sum((est[late] - gt[late]) ** 2, axis=1))))
+        cov = t[f"est.{name}.pose.position_cov_mm2[0]"][late]
+        assert np.all(cov > 0)
+    # two independent sensors: the fused covariance is half of one sensor's
+    assert np.nanmedian(t["est.both.pose.position_cov_mm2[0]"][late]) == pytest.approx(
+        0.5 * np.nanmedian(t["est.front_only.pose.position_cov_mm2[0]"][late]))
+    assert err["both"] < err["front_only"] * 1.05  # not worse than one sensor (noise-limited)
+    np.testing.assert_allclose(t["est.feedback.position_mm[0]"][late],
+                               t["est.both.pose.position_mm[0]"][late])  # what the controller saw
