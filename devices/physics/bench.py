@@ -37,13 +37,20 @@ REFERENCE_SLOWDOWN = 3.4
 @functools.lru_cache(maxsize=4)
 def _staircase(k: int) -> np.ndarray:
     t = k / 20.0
-    return np.array([700 + 600 * math.sin(0.7 * t), 700 + 600 * math.sin(0.7 * t + 2.1),
-                     700 + 600 * math.sin(0.7 * t + 4.2)])
+    return _message_array([700 + 600 * math.sin(0.7 * t), 700 + 600 * math.sin(0.7 * t + 2.1),
+                           700 + 600 * math.sin(0.7 * t + 4.2)])
+
+
+def _message_array(values: list[float]) -> np.ndarray:
+    """A read-only array, like an `ActuatorCommand`'s ``position`` (what the node passes)."""
+    arr = np.array(values)
+    arr.setflags(write=False)
+    return arr
 
 
 def _command(t_s: float) -> np.ndarray:
     """A 20 Hz staircase sweeping the three steppers around the workspace (steps), as a 20 Hz
-    controller's latest command (computed once per control step)."""
+    controller's latest command (computed once per control step, read-only)."""
     return _staircase(math.floor(t_s * 20.0 + 1e-9))
 
 
@@ -65,10 +72,17 @@ class _Timed:
             self.calls += 1
 
 
+@functools.lru_cache(maxsize=4)
+def _catheter_step(k: int) -> np.ndarray:
+    t = k / 20.0
+    return _message_array([0.3 * math.sin(0.5 * t), 0.5 * math.sin(0.2 * t),
+                           5 * math.sin(0.1 * t)])
+
+
 def _catheter_command(t_s: float) -> np.ndarray:
-    """Knob, rotation and insertion sweeps as a 20 Hz controller's latest command."""
-    t = math.floor(t_s * 20.0 + 1e-9) / 20.0
-    return np.array([0.3 * math.sin(0.5 * t), 0.5 * math.sin(0.2 * t), 5 * math.sin(0.1 * t)])
+    """Knob, rotation and insertion sweeps as a 20 Hz controller's latest command (computed
+    once per control step, read-only)."""
+    return _catheter_step(math.floor(t_s * 20.0 + 1e-9))
 
 
 def _time_plant(model: object, seconds: float, rate_hz: float, sample_hz: float,

@@ -24,12 +24,14 @@ from devices.physics.catheter import CatheterParams, CatheterState
 from devices.physics.la_phantom import PhantomParams
 from devices.physics.nodes import PlantNode, _info
 from devices.physics.state import (
+    AdvanceCheck,
     RobotState,
-    check_advance,
     frozen,
     read_only,
+    reuse_or_new,
     slew_actuators,
     slew_scalar,
+    value_key,
 )
 from hil.components import Plant, PlantInfo
 from hil.messages import TissueContact
@@ -102,6 +104,9 @@ class CatheterRobot:
         self.events = events
         self.backbone_points = backbone_points
         self._memo: tuple[Any, CatheterPose] | None = None
+        self._pose_memo: tuple[Any, CatheterPose] | None = None
+        """(what the pose depends on: distal values, and the time with events; the pose)."""
+        self._check = AdvanceCheck(3)
         self._plans: dict[tuple[float, ...], Any] = {}  # lengths -> backbone sampling plan
         self._planar_memo: tuple[float, _Planar] | None = None
         self._free_contact = la_phantom.contact(params.phantom, params.phantom.center_mm)
@@ -140,7 +145,7 @@ class CatheterRobot:
         (friction < 2) while the knob stays where sin is monotone. Otherwise a scalar loop.
         """
         p = self.params
-        cmd = check_advance(actuator_command, 3, n_steps, dt_s)
+        cmd = self._check(actuator_command, n_steps, dt_s)
         if n_steps == 0:
             return state
         speed, lower, upper = p.max_actuator_speed, p.lower_limits, p.upper_limits
@@ -150,12 +155,20 @@ class CatheterRobot:
         y_dl, y_rot, y_ins = (prev.tolist() if prev is not None
                               else [2.0 * r * math.sin(pos[0]), pos[1], pos[2]])
         # the first step as ``step`` does it, in floats
-        q1 = [slew_scalar(pos[i], cmd[i], 1, speed[i] * dt_s, lower[i], upper[i])
-              for i in range(3)]
+        q1 = [min(max(pos[i] + min(max(cmd[i] - pos[i], -speed[i] * dt_s), speed[i] * dt_s),
+                      lower[i]), upper[i]) for i in range(3)]  # slew_scalar for one step
         dl = 2.0 * r * math.sin(q1[0])
         y_dl = cath.play(y_dl, dl, 0.5 * (play_mm + friction * abs(dl)))
         y_rot = cath.play(y_rot, q1[1], 0.5 * p.rotation_play_rad)
         y_ins = cath.play(y_ins, q1[2], 0.5 * p.insertion_play_mm)
+        if n_steps == 1:  # the 1 kHz sampling case (a play is idempotent: applying it again
+            # with the same input, as below, gives the same float)
+            q_arr = reuse_or_new(state.actuator_position, pos, q1)
+            d_new = [y_dl, y_rot, y_ins]
+            d_arr = (reuse_or_new(prev, prev.tolist(), d_new)
+                     if prev is not None and type(state) is CatheterState else read_only(d_new))
+            return CatheterState.trusted(actuator_position=q_arr, time_s=state.time_s + dt_s,
+                                         distal=d_arr)
         rest = n_steps - 1
         q = q1 if rest == 0 else [slew_scalar(q1[i], cmd[i], rest, speed[i] * dt_s, lower[i],
                                               upper[i]) for i in range(3)]
@@ -189,7 +202,19 @@ class CatheterRobot:
         distal = getattr(state, "distal", None)
         if distal is None:
             distal = cath.transmit(p, np.zeros(3), state.actuator_position)
-        dl, rot, insertion = distal.tolist()
+        values = distal.tolist()
+        key = (value_key(values), state.time_s if self.events else None)
+        held = self._pose_memo  # the pose depends on the distal values (and time, with events)
+        if held is not None and held[0] == key:
+            self._memo = (state, held[1])
+            return held[1]
+        pose = self._pose(state, values)
+        self._memo, self._pose_memo = (state, pose), (key, pose)
+        return pose
+
+    def _pose(self, state: RobotState, distal: list[float]) -> CatheterPose:
+        p = self.params
+        dl, rot, insertion = distal
         rot_tip = p.torsion_k * rot
         planar = self._planar(dl)
         c, s = math.cos(rot_tip), math.sin(rot_tip)
@@ -218,10 +243,8 @@ class CatheterRobot:
         pts.setflags(write=False)
         cy, sy = planar.cos_theta, planar.sin_theta
         rotation = np.array([c * cy, -s, c * sy, s * cy, c, s * sy, -sy, 0.0, cy]).reshape(3, 3)
-        pose = CatheterPose(pts[-1], _frozen_own(rotation), pts, planar.kappa, planar.lengths,
+        return CatheterPose(pts[-1], _frozen_own(rotation), pts, planar.kappa, planar.lengths,
                             contact)
-        self._memo = (state, pose)
-        return pose
 
     def _planar(self, distal_dl_mm: float) -> _Planar:
         """The shape in its bending plane for a distal tendon displacement (memoised for the

@@ -125,15 +125,27 @@ class PlantNode(Node):
         if run.published is not None and run.published[0] is s:
             return run.published[1]
         t = run.steps_done * self.dt_ns / NS_PER_S  # when the physics was last stepped
-        msg = PlantState(
-            t_sample_s=t, t_arrival_s=t,
-            actuator_position=s.actuator_position,
-            tip_position_mm=self.model.tip_position_mm(s),
-            tip_rotation=self.model.tip_rotation(s),
-            backbone_mm=self.model.backbone_mm(s, self.backbone_points),
-        )
+        fields = {"actuator_position": s.actuator_position,
+                  "tip_position_mm": self.model.tip_position_mm(s),
+                  "tip_rotation": self.model.tip_rotation(s),
+                  "backbone_mm": self.model.backbone_mm(s, self.backbone_points)}
+        msg = _plant_state(t, fields, None if run.published is None else run.published[1])
         run.published = (s, msg)
         return msg
+
+
+def _plant_state(t_s: float, fields: dict[str, NDArray[np.float64]],
+                 prev: PlantState | None) -> PlantState:
+    """A `PlantState` at ``t_s``. The models return read-only arrays, mostly the same objects
+    as last time (a held actuator, a body that did not move), which a message shares as they
+    are; then the message is built like `Message.arrived` builds its copies (no per-field
+    checks). A writable array takes the checked constructor, which copies it."""
+    if prev is None or any(a.flags.writeable for a in fields.values()):
+        return PlantState(t_sample_s=t_s, t_arrival_s=t_s, **fields)
+    msg = object.__new__(PlantState)
+    msg.__dict__.update(prev.__dict__)
+    msg.__dict__.update(fields, t_sample_s=t_s, t_arrival_s=t_s)
+    return msg
 
 
 def _info(model: PlantModel, rate_hz: float) -> PlantInfo:

@@ -33,12 +33,14 @@ from devices.physics.actuation_map import ActuationMap
 from devices.physics.chamber import ChamberParams, ChamberState
 from devices.physics.soft_rod import RodParams, RodSolution
 from devices.physics.state import (
+    AdvanceCheck,
     RobotState,
-    check_advance,
     check_limits,
     read_only,
+    reuse_or_new,
     slew_actuators,
     slew_advance,
+    value_key,
 )
 from hil import kinematics
 
@@ -116,6 +118,25 @@ class Pneumatic3ChamberParams:
                                  "raise chamber.initial_air_volume_mm3")
 
 
+class _CcOutputs:
+    """The CC body's outputs for one set of chamber elongations (each computed on first use)."""
+
+    __slots__ = ("key", "elongation", "state", "config", "tip", "rotation", "backbone")
+
+    def __init__(self, key: tuple[float, ...], elongation: tuple[float, ...]) -> None:
+        self.key, self.elongation = key, elongation
+        self.state: RobotState | None = None
+        self.config: tuple[float, float, float] | None = None
+        self.tip: FloatArray | None = None
+        self.rotation: FloatArray | None = None
+        self.backbone: tuple[int, FloatArray] | None = None
+
+
+def _read_only(arr: FloatArray) -> FloatArray:
+    arr.setflags(write=False)
+    return arr
+
+
 class RodMemo:
     """Warm start and per-tick cache of the rod body, shared by the states of one run.
 
@@ -176,8 +197,9 @@ class Pneumatic3ChamberRobot:
                                            params.max_actuator_speed, params.lower_limits,
                                            params.upper_limits)
         self._backbone_cache: tuple[Any, int, FloatArray] | None = None
-        self._config_memo: tuple[Any, tuple[float, float, float]] | None = None
-        self._rotation_memo: tuple[Any, FloatArray] | None = None
+        self._cc_memo: _CcOutputs | None = None
+        self._check = AdvanceCheck(3)
+        self._one_step: tuple[float, tuple[float, ...]] = (math.nan, ())
         self._cold_memo: tuple[Any, RodSolution] | None = None
         self._body_memo: tuple[Any, RodSolution] | None = None
         self._gravity_only = soft_rod.RodLoad(tuple(params.gravity_m_s2))  # type: ignore[arg-type]
@@ -275,7 +297,7 @@ class Pneumatic3ChamberRobot:
         Steppers in closed form; the chamber lag step by step while a stepper moves, closed
         form while it holds; pressures deferred; the rod only records its last body tick.
         """
-        cmd = check_advance(actuator_command, 3, n_steps, dt_s)
+        cmd = self._check(actuator_command, n_steps, dt_s)
         if n_steps == 0:
             return state
         p = self.params
@@ -283,9 +305,23 @@ class Pneumatic3ChamberRobot:
         t_end = state.time_s + n_steps * dt_s
         if p.actuator == "ideal":
             pos = state.actuator_position
-            steps = read_only(slew_advance(pos, cmd, n_steps, dt_s, speed, lower, upper))
+            if n_steps == 1:  # one step (1 kHz sampling): slew_advance for n = 1, inline
+                d = self._step_sizes(dt_s)
+                q = pos.tolist()
+                steps = reuse_or_new(pos, q, [
+                    min(max(q[i] + min(max(cmd[i] - q[i], -d[i]), d[i]), lower[i]), upper[i])
+                    for i in range(3)])
+            else:
+                steps = read_only(slew_advance(pos, cmd, n_steps, dt_s, speed, lower, upper))
             if p.body == "cc":
-                return RobotState(steps, t_end)
+                return RobotState.trusted(actuator_position=steps, time_s=t_end)
+            if n_steps == 1 and type(state) is SoftRobotState:
+                tick, t_tick = self._last_tick(state, 1, dt_s)
+                if tick == 0:
+                    return self._soft(steps, t_end, None, None, state.body_time_s,
+                                      state.body_elongation_mm, state.body_memo)
+                return self._soft(steps, t_end, None, None, t_tick,
+                                  self._map_elongation_t(steps.tolist()), self._memo_of(state))
             tick, t_tick = self._last_tick(state, n_steps, dt_s)
             if tick == 0:
                 return self._carry(state, steps, t_end, None, None)
@@ -306,13 +342,34 @@ class Pneumatic3ChamberRobot:
             assert state.chamber is not None
             cham, cham_tick = chamber.advance(p.chamber, state.chamber, cmd, n_steps, dt_s,
                                               speed, lower, upper, tick)
-        steps = read_only(list(cham.steps_t))
+        prev = state.actuator_position
+        steps = reuse_or_new(prev, prev.tolist(), list(cham.steps_t))
         if cham_tick is None:
+            if p.body == "rod" and state.body_elongation_mm is not None:
+                return self._soft(steps, t_end, cham, state.actuator_handle, state.body_time_s,
+                                  state.body_elongation_mm, state.body_memo)
             return self._carry(state, steps, t_end, cham, state.actuator_handle)
         return SoftRobotState(steps, t_end, chamber=cham, actuator_handle=state.actuator_handle,
                               body_time_s=t_tick,
                               body_elongation_mm=cham_tick.elongation_t(p.chamber),
                               body_memo=self._memo_of(state))
+
+    def _step_sizes(self, dt_s: float) -> tuple[float, ...]:
+        """max_actuator_speed * dt_s per stepper (cached for the last dt_s)."""
+        dt, sizes = self._one_step
+        if dt != dt_s:
+            sizes = tuple(v * dt_s for v in self._limits[0])
+            self._one_step = (dt_s, sizes)
+        return sizes
+
+    @staticmethod
+    def _soft(steps: FloatArray, time_s: float, cham: ChamberState | None, handle: Any,
+              body_time_s: float, elongation: tuple[float, ...] | None, memo: RodMemo | None
+              ) -> SoftRobotState:
+        """A SoftRobotState from valid fields (``steps`` own read-only), without re-checks."""
+        return SoftRobotState.trusted(actuator_position=steps, time_s=time_s, chamber=cham,
+                                      actuator_handle=handle, body_time_s=body_time_s,
+                                      body_elongation_mm=elongation, body_memo=memo)
 
     def _carry(self, prev: RobotState, steps: FloatArray, time_s: float,
                cham: ChamberState | None, handle: Any) -> SoftRobotState:
@@ -384,15 +441,28 @@ class Pneumatic3ChamberRobot:
 
     def configuration(self, state: RobotState) -> tuple[float, float, float]:
         """(curvature_per_mm, phi_rad, length_mm) of the free CC arc, Eq. 3.15-3.19."""
-        memo = self._config_memo  # pure memo of the last state (the node asks 2x per step)
-        if memo is not None and memo[0] is state:
-            return memo[1]
-        l0 = self.params.length_mm
-        config = kinematics.chamber_lengths_to_config(
-            [l0 + e for e in self._elongation_t(state)], self.params.chamber_offset_mm
-        )
-        self._config_memo = (state, config)
-        return config
+        return self._config(self._cc_outputs(state))
+
+    def _config(self, out: _CcOutputs) -> tuple[float, float, float]:
+        if out.config is None:
+            l0 = self.params.length_mm
+            out.config = kinematics.chamber_lengths_to_config(
+                [l0 + e for e in out.elongation], self.params.chamber_offset_mm)
+        return out.config
+
+    def _cc_outputs(self, state: RobotState) -> _CcOutputs:
+        """The CC outputs of ``state``: they depend on the chamber elongations alone, so they
+        are kept while those do not change (the last state, then the last elongations)."""
+        out = self._cc_memo
+        if out is not None and out.state is state:
+            return out
+        elong = self._elongation_t(state)
+        key = value_key(elong)
+        if out is None or out.key != key:
+            out = _CcOutputs(key, elong)
+            self._cc_memo = out
+        out.state = state
+        return out
 
     def free_curvature(self, state: RobotState) -> tuple[FloatArray, float]:
         """Free body-frame curvature (3,) 1/mm (CC bend + fibre twist) and length (mm).
@@ -470,38 +540,36 @@ class Pneumatic3ChamberRobot:
 
     def tip_position_mm(self, state: RobotState) -> FloatArray:
         """Tip position (3,) mm: Eq. 3.19 into Eq. 3.2 (cc) or the loaded rod's tip (rod)."""
-        if self.params.body == "rod":
-            return self.body_solution(state).tip_mm.copy()
-        l0 = self.params.length_mm
-        return kinematics.chamber_lengths_tip_position(
-            [l0 + e for e in self._elongation_t(state)], self.params.chamber_offset_mm
-        )
+        if self.params.body == "rod":  # constant within a body tick: shared, read-only
+            return self.body_solution(state).tip_mm
+        out = self._cc_outputs(state)
+        if out.tip is None:
+            l0 = self.params.length_mm
+            out.tip = _read_only(kinematics.chamber_lengths_tip_position(
+                [l0 + e for e in out.elongation], self.params.chamber_offset_mm))
+        return out.tip
 
     def tip_rotation(self, state: RobotState) -> FloatArray:
         """Tip frame (3,3): torsion-free Rz(phi) Ry(theta) Rz(-phi) (cc), material frame (rod)."""
-        if self.params.body == "rod":
-            return self.body_solution(state).tip_rotation.copy()
-        memo = self._rotation_memo  # pure memo of the last state
-        if memo is not None and memo[0] is state:
-            return memo[1].copy()
-        rot = kinematics.cc_tip_rotation(*self.configuration(state))
-        self._rotation_memo = (state, rot)
-        return rot.copy()
+        if self.params.body == "rod":  # constant within a body tick: shared, read-only
+            return self.body_solution(state).tip_rotation
+        out = self._cc_outputs(state)
+        if out.rotation is None:
+            out.rotation = _read_only(kinematics.cc_tip_rotation(*self._config(out)))
+        return out.rotation
 
     def backbone_mm(self, state: RobotState, n_points: int = 20) -> FloatArray:
-        """Backbone (n_points, 3) mm from base to tip (read-only; memoised per state)."""
-        cache = self._backbone_cache  # pure memo of the last (state or solution, n) pair
+        """Backbone (n_points, 3) mm from base to tip (read-only; kept while the body holds)."""
         if self.params.body == "rod":
+            cache = self._backbone_cache  # pure memo of the last (solution, n) pair
             body = self.body_solution(state)
             if cache is not None and cache[0] is body and cache[1] == n_points:
                 return cache[2]
-            pts = soft_rod.solution_backbone(body, n_points)
-            key: Any = body
-        else:
-            if cache is not None and cache[0] is state and cache[1] == n_points:
-                return cache[2]
-            pts = kinematics.cc_backbone(*self.configuration(state), n_points)
-            key = state
-        pts.setflags(write=False)
-        self._backbone_cache = (key, n_points, pts)
-        return pts
+            pts = _read_only(soft_rod.solution_backbone(body, n_points))
+            self._backbone_cache = (body, n_points, pts)
+            return pts
+        out = self._cc_outputs(state)
+        if out.backbone is None or out.backbone[0] != n_points:
+            out.backbone = (n_points, _read_only(
+                kinematics.cc_backbone(*self._config(out), n_points)))
+        return out.backbone[1]

@@ -600,8 +600,9 @@ def solve(params: RodParams, free_q: ArrayLike, length_mm: float, chamber_offset
     f_seg, f_tip = _loads(n, h, rho, params.tip_mass_g, load)
     if not (any(load.gravity_m_s2) or any(load.tip_force_n)):  # rho > 0: else f_seg != 0
         chain, mid = _chain(q0, h)
-        return RodSolution(q0, mid[:, :3, 3], chain[-1, :3, 3].copy(), chain[-1, :3, :3].copy(),
-                           h, 0, None, q0, inputs, chain[1:, :3, :3], chain[1:, :3, 3], chain)
+        return RodSolution(q0, mid[:, :3, 3], _own_read_only(chain[-1, :3, 3]),
+                           _own_read_only(chain[-1, :3, :3]), h, 0, None, q0, inputs,
+                           chain[1:, :3, :3], chain[1:, :3, 3], chain)
     ok = False
     total = 0
     if guess is not None and guess.q.shape == q0.shape:
@@ -624,8 +625,16 @@ def solve(params: RodParams, free_q: ArrayLike, length_mm: float, chamber_offset
                                 f"iterations (tip load {np.linalg.norm(f_tip):.3g} N is beyond "
                                 "what the body can carry)")
     chain = ev.chain
-    return RodSolution(ev.q, ev.mids, chain[-1, :3, 3].copy(), chain[-1, :3, :3].copy(), h, total,
-                       jac, q0, inputs, ev.end_frames, ev.ends, chain)
+    return RodSolution(ev.q, ev.mids, _own_read_only(chain[-1, :3, 3]),
+                       _own_read_only(chain[-1, :3, :3]), h, total, jac, q0, inputs,
+                       ev.end_frames, ev.ends, chain)
+
+
+def _own_read_only(view: FloatArray) -> FloatArray:
+    """A read-only copy of ``view``: the tip pose is shared by every read of a body tick."""
+    out = view.copy()
+    out.setflags(write=False)
+    return out
 
 
 @functools.lru_cache(maxsize=64)

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
+S = TypeVar("S", bound="RobotState")
 
 
 def frozen(values: ArrayLike) -> FloatArray:
@@ -31,6 +34,14 @@ class RobotState:
         if not (isinstance(pos, np.ndarray) and pos.dtype == np.float64
                 and not pos.flags.writeable and pos.base is None):  # own read-only: share it
             object.__setattr__(self, "actuator_position", frozen(pos))
+
+    @classmethod
+    def trusted(cls: type[S], **fields: Any) -> S:
+        """A state from fields that are already valid (all of them, arrays own and read-only),
+        without the dataclass ``__init__`` / ``__post_init__``: the plants' per-step hot path."""
+        out = object.__new__(cls)
+        out.__dict__.update(fields)
+        return out
 
 
 def slew_actuators(
@@ -79,6 +90,40 @@ def check_advance(command: ArrayLike, n: int, n_steps: int, dt_s: float) -> list
     return cmd
 
 
+def own_read_only(arr: object) -> bool:
+    """True for a float64 array that owns its data and is read-only: its values cannot change
+    (a message's array, a state's), so a result derived from it may be reused."""
+    return (isinstance(arr, np.ndarray) and not arr.flags.writeable and arr.base is None
+            and arr.dtype == np.float64)
+
+
+class AdvanceCheck:
+    """``check_advance`` that validates a command once per command object.
+
+    A read-only array that owns its data (what an `ActuatorCommand` holds, and what the plant
+    node passes while it holds a set-point) cannot change, so the floats checked for it at the
+    previous call are returned again; any other command is checked every call.
+    """
+
+    __slots__ = ("n", "_command", "_floats", "_dt_s")
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self._command: object = None
+        self._floats: tuple[float, ...] = ()
+        self._dt_s = math.nan
+
+    def __call__(self, command: ArrayLike, n_steps: int, dt_s: float) -> tuple[float, ...]:
+        """The command as n floats (ValueError naming what is wrong, as ``check_advance``)."""
+        if (command is self._command and dt_s == self._dt_s and type(n_steps) is int
+                and n_steps >= 0):
+            return self._floats
+        cmd = tuple(check_advance(command, self.n, n_steps, dt_s))
+        if own_read_only(command):
+            self._command, self._floats, self._dt_s = command, cmd, dt_s
+        return cmd
+
+
 def slew_scalar(pos: float, cmd: float, n_steps: int, step: float, lo: float, hi: float
                 ) -> float:
     """``n_steps`` x (move ``pos`` towards ``cmd`` by at most ``step``, clamp to [lo, hi]).
@@ -98,13 +143,31 @@ def slew_scalar(pos: float, cmd: float, n_steps: int, step: float, lo: float, hi
     return min(max(pos + min(max(cmd - pos, -d), d), lo), hi)
 
 
-def slew_advance(position: FloatArray, command: list[float], n_steps: int, dt_s: float,
+def slew_advance(position: FloatArray, command: Sequence[float], n_steps: int, dt_s: float,
                  max_speed: tuple[float, ...], lower: tuple[float, ...], upper: tuple[float, ...]
                  ) -> list[float]:
     """``n_steps`` successive ``slew_actuators`` with a constant command, as floats."""
     pos = position.tolist()
     return [slew_scalar(pos[i], command[i], n_steps, max_speed[i] * dt_s, lower[i], upper[i])
             for i in range(len(pos))]
+
+
+def value_key(values: Sequence[float]) -> tuple[float, ...]:
+    """``values`` as a cache key that also tells -0.0 from 0.0 (``==`` does not, and the sign
+    of a zero can reach an output, e.g. through atan2)."""
+    key = tuple(values)
+    if 0.0 in key:
+        return key + tuple(math.copysign(1.0, v) for v in key)
+    return key
+
+
+def reuse_or_new(prev: FloatArray, prev_values: list[float], values: list[float]) -> FloatArray:
+    """``prev`` (own, read-only, holding ``prev_values``) when ``values`` are the same floats
+    (a held actuator), else a new read-only array of ``values``."""
+    if (prev_values == values and prev.base is None and not prev.flags.writeable
+            and value_key(prev_values) == value_key(values)):
+        return prev
+    return read_only(values)
 
 
 def read_only(values: list[float]) -> FloatArray:
