@@ -180,7 +180,8 @@ class Pneumatic3ChamberRobot:
 
     ``events`` are the scheduled disturbances (``disturbances.parse``); they load the rod body.
     ``step``/``advance`` never solve the rod: they record the chamber elongations at each body
-    tick, and the body is solved when an output is first asked for (``body_solution``).
+    tick, and the body is solved when an output is first asked for (``body_solution``). The
+    outputs are read-only arrays, returned again (not rebuilt) while what they depend on holds.
     """
 
     actuator_names: tuple[str, ...] = ("stepper1_steps", "stepper2_steps", "stepper3_steps")
@@ -454,7 +455,10 @@ class Pneumatic3ChamberRobot:
         """The CC outputs of ``state``: they depend on the chamber elongations alone, so they
         are kept while those do not change (the last state, then the last elongations)."""
         out = self._cc_memo
-        if out is not None and out.state is state:
+        if out is not None and out.state is not None and (
+                out.state is state or (self.params.actuator == "ideal"
+                                       and out.state.actuator_position is state.actuator_position)):
+            out.state = state  # the same state, or the same (held) steps of the ideal map
             return out
         elong = self._elongation_t(state)
         key = value_key(elong)
@@ -539,7 +543,10 @@ class Pneumatic3ChamberRobot:
         return sol
 
     def tip_position_mm(self, state: RobotState) -> FloatArray:
-        """Tip position (3,) mm: Eq. 3.19 into Eq. 3.2 (cc) or the loaded rod's tip (rod)."""
+        """Tip position (3,) mm: Eq. 3.19 into Eq. 3.2 (cc) or the loaded rod's tip (rod).
+
+        Read-only and shared while it cannot change (a body tick of the rod; the same chamber
+        elongations of the CC body)."""
         if self.params.body == "rod":  # constant within a body tick: shared, read-only
             return self.body_solution(state).tip_mm
         out = self._cc_outputs(state)
@@ -550,7 +557,9 @@ class Pneumatic3ChamberRobot:
         return out.tip
 
     def tip_rotation(self, state: RobotState) -> FloatArray:
-        """Tip frame (3,3): torsion-free Rz(phi) Ry(theta) Rz(-phi) (cc), material frame (rod)."""
+        """Tip frame (3,3): torsion-free Rz(phi) Ry(theta) Rz(-phi) (cc), material frame (rod).
+
+        Read-only, shared like ``tip_position_mm``."""
         if self.params.body == "rod":  # constant within a body tick: shared, read-only
             return self.body_solution(state).tip_rotation
         out = self._cc_outputs(state)
