@@ -140,7 +140,8 @@ def _plant_state(t_s: float, fields: dict[str, NDArray[np.float64]],
     as last time (a held actuator, a body that did not move), which a message shares as they
     are; then the message is built like `Message.arrived` builds its copies (no per-field
     checks). A writable array takes the checked constructor, which copies it."""
-    if prev is None or any(a.flags.writeable for a in fields.values()):
+    if prev is None or any(not isinstance(a, np.ndarray) or a.flags.writeable
+                           for a in fields.values()):
         return PlantState(t_sample_s=t_s, t_arrival_s=t_s, **fields)
     msg = object.__new__(PlantState)
     msg.__dict__.update(prev.__dict__)
