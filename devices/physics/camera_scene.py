@@ -275,6 +275,7 @@ class CameraScene:
         self.texture: Texture = scene_texture(scene, texture_seed)
         #: Render-grid step (px): smooth textures are shaded on a 2x coarser grid.
         self.render_step = 2 if self.texture.feature_texels >= 8 else 1
+        self._k_inv = np.linalg.inv(self.camera.K)
 
     # -- cached tables -----------------------------------------------------------------------
     def _grid(self, step: int) -> _Grid:
@@ -357,14 +358,13 @@ class CameraScene:
         """
         cam, tex = self.camera, self.texture
         out_w, out_h = cam.width_px, cam.height_px
-        black = np.zeros((out_h, out_w, 3), np.uint8)
         h_mm = self.plane_z_mm - c[2]
-        ray = rot @ np.linalg.inv(cam.K)  # full-res pixel (x, y, 1) -> base-frame direction
+        ray = rot @ self._k_inv  # full-res pixel (x, y, 1) -> base-frame direction
         corners = np.array([[0, out_w - 1, 0, out_w - 1], [0, 0, out_h - 1, out_h - 1],
                             [1, 1, 1, 1]], float)
         dz_corners = ray[2] @ corners
         if h_mm <= 0 or dz_corners.max() <= RAY_DZ_MIN:
-            return black, False
+            return np.zeros((out_h, out_w, 3), np.uint8), False
         partial = bool(dz_corners.min() <= RAY_DZ_MIN)  # the horizon crosses the image
         if partial:
             hand = None
@@ -391,27 +391,8 @@ class CameraScene:
         lit_gain = EXPOSURE * gain
         distance_gain = (self.nominal_distance_mm / h_mm) ** 2  # falloff = this * cos² (<= 4)
         if tex.has_relief:
-            normal = cv2.warpPerspective(self._normal_mips[level], homography, **warp)
-            view = cv2.transform(grid.rays, rot.astype(np.float32))  # unit rays, base frame
-            n_dot_v = cv2.transform(cv2.multiply(normal, view), _SUM3)
-            cos_inc = view[..., 2]
-            lit = lit_gain * grid.beam * np.minimum(distance_gain * cos_inc * cos_inc, 4.0)
-            np.clip(n_dot_v, 0.0, 1.0, out=n_dot_v)
-            diffuse = (dn_per_albedo * (lit * n_dot_v + AMBIENT * gain)).astype(np.float32)
-            keep = colour = None
-            if hand is not None:  # the hand hides (1 - alpha) of both layers, adds its colour
-                alpha, colour = hand.on_grid(grid.size)
-                keep = 1.0 - alpha
-                diffuse *= keep
-            img = albedo * diffuse[..., None]
-            if tex.specular > 0:
-                with np.errstate(divide="ignore"):
-                    spec = np.exp(np.float32(tex.shininess) * np.log(n_dot_v))
-                spec_dn = (255.0 * tex.specular * lit * spec).astype(np.float32)
-                img += (spec_dn if keep is None else spec_dn * keep)[..., None]
-            if colour is not None:
-                img += colour
-            img8 = cv2.convertScaleAbs(img)
+            img8 = self._shade_relief(albedo, self._normal_mips[level], homography, warp, grid,
+                                      rot, lit_gain, distance_gain, gain, dn_per_albedo, hand)
             if img8.shape[:2] != (out_h, out_w):
                 img8 = cv2.resize(img8, (out_w, out_h), interpolation=cv2.INTER_LINEAR)
         else:
@@ -421,6 +402,50 @@ class CameraScene:
             yy, xx = np.mgrid[0:out_h, 0:out_w]
             img8[ray[2, 0] * xx + ray[2, 1] * yy + ray[2, 2] <= RAY_DZ_MIN] = 0
         return img8, hand is not None
+
+    def _shade_relief(self, albedo: Image, normal_mip: F32, homography: NDArray[np.float64],
+                      warp: dict[str, object], grid: _Grid, rot: NDArray[np.float64],
+                      lit_gain: float, distance_gain: float, gain: float, dn_per_albedo: float,
+                      hand: _HandLayers | None) -> Image:
+        """Texture with relief, on the render grid: ``albedo × diffuse + specular`` (uint8).
+
+        ``n . v`` comes from the warped unit normals; the diffuse layer (DN per albedo step) is
+        quantised to uint8 at its own scale and multiplied into the uint8 albedo, the specular
+        layer (DN) is added: no float pass over the 3-channel image. A hand scales both layers
+        by ``1 - alpha`` and adds its colour to the additive one.
+        """
+        tex = self.texture
+        normal = cv2.warpPerspective(normal_mip, homography, **warp)  # type: ignore[call-overload]
+        rot32 = rot.astype(np.float32)
+        view = cv2.transform(grid.rays, rot32)  # unit rays, base frame
+        n_dot_v = cv2.transform(cv2.multiply(normal, view), _SUM3)
+        np.clip(n_dot_v, 0.0, 1.0, out=n_dot_v)
+        cos_inc = cv2.extractChannel(view, 2)
+        falloff = cv2.multiply(cos_inc, cos_inc, scale=distance_gain)
+        np.minimum(falloff, 4.0, out=falloff)
+        lit = cv2.multiply(grid.beam, falloff, scale=lit_gain)
+        diffuse = cv2.multiply(lit, n_dot_v, scale=dn_per_albedo)
+        diffuse += np.float32(dn_per_albedo * AMBIENT * gain)
+        spec_dn: F32 | None = None
+        if tex.specular > 0:
+            spec_dn = cv2.multiply(lit, _power(n_dot_v, tex.shininess), scale=255.0 * tex.specular)
+        colour: F32 | None = None
+        if hand is not None:  # the hand hides (1 - alpha) of both layers, adds its colour
+            alpha, colour = hand.on_grid(grid.size)
+            keep = 1.0 - alpha
+            diffuse = cv2.multiply(diffuse, keep)
+            if spec_dn is not None:
+                spec_dn = cv2.multiply(spec_dn, keep)
+        q = max(float(diffuse.max()), 1e-9) / 255.0
+        d8 = cv2.convertScaleAbs(diffuse, alpha=1.0 / q)
+        img8 = cv2.multiply(albedo, cv2.cvtColor(d8, cv2.COLOR_GRAY2BGR), scale=q)
+        if colour is not None:
+            if spec_dn is not None:
+                colour = cv2.add(cv2.cvtColor(spec_dn, cv2.COLOR_GRAY2BGR), colour)
+            return cv2.add(img8, cv2.convertScaleAbs(colour))
+        if spec_dn is not None:
+            img8 = cv2.add(img8, cv2.cvtColor(cv2.convertScaleAbs(spec_dn), cv2.COLOR_GRAY2BGR))
+        return img8
 
     def _shade_flat(self, albedo: Image, rot: NDArray[np.float64], lit_gain: float,
                     distance_gain: float, gain: float, dn_per_albedo: float,
@@ -447,7 +472,7 @@ class CameraScene:
         img8 = cv2.multiply(albedo, cv2.merge([d8, d8, d8]), scale=q)
         extra: F32 | None = None  # the additive layer (DN): specular, hand colour
         if tex.specular > 0:
-            spec = 255.0 * tex.specular * lit * cos_inc ** np.float32(tex.shininess)
+            spec = 255.0 * tex.specular * lit * _power(cos_inc, tex.shininess)
             if spec.max() >= 0.5:
                 extra = np.minimum(spec, 255.0).astype(np.float32)
         if alpha is not None and colour is not None:
@@ -588,6 +613,24 @@ class CameraScene:
 
 
 _SUM3 = np.ones((1, 3), np.float32)
+
+
+def _power(x: F32, exponent: float) -> F32:
+    """``x ** exponent`` for x >= 0 (float32): repeated squaring for a whole exponent (several
+    times faster than ``cv2.pow`` / exp-log), exp-log otherwise."""
+    n = int(exponent)
+    if n != exponent or not 0 < n <= 1024:
+        with np.errstate(divide="ignore"):
+            return np.exp(np.float32(exponent) * np.log(x))
+    out: F32 | None = None
+    sq = x
+    while True:
+        if n & 1:
+            out = sq if out is None else cv2.multiply(out, sq)
+        n >>= 1
+        if not n:
+            return out if out is not None else np.ones_like(x)
+        sq = cv2.multiply(sq, sq)
 
 
 @cache
