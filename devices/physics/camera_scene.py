@@ -375,8 +375,7 @@ class CameraScene:
         axis_z = float(rot[2, 2])
         axis_dist = h_mm / axis_z if axis_z > 1e-3 else self.nominal_distance_mm
         footprint_mm = max(axis_dist, 1e-3) / cam.focal_px * step
-        level = int(np.clip(np.floor(np.log2(max(footprint_mm / tex.mm_per_px, 1.0))), 0,
-                            MIP_LEVELS))
+        level = min(math.floor(math.log2(max(footprint_mm / tex.mm_per_px, 1.0))), MIP_LEVELS)
         scale = tex.mm_per_px * 2**level
         hit = np.array([[h_mm, 0, c[0]], [0, h_mm, c[1]], [0, 0, 1]])
         to_texel = np.array([[1 / scale, 0, -tex.origin_mm[0] / scale],
@@ -457,29 +456,32 @@ class CameraScene:
         """
         cam, tex = self.camera, self.texture
         coarse = self._grid(SHADING_STEP_PX)
-        cos_inc = coarse.rays @ rot[2].astype(np.float32)
+        cos_inc = cv2.transform(coarse.rays, rot[2:3].astype(np.float32))
         np.clip(cos_inc, 0.0, 1.0, out=cos_inc)
-        lit = lit_gain * coarse.beam * np.minimum(distance_gain * cos_inc * cos_inc, 4.0)
-        diffuse = dn_per_albedo * (lit * cos_inc + AMBIENT * gain)
+        falloff = cv2.multiply(cos_inc, cos_inc, scale=distance_gain)
+        np.minimum(falloff, 4.0, out=falloff)
+        lit = cv2.multiply(coarse.beam, falloff, scale=lit_gain)
+        diffuse = cv2.multiply(lit, cos_inc, scale=dn_per_albedo)
+        diffuse += np.float32(dn_per_albedo * AMBIENT * gain)
         q = max(float(diffuse.max()), 1e-9) / 255.0
         size = (cam.width_px, cam.height_px)
         alpha = colour = None
         if hand is not None:
             alpha, colour = hand.on_grid(coarse.size)
-            diffuse = diffuse * (1.0 - alpha)
-        d8 = cv2.resize(np.rint(diffuse / q).astype(np.uint8), size,
+            diffuse = cv2.multiply(diffuse, 1.0 - alpha)
+        d8 = cv2.resize(cv2.convertScaleAbs(diffuse, alpha=1.0 / q), size,
                         interpolation=cv2.INTER_LINEAR)  # grey: upsampled as one channel
-        img8 = cv2.multiply(albedo, cv2.merge([d8, d8, d8]), scale=q)
+        img8 = cv2.multiply(albedo, cv2.cvtColor(d8, cv2.COLOR_GRAY2BGR), scale=q)
         extra: F32 | None = None  # the additive layer (DN): specular, hand colour
         if tex.specular > 0:
-            spec = 255.0 * tex.specular * lit * _power(cos_inc, tex.shininess)
+            spec = cv2.multiply(lit, _power(cos_inc, tex.shininess), scale=255.0 * tex.specular)
             if spec.max() >= 0.5:
                 extra = np.minimum(spec, 255.0).astype(np.float32)
         if alpha is not None and colour is not None:
             extra = colour if extra is None else cv2.merge([extra * (1.0 - alpha)] * 3) + colour
         if extra is not None:
             e8 = cv2.resize(cv2.convertScaleAbs(extra), size, interpolation=cv2.INTER_LINEAR)
-            img8 = cv2.add(img8, e8 if e8.ndim == 3 else cv2.merge([e8, e8, e8]))
+            img8 = cv2.add(img8, e8 if e8.ndim == 3 else cv2.cvtColor(e8, cv2.COLOR_GRAY2BGR))
         return img8
 
     def _hand_layers(self, occ: Occluder, gain: float) -> _HandLayers:
