@@ -333,20 +333,39 @@ class CameraScene:
         occ = conditions.occluder
         hand = (self._hand_layers(occ, conditions.gain)
                 if occ is not None and occ.coverage > 0 else None)
-        img, hand_drawn = self._shade(c, rot, conditions.gain, hand)
-        if hand is not None and not hand_drawn:
-            img = self._occlude(img, hand)
-        if conditions.led is not None:
-            img = self._led(img, conditions.led)
-        if previous is not None and conditions.exposure_fraction > 0:
-            img = self._motion_blur(img, c, rot, previous, conditions.exposure_fraction)
+        blur = previous is not None and conditions.exposure_fraction > 0
+        led = conditions.led
+        # Relief scenes are shaded on a coarser grid: the LED (if it is not tiny on that grid)
+        # and the blur are as smooth, so they are applied there, before the upsampling.
+        on_grid = (self.render_step > 1 and (led is not None or blur)
+                   and (led is None or led.radius_px >= 4 * self.render_step))
+        img, hand_drawn = self._shade(c, rot, conditions.gain, hand, upsample=not on_grid)
+        if img.shape[:2] != (self.camera.height_px, self.camera.width_px):
+            to_pixel = self._grid(self.render_step).to_pixel
+            if led is not None:
+                img = self._led(img, led, to_pixel)
+            if blur and previous is not None:
+                img = self._motion_blur(img, c, rot, previous, conditions.exposure_fraction,
+                                        to_pixel)
+            img = cv2.resize(img, (self.camera.width_px, self.camera.height_px),
+                             interpolation=cv2.INTER_LINEAR)
+        else:
+            if hand is not None and not hand_drawn:
+                img = self._occlude(img, hand)
+            if led is not None:
+                img = self._led(img, led)
+            if blur and previous is not None:
+                img = self._motion_blur(img, c, rot, previous, conditions.exposure_fraction)
         if conditions.noise_std_dn > 0 and rng is not None:
             img = self._add_noise(img, conditions.noise_std_dn, rng)
         return img
 
     def _shade(self, c: NDArray[np.float64], rot: NDArray[np.float64], gain: float,
-               hand: _HandLayers | None = None) -> tuple[Image, bool]:
+               hand: _HandLayers | None = None, upsample: bool = True) -> tuple[Image, bool]:
         """The lit plane as uint8 BGR, black where the rays miss it; and whether ``hand`` is in.
+
+        ``upsample=False``: a relief scene's image may stay on its render grid (when the plane
+        fills the view and the hand is in); the caller upsamples it.
 
         The hand is blended into the smooth shading layers (its mask and colour are as smooth),
         before they are upsampled: that costs next to nothing. Where the horizon crosses the
@@ -392,7 +411,7 @@ class CameraScene:
         if tex.has_relief:
             img8 = self._shade_relief(albedo, self._normal_mips[level], homography, warp, grid,
                                       rot, lit_gain, distance_gain, gain, dn_per_albedo, hand)
-            if img8.shape[:2] != (out_h, out_w):
+            if img8.shape[:2] != (out_h, out_w) and (upsample or partial):
                 img8 = cv2.resize(img8, (out_w, out_h), interpolation=cv2.INTER_LINEAR)
         else:
             img8 = self._shade_flat(albedo, rot, lit_gain, distance_gain, gain, dn_per_albedo,
@@ -558,14 +577,22 @@ class CameraScene:
                            colour)
         return out
 
-    def _led(self, img: Image, led: LedSpot) -> Image:
+    def _led(self, img: Image, led: LedSpot,
+             to_pixel: NDArray[np.float64] | None = None) -> Image:
         """Add a saturating LED spot (Gaussian core + wide halo), white-blue.
 
-        Both Gaussians are separable: the spot is a rank-2 product of 1-D profiles.
+        Both Gaussians are separable: the spot is a rank-2 product of 1-D profiles. ``img`` is
+        on a coarser grid when ``to_pixel`` (grid -> full-resolution pixel) is given: the spot
+        is evaluated at the grid points' full-resolution positions.
         """
-        cam = self.camera
-        x = np.arange(cam.width_px, dtype=np.float32) - np.float32(led.center_px[0])
-        y = np.arange(cam.height_px, dtype=np.float32) - np.float32(led.center_px[1])
+        h, w = img.shape[:2]
+        x = np.arange(w, dtype=np.float64)
+        y = np.arange(h, dtype=np.float64)
+        if to_pixel is not None:
+            x = to_pixel[0, 0] * x + to_pixel[0, 2]
+            y = to_pixel[1, 1] * y + to_pixel[1, 2]
+        x = (x - led.center_px[0]).astype(np.float32)
+        y = (y - led.center_px[1]).astype(np.float32)
         sigma2 = max(led.radius_px, 1.0) ** 2
         cols = np.stack([np.exp(-x * x / (0.5 * sigma2)), np.exp(-x * x / (6 * sigma2))])
         rows = np.stack([np.exp(-y * y / (0.5 * sigma2)), np.exp(-y * y / (6 * sigma2))], 1)
@@ -584,8 +611,14 @@ class CameraScene:
         return out
 
     def _motion_blur(self, img: Image, c: NDArray[np.float64], rot: NDArray[np.float64],
-                     previous: Pose, exposure_fraction: float) -> Image:
-        """Blur along the image motion of the centre ray's scene point since ``previous``."""
+                     previous: Pose, exposure_fraction: float,
+                     to_pixel: NDArray[np.float64] | None = None) -> Image:
+        """Blur along the image motion of the centre ray's scene point since ``previous``.
+
+        With ``to_pixel`` (grid -> full-resolution pixel) ``img`` is on a coarser grid: the
+        line is scaled to it, and short lines are splatted bilinearly into the kernel (on the
+        grid they may be shorter than a pixel).
+        """
         axis = rot[:, 2]
         if axis[2] <= 1e-6:
             return img
@@ -599,7 +632,12 @@ class CameraScene:
         if length < 1.0:
             return img
         k = int(min(MAX_BLUR_PX, 2 * math.ceil(length / 2) + 1))
-        return _line_blur(img, motion / length, min(length, k - 1), k)
+        if to_pixel is None:
+            return _line_blur(img, motion / length, min(length, k - 1), k)
+        motion = motion * min(length, k - 1) / length / np.diag(to_pixel)[:2]
+        length = float(np.hypot(*motion))
+        k = 2 * math.ceil(length / 2) + 1
+        return _line_blur(img, motion / length, length, k, splat=True)
 
     def _add_noise(self, img: Image, std_dn: float, rng: np.random.Generator) -> Image:
         """Add rounded Gaussian noise: a window of a fixed tile at an rng-drawn offset/sign."""
@@ -664,10 +702,12 @@ def _tile_shift(homography: NDArray[np.float64], size: tuple[int, int],
     return homography, cv2.BORDER_WRAP
 
 
-def _line_blur(img: Image, direction: NDArray[np.float64], length_px: float, k: int) -> Image:
+def _line_blur(img: Image, direction: NDArray[np.float64], length_px: float, k: int,
+               splat: bool = False) -> Image:
     """Average along a line of ``length_px`` in ``direction`` (unit, image x/y), kernel k x k.
 
-    Short lines: the rasterised line kernel with ``cv2.filter2D``. Long ones (where a dense
+    Short lines: the rasterised line kernel with ``cv2.filter2D`` (``splat``: the samples
+    spread bilinearly over their 4 cells, for lines of a few px or less). Long ones (where a dense
     k x k filter gets slow): rotate so the motion is along x, box-average, rotate back. Lines of
     ``SPARSE_BLUR_PX`` or more are sampled every ~``BLUR_SAMPLE_PX`` along the motion in the
     rotated canvas (the box of n px is then ~n / 1.5 samples of exactly the same length): the
@@ -678,7 +718,15 @@ def _line_blur(img: Image, direction: NDArray[np.float64], length_px: float, k: 
         kernel = np.zeros((k, k), np.float32)
         half = (k - 1) / 2
         a = np.linspace(-0.5, 0.5, 4 * k)[:, None] * length_px * direction + half
-        np.add.at(kernel, (np.rint(a[:, 1]).astype(int), np.rint(a[:, 0]).astype(int)), 1.0)
+        if splat:
+            a0 = np.minimum(np.floor(a).astype(int), k - 2)
+            f = a - a0
+            for dy, dx in ((0, 0), (0, 1), (1, 0), (1, 1)):
+                wy = f[:, 1] if dy else 1.0 - f[:, 1]
+                wx = f[:, 0] if dx else 1.0 - f[:, 0]
+                np.add.at(kernel, (a0[:, 1] + dy, a0[:, 0] + dx), wy * wx)
+        else:
+            np.add.at(kernel, (np.rint(a[:, 1]).astype(int), np.rint(a[:, 0]).astype(int)), 1.0)
         kernel /= kernel.sum()
         return cv2.filter2D(img, -1, kernel, borderType=cv2.BORDER_REFLECT)
     h, w = img.shape[:2]
