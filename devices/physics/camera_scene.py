@@ -339,7 +339,10 @@ class CameraScene:
         # and the blur are as smooth, so they are applied there, before the upsampling.
         on_grid = (self.render_step > 1 and (led is not None or blur)
                    and (led is None or led.radius_px >= 4 * self.render_step))
-        img, hand_drawn = self._shade(c, rot, conditions.gain, hand, upsample=not on_grid)
+        # A flat scene's smooth layers are on a 4x coarser grid: a wide LED goes in there too.
+        led_in = (led if led is not None and self.render_step == 1
+                  and led.radius_px >= 4 * SHADING_STEP_PX else None)
+        img, drawn = self._shade(c, rot, conditions.gain, hand, led_in, upsample=not on_grid)
         if img.shape[:2] != (self.camera.height_px, self.camera.width_px):
             to_pixel = self._grid(self.render_step).to_pixel
             if led is not None:
@@ -350,9 +353,9 @@ class CameraScene:
             img = cv2.resize(img, (self.camera.width_px, self.camera.height_px),
                              interpolation=cv2.INTER_LINEAR)
         else:
-            if hand is not None and not hand_drawn:
+            if hand is not None and not drawn:
                 img = self._occlude(img, hand)
-            if led is not None:
+            if led is not None and not (drawn and led_in is not None):
                 img = self._led(img, led)
             if blur and previous is not None:
                 img = self._motion_blur(img, c, rot, previous, conditions.exposure_fraction)
@@ -361,8 +364,10 @@ class CameraScene:
         return img
 
     def _shade(self, c: NDArray[np.float64], rot: NDArray[np.float64], gain: float,
-               hand: _HandLayers | None = None, upsample: bool = True) -> tuple[Image, bool]:
-        """The lit plane as uint8 BGR, black where the rays miss it; and whether ``hand`` is in.
+               hand: _HandLayers | None = None, led: LedSpot | None = None,
+               upsample: bool = True) -> tuple[Image, bool]:
+        """The lit plane as uint8 BGR, black where the rays miss it; and whether ``hand`` (and
+        ``led``, flat textures only) are in.
 
         ``upsample=False``: a relief scene's image may stay on its render grid (when the plane
         fills the view and the hand is in); the caller upsamples it.
@@ -386,7 +391,7 @@ class CameraScene:
             return np.zeros((out_h, out_w, 3), np.uint8), False
         partial = bool(dz_corners.min() <= RAY_DZ_MIN)  # the horizon crosses the image
         if partial:
-            hand = None
+            hand = led = None
 
         step = self.render_step if tex.has_relief else 1
         grid = self._grid(step)
@@ -415,11 +420,11 @@ class CameraScene:
                 img8 = cv2.resize(img8, (out_w, out_h), interpolation=cv2.INTER_LINEAR)
         else:
             img8 = self._shade_flat(albedo, rot, lit_gain, distance_gain, gain, dn_per_albedo,
-                                    hand)
+                                    hand, led)
         if partial:
             yy, xx = np.mgrid[0:out_h, 0:out_w]
             img8[ray[2, 0] * xx + ray[2, 1] * yy + ray[2, 2] <= RAY_DZ_MIN] = 0
-        return img8, hand is not None
+        return img8, not partial
 
     def _shade_relief(self, albedo: Image, normal_mip: F32, homography: NDArray[np.float64],
                       warp: dict[str, object], grid: _Grid, rot: NDArray[np.float64],
@@ -467,11 +472,11 @@ class CameraScene:
 
     def _shade_flat(self, albedo: Image, rot: NDArray[np.float64], lit_gain: float,
                     distance_gain: float, gain: float, dn_per_albedo: float,
-                    hand: _HandLayers | None) -> Image:
+                    hand: _HandLayers | None, led: LedSpot | None = None) -> Image:
         """Flat texture: the shading is smooth, so it is computed on a 4x coarser grid.
 
         ``albedo × diffuse + specular``; a hand scales both layers by ``1 - alpha`` and adds
-        its colour to the additive one, still on the coarse grid.
+        its colour to the additive one, still on the coarse grid; so does a (wide) LED spot.
         """
         cam, tex = self.camera, self.texture
         coarse = self._grid(SHADING_STEP_PX)
@@ -498,6 +503,10 @@ class CameraScene:
                 extra = np.minimum(spec, 255.0).astype(np.float32)
         if alpha is not None and colour is not None:
             extra = colour if extra is None else cv2.merge([extra * (1.0 - alpha)] * 3) + colour
+        if led is not None:
+            spot = _led_spot(*_led_profiles(led, coarse.size, coarse.to_pixel))
+            extra = spot if extra is None else cv2.add(
+                extra if extra.ndim == 3 else cv2.merge([extra] * 3), spot)
         if extra is not None:
             e8 = cv2.resize(cv2.convertScaleAbs(extra), size, interpolation=cv2.INTER_LINEAR)
             img8 = cv2.add(img8, e8 if e8.ndim == 3 else cv2.cvtColor(e8, cv2.COLOR_GRAY2BGR))
@@ -581,22 +590,11 @@ class CameraScene:
              to_pixel: NDArray[np.float64] | None = None) -> Image:
         """Add a saturating LED spot (Gaussian core + wide halo), white-blue.
 
-        Both Gaussians are separable: the spot is a rank-2 product of 1-D profiles. ``img`` is
-        on a coarser grid when ``to_pixel`` (grid -> full-resolution pixel) is given: the spot
-        is evaluated at the grid points' full-resolution positions.
+        ``img`` is on a coarser grid when ``to_pixel`` (grid -> full-resolution pixel) is
+        given: the spot is evaluated at the grid points' full-resolution positions.
         """
         h, w = img.shape[:2]
-        x = np.arange(w, dtype=np.float64)
-        y = np.arange(h, dtype=np.float64)
-        if to_pixel is not None:
-            x = to_pixel[0, 0] * x + to_pixel[0, 2]
-            y = to_pixel[1, 1] * y + to_pixel[1, 2]
-        x = (x - led.center_px[0]).astype(np.float32)
-        y = (y - led.center_px[1]).astype(np.float32)
-        sigma2 = max(led.radius_px, 1.0) ** 2
-        cols = np.stack([np.exp(-x * x / (0.5 * sigma2)), np.exp(-x * x / (6 * sigma2))])
-        rows = np.stack([np.exp(-y * y / (0.5 * sigma2)), np.exp(-y * y / (6 * sigma2))], 1)
-        rows *= np.float32(255.0 * led.intensity) * np.float32((1.0, 0.25))
+        rows, cols = _led_profiles(led, (w, h), to_pixel)
         # Only the rows / columns where the spot can reach half a DN (it rounds to 0 elsewhere;
         # the profiles are <= 1, so a row's sum bounds the spot along it).
         ys = np.flatnonzero(rows.sum(axis=1) >= 0.5)
@@ -604,10 +602,9 @@ class CameraScene:
         if ys.size == 0 or xs.size == 0:
             return img
         y0, y1, x0, x1 = int(ys[0]), int(ys[-1]) + 1, int(xs[0]), int(xs[-1]) + 1
-        spot = rows[y0:y1] @ cols[:, x0:x1]
         out = img.copy()
-        out[y0:y1, x0:x1] = cv2.add(img[y0:y1, x0:x1], cv2.merge(
-            [cv2.convertScaleAbs(spot, alpha=a) for a in LED_BGR]))
+        out[y0:y1, x0:x1] = cv2.add(img[y0:y1, x0:x1],
+                                    cv2.convertScaleAbs(_led_spot(rows[y0:y1], cols[:, x0:x1])))
         return out
 
     def _motion_blur(self, img: Image, c: NDArray[np.float64], rot: NDArray[np.float64],
@@ -678,6 +675,33 @@ def _hand_grid(h: int, w: int) -> tuple[F32, F32]:
     """Coarse-grid (x, y) cell coordinates about the image centre for the hand silhouette."""
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     return xx - np.float32((w - 1) / 2), yy - np.float32((h - 1) / 2)
+
+
+def _led_profiles(led: LedSpot, size: tuple[int, int],
+                  to_pixel: NDArray[np.float64] | None) -> tuple[F32, F32]:
+    """The LED spot as a rank-2 product: rows (h, 2) DN and cols (2, w) of the core and halo
+    Gaussians, over ``size`` (w, h) pixels (grid points when ``to_pixel`` maps them)."""
+    x = np.arange(size[0], dtype=np.float64)
+    y = np.arange(size[1], dtype=np.float64)
+    if to_pixel is not None:
+        x = to_pixel[0, 0] * x + to_pixel[0, 2]
+        y = to_pixel[1, 1] * y + to_pixel[1, 2]
+    x = (x - led.center_px[0]).astype(np.float32)
+    y = (y - led.center_px[1]).astype(np.float32)
+    sigma2 = max(led.radius_px, 1.0) ** 2
+    core, halo = np.float32(-2 / sigma2), np.float32(-1 / (6 * sigma2))
+    x2, y2 = x * x, y * y
+    cols = np.stack([np.exp(x2 * core), np.exp(x2 * halo)])
+    rows = np.stack([np.exp(y2 * core), np.exp(y2 * halo)], 1)
+    rows *= np.float32(255.0 * led.intensity) * np.float32((1.0, 0.25))
+    return rows, cols
+
+
+def _led_spot(rows: F32, cols: F32) -> F32:
+    """(h, w, 3) BGR spot (DN) from its profiles: one product with the colour folded in."""
+    h, w = rows.shape[0], cols.shape[1]
+    cols3 = (cols[:, :, None] * np.asarray(LED_BGR, np.float32)).reshape(2, 3 * w)
+    return (rows @ cols3).reshape(h, w, 3)
 
 
 def _tile_shift(homography: NDArray[np.float64], size: tuple[int, int],
