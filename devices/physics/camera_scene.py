@@ -16,7 +16,10 @@ thesis' set-ups (§6.3.2: the scene surface was 3 cm from the camera for the swi
 texture lookup is one ``cv2.warpPerspective`` (uint8, from a mip level matched to the footprint;
 the texture tiles the plane, so a strongly bent tip still sees the scene). Smooth shading is
 computed on a coarse grid and upsampled; textures without fine detail (liver) are shaded on a
-2x coarser grid. Rays that never reach the plane (looking away from it) are black:
+2x coarser grid, and their LED spot and motion blur are applied there too, before the one
+upsampling. Shading layers are quantised to uint8 and multiplied / added into the uint8 albedo
+(no float pass at full resolution). Rays that never reach the plane (looking away from it) are
+black:
 
 * illumination by the tip LED, co-located with the camera: inverse-square falloff from the
   nominal scene distance, Lambert ``cos`` of incidence, and a ``cos²`` beam pattern about the
@@ -24,7 +27,8 @@ computed on a coarse grid and upsampled; textures without fine detail (liver) ar
 * Phong highlights ``ks · (n·v)^shininess`` (light = view direction) with the surface normal from
   the texture's height slopes: the "wet" liver look, the highlights slide as the tip moves;
 * ``gain`` multiplies the tip lighting (dim light < 1, darkness = 0);
-* an external LED: a saturating bright spot with a halo, added in the image;
+* an external LED: a saturating bright spot with a halo, added in the image (a wide spot goes
+  into the additive shading layer on the coarse grid of a flat texture);
 * an occluder: a skin-coloured "hand" whose silhouette (palm edge with finger lobes) covers
   exactly the requested fraction of the image, entering from a given direction; its soft mask
   and colour are as smooth as the shading, so they are blended into the shading layers on the
