@@ -17,6 +17,7 @@ from devices.physics.camera_scene import (
     Occluder,
     Pose,
     _line_blur,
+    _power,
     orb_feature_count,
 )
 from hil import kinematics as km
@@ -109,6 +110,47 @@ def test_hand_in_the_shading_matches_the_hand_over_the_image(scene: str) -> None
     over = cam._occlude(cam.render(pos, rot, Conditions()), hand).astype(int)
     d = np.abs(fused - over)
     assert d.mean() < 0.5 and np.percentile(d, 99) <= 4
+
+
+@pytest.mark.parametrize("scene", ["lego", "liver"])
+@pytest.mark.parametrize("radius_px", [5.0, 40.0])
+def test_led_on_the_coarse_grid_matches_the_led_over_the_image(scene: str,
+                                                               radius_px: float) -> None:
+    """A wide LED goes into the coarse shading layers (lego) or the liver's render grid; it
+    looks like the spot added to the finished image. A small one is added to the image."""
+    cam = CameraScene(scene)
+    pos, rot = _bent(8.0)
+    led = LedSpot((230.0, 170.0), radius_px=radius_px)
+    fused = cam.render(pos, rot, Conditions(led=led)).astype(int)
+    over = cam._led(cam.render(pos, rot, Conditions()), led).astype(int)
+    d = np.abs(fused - over)
+    assert d.max() > 0 or radius_px < 10  # the wide spot did take the coarse path
+    assert d.mean() < 0.5 and np.percentile(d, 99) <= 3 and d.max() <= 12
+
+
+@pytest.mark.parametrize("length_px", [9.0, 26.0])
+def test_liver_blur_on_its_render_grid_matches_the_blur_of_the_image(length_px: float) -> None:
+    """The liver is blurred on its 2x coarser grid before the upsampling: close to the line blur
+    of the full-resolution image (shorter blurs change the smooth liver by < 1 DN)."""
+    cam = CameraScene("liver")
+    pos, rot = _bent(8.0)
+    # A sideways shift of the previous pose moves the scene ~length_px during the exposure.
+    shift = length_px * cam.nominal_distance_mm / cam.camera.focal_px / math.sqrt(2)
+    prev = Pose(pos + rot @ np.array([shift, shift, 0.0]), rot)
+    on_grid = cam.render(pos, rot, Conditions(exposure_fraction=1.0), previous=prev).astype(int)
+    sharp = cam.render(pos, rot, Conditions())
+    full = cam._motion_blur(sharp, np.asarray(pos, float), np.asarray(rot, float), prev,
+                            1.0).astype(int)
+    effect, d = full - sharp.astype(int), on_grid - full
+    assert np.sqrt(np.mean(d**2)) < 0.5 * np.sqrt(np.mean(effect**2))
+    assert np.percentile(np.abs(d), 99) <= 5
+
+
+@pytest.mark.parametrize("exponent", [1.0, 2.0, 30.0, 50.0, 7.5])
+def test_power_matches_numpy(exponent: float) -> None:
+    x = np.linspace(0.0, 1.0, 1001, dtype=np.float32).reshape(7, 143)
+    np.testing.assert_allclose(_power(x, exponent), x.astype(float) ** exponent,
+                               rtol=1e-5, atol=1e-30)
 
 
 def test_the_hand_covers_the_sky_too(lego: CameraScene) -> None:
