@@ -442,7 +442,7 @@ class CameraScene:
         by ``1 - alpha`` and adds its colour to the additive one.
         """
         tex = self.texture
-        normal = cv2.warpPerspective(normal_mip, homography, **warp)  # type: ignore[call-overload]
+        normal = cv2.warpPerspective(normal_mip, homography, **warp)
         rot32 = rot.astype(np.float32)
         view = cv2.transform(grid.rays, rot32)  # unit rays, base frame
         n_dot_v = cv2.transform(cv2.multiply(normal, view), _SUM3)
