@@ -16,7 +16,10 @@ thesis' set-ups (§6.3.2: the scene surface was 3 cm from the camera for the swi
 texture lookup is one ``cv2.warpPerspective`` (uint8, from a mip level matched to the footprint;
 the texture tiles the plane, so a strongly bent tip still sees the scene). Smooth shading is
 computed on a coarse grid and upsampled; textures without fine detail (liver) are shaded on a
-2x coarser grid. Rays that never reach the plane (looking away from it) are black:
+2x coarser grid, and their LED spot and motion blur are applied there too, before the one
+upsampling. Shading layers are quantised to uint8 and multiplied / added into the uint8 albedo
+(no float pass at full resolution). Rays that never reach the plane (looking away from it) are
+black:
 
 * illumination by the tip LED, co-located with the camera: inverse-square falloff from the
   nominal scene distance, Lambert ``cos`` of incidence, and a ``cos²`` beam pattern about the
@@ -24,7 +27,8 @@ computed on a coarse grid and upsampled; textures without fine detail (liver) ar
 * Phong highlights ``ks · (n·v)^shininess`` (light = view direction) with the surface normal from
   the texture's height slopes: the "wet" liver look, the highlights slide as the tip moves;
 * ``gain`` multiplies the tip lighting (dim light < 1, darkness = 0);
-* an external LED: a saturating bright spot with a halo, added in the image;
+* an external LED: a saturating bright spot with a halo, added in the image (a wide spot goes
+  into the additive shading layer on the coarse grid of a flat texture);
 * an occluder: a skin-coloured "hand" whose silhouette (palm edge with finger lobes) covers
   exactly the requested fraction of the image, entering from a given direction; its soft mask
   and colour are as smooth as the shading, so they are blended into the shading layers on the
@@ -275,6 +279,7 @@ class CameraScene:
         self.texture: Texture = scene_texture(scene, texture_seed)
         #: Render-grid step (px): smooth textures are shaded on a 2x coarser grid.
         self.render_step = 2 if self.texture.feature_texels >= 8 else 1
+        self._k_inv = np.linalg.inv(self.camera.K)
 
     # -- cached tables -----------------------------------------------------------------------
     def _grid(self, step: int) -> _Grid:
@@ -332,20 +337,44 @@ class CameraScene:
         occ = conditions.occluder
         hand = (self._hand_layers(occ, conditions.gain)
                 if occ is not None and occ.coverage > 0 else None)
-        img, hand_drawn = self._shade(c, rot, conditions.gain, hand)
-        if hand is not None and not hand_drawn:
-            img = self._occlude(img, hand)
-        if conditions.led is not None:
-            img = self._led(img, conditions.led)
-        if previous is not None and conditions.exposure_fraction > 0:
-            img = self._motion_blur(img, c, rot, previous, conditions.exposure_fraction)
+        blur = previous is not None and conditions.exposure_fraction > 0
+        led = conditions.led
+        # Relief scenes are shaded on a coarser grid: the LED (if it is not tiny on that grid)
+        # and the blur are as smooth, so they are applied there, before the upsampling.
+        on_grid = (self.render_step > 1 and (led is not None or blur)
+                   and (led is None or led.radius_px >= 4 * self.render_step))
+        # A flat scene's smooth layers are on a 4x coarser grid: a wide LED goes in there too.
+        led_in = (led if led is not None and self.render_step == 1
+                  and led.radius_px >= 4 * SHADING_STEP_PX else None)
+        img, drawn = self._shade(c, rot, conditions.gain, hand, led_in, upsample=not on_grid)
+        if img.shape[:2] != (self.camera.height_px, self.camera.width_px):
+            to_pixel = self._grid(self.render_step).to_pixel
+            if led is not None:
+                img = self._led(img, led, to_pixel)
+            if blur and previous is not None:
+                img = self._motion_blur(img, c, rot, previous, conditions.exposure_fraction,
+                                        to_pixel)
+            img = cv2.resize(img, (self.camera.width_px, self.camera.height_px),
+                             interpolation=cv2.INTER_LINEAR)
+        else:
+            if hand is not None and not drawn:
+                img = self._occlude(img, hand)
+            if led is not None and not (drawn and led_in is not None):
+                img = self._led(img, led)
+            if blur and previous is not None:
+                img = self._motion_blur(img, c, rot, previous, conditions.exposure_fraction)
         if conditions.noise_std_dn > 0 and rng is not None:
             img = self._add_noise(img, conditions.noise_std_dn, rng)
         return img
 
     def _shade(self, c: NDArray[np.float64], rot: NDArray[np.float64], gain: float,
-               hand: _HandLayers | None = None) -> tuple[Image, bool]:
-        """The lit plane as uint8 BGR, black where the rays miss it; and whether ``hand`` is in.
+               hand: _HandLayers | None = None, led: LedSpot | None = None,
+               upsample: bool = True) -> tuple[Image, bool]:
+        """The lit plane as uint8 BGR, black where the rays miss it; and whether ``hand`` (and
+        ``led``, flat textures only) are in.
+
+        ``upsample=False``: a relief scene's image may stay on its render grid (when the plane
+        fills the view and the hand is in); the caller upsamples it.
 
         The hand is blended into the smooth shading layers (its mask and colour are as smooth),
         before they are upsampled: that costs next to nothing. Where the horizon crosses the
@@ -357,17 +386,16 @@ class CameraScene:
         """
         cam, tex = self.camera, self.texture
         out_w, out_h = cam.width_px, cam.height_px
-        black = np.zeros((out_h, out_w, 3), np.uint8)
         h_mm = self.plane_z_mm - c[2]
-        ray = rot @ np.linalg.inv(cam.K)  # full-res pixel (x, y, 1) -> base-frame direction
+        ray = rot @ self._k_inv  # full-res pixel (x, y, 1) -> base-frame direction
         corners = np.array([[0, out_w - 1, 0, out_w - 1], [0, 0, out_h - 1, out_h - 1],
                             [1, 1, 1, 1]], float)
         dz_corners = ray[2] @ corners
         if h_mm <= 0 or dz_corners.max() <= RAY_DZ_MIN:
-            return black, False
+            return np.zeros((out_h, out_w, 3), np.uint8), False
         partial = bool(dz_corners.min() <= RAY_DZ_MIN)  # the horizon crosses the image
         if partial:
-            hand = None
+            hand = led = None
 
         step = self.render_step if tex.has_relief else 1
         grid = self._grid(step)
@@ -375,8 +403,7 @@ class CameraScene:
         axis_z = float(rot[2, 2])
         axis_dist = h_mm / axis_z if axis_z > 1e-3 else self.nominal_distance_mm
         footprint_mm = max(axis_dist, 1e-3) / cam.focal_px * step
-        level = int(np.clip(np.floor(np.log2(max(footprint_mm / tex.mm_per_px, 1.0))), 0,
-                            MIP_LEVELS))
+        level = min(math.floor(math.log2(max(footprint_mm / tex.mm_per_px, 1.0))), MIP_LEVELS)
         scale = tex.mm_per_px * 2**level
         hit = np.array([[h_mm, 0, c[0]], [0, h_mm, c[1]], [0, 0, 1]])
         to_texel = np.array([[1 / scale, 0, -tex.origin_mm[0] / scale],
@@ -391,70 +418,102 @@ class CameraScene:
         lit_gain = EXPOSURE * gain
         distance_gain = (self.nominal_distance_mm / h_mm) ** 2  # falloff = this * cos² (<= 4)
         if tex.has_relief:
-            normal = cv2.warpPerspective(self._normal_mips[level], homography, **warp)
-            view = cv2.transform(grid.rays, rot.astype(np.float32))  # unit rays, base frame
-            n_dot_v = cv2.transform(cv2.multiply(normal, view), _SUM3)
-            cos_inc = view[..., 2]
-            lit = lit_gain * grid.beam * np.minimum(distance_gain * cos_inc * cos_inc, 4.0)
-            np.clip(n_dot_v, 0.0, 1.0, out=n_dot_v)
-            diffuse = (dn_per_albedo * (lit * n_dot_v + AMBIENT * gain)).astype(np.float32)
-            keep = colour = None
-            if hand is not None:  # the hand hides (1 - alpha) of both layers, adds its colour
-                alpha, colour = hand.on_grid(grid.size)
-                keep = 1.0 - alpha
-                diffuse *= keep
-            img = albedo * diffuse[..., None]
-            if tex.specular > 0:
-                with np.errstate(divide="ignore"):
-                    spec = np.exp(np.float32(tex.shininess) * np.log(n_dot_v))
-                spec_dn = (255.0 * tex.specular * lit * spec).astype(np.float32)
-                img += (spec_dn if keep is None else spec_dn * keep)[..., None]
-            if colour is not None:
-                img += colour
-            img8 = cv2.convertScaleAbs(img)
-            if img8.shape[:2] != (out_h, out_w):
+            img8 = self._shade_relief(albedo, self._normal_mips[level], homography, warp, grid,
+                                      rot, lit_gain, distance_gain, gain, dn_per_albedo, hand)
+            if img8.shape[:2] != (out_h, out_w) and (upsample or partial):
                 img8 = cv2.resize(img8, (out_w, out_h), interpolation=cv2.INTER_LINEAR)
         else:
             img8 = self._shade_flat(albedo, rot, lit_gain, distance_gain, gain, dn_per_albedo,
-                                    hand)
+                                    hand, led)
         if partial:
             yy, xx = np.mgrid[0:out_h, 0:out_w]
             img8[ray[2, 0] * xx + ray[2, 1] * yy + ray[2, 2] <= RAY_DZ_MIN] = 0
-        return img8, hand is not None
+        return img8, not partial
+
+    def _shade_relief(self, albedo: Image, normal_mip: F32, homography: NDArray[np.float64],
+                      warp: dict[str, object], grid: _Grid, rot: NDArray[np.float64],
+                      lit_gain: float, distance_gain: float, gain: float, dn_per_albedo: float,
+                      hand: _HandLayers | None) -> Image:
+        """Texture with relief, on the render grid: ``albedo × diffuse + specular`` (uint8).
+
+        ``n . v`` comes from the warped unit normals; the diffuse layer (DN per albedo step) is
+        quantised to uint8 at its own scale and multiplied into the uint8 albedo, the specular
+        layer (DN) is added: no float pass over the 3-channel image. A hand scales both layers
+        by ``1 - alpha`` and adds its colour to the additive one.
+        """
+        tex = self.texture
+        normal = cv2.warpPerspective(normal_mip, homography, **warp)
+        rot32 = rot.astype(np.float32)
+        view = cv2.transform(grid.rays, rot32)  # unit rays, base frame
+        n_dot_v = cv2.transform(cv2.multiply(normal, view), _SUM3)
+        np.clip(n_dot_v, 0.0, 1.0, out=n_dot_v)
+        cos_inc = cv2.extractChannel(view, 2)
+        falloff = cv2.multiply(cos_inc, cos_inc, scale=distance_gain)
+        np.minimum(falloff, 4.0, out=falloff)
+        lit = cv2.multiply(grid.beam, falloff, scale=lit_gain)
+        diffuse = cv2.multiply(lit, n_dot_v, scale=dn_per_albedo)
+        diffuse += np.float32(dn_per_albedo * AMBIENT * gain)
+        spec_dn: F32 | None = None
+        if tex.specular > 0:
+            spec_dn = cv2.multiply(lit, _power(n_dot_v, tex.shininess), scale=255.0 * tex.specular)
+        colour: F32 | None = None
+        if hand is not None:  # the hand hides (1 - alpha) of both layers, adds its colour
+            alpha, colour = hand.on_grid(grid.size)
+            keep = 1.0 - alpha
+            diffuse = cv2.multiply(diffuse, keep)
+            if spec_dn is not None:
+                spec_dn = cv2.multiply(spec_dn, keep)
+        q = max(float(diffuse.max()), 1e-9) / 255.0
+        d8 = cv2.convertScaleAbs(diffuse, alpha=1.0 / q)
+        img8 = cv2.multiply(albedo, cv2.cvtColor(d8, cv2.COLOR_GRAY2BGR), scale=q)
+        if colour is not None:
+            if spec_dn is not None:
+                colour = cv2.add(cv2.cvtColor(spec_dn, cv2.COLOR_GRAY2BGR), colour)
+            return cv2.add(img8, cv2.convertScaleAbs(colour))
+        if spec_dn is not None:
+            img8 = cv2.add(img8, cv2.cvtColor(cv2.convertScaleAbs(spec_dn), cv2.COLOR_GRAY2BGR))
+        return img8
 
     def _shade_flat(self, albedo: Image, rot: NDArray[np.float64], lit_gain: float,
                     distance_gain: float, gain: float, dn_per_albedo: float,
-                    hand: _HandLayers | None) -> Image:
+                    hand: _HandLayers | None, led: LedSpot | None = None) -> Image:
         """Flat texture: the shading is smooth, so it is computed on a 4x coarser grid.
 
         ``albedo × diffuse + specular``; a hand scales both layers by ``1 - alpha`` and adds
-        its colour to the additive one, still on the coarse grid.
+        its colour to the additive one, still on the coarse grid; so does a (wide) LED spot.
         """
         cam, tex = self.camera, self.texture
         coarse = self._grid(SHADING_STEP_PX)
-        cos_inc = coarse.rays @ rot[2].astype(np.float32)
+        cos_inc = cv2.transform(coarse.rays, rot[2:3].astype(np.float32))
         np.clip(cos_inc, 0.0, 1.0, out=cos_inc)
-        lit = lit_gain * coarse.beam * np.minimum(distance_gain * cos_inc * cos_inc, 4.0)
-        diffuse = dn_per_albedo * (lit * cos_inc + AMBIENT * gain)
+        falloff = cv2.multiply(cos_inc, cos_inc, scale=distance_gain)
+        np.minimum(falloff, 4.0, out=falloff)
+        lit = cv2.multiply(coarse.beam, falloff, scale=lit_gain)
+        diffuse = cv2.multiply(lit, cos_inc, scale=dn_per_albedo)
+        diffuse += np.float32(dn_per_albedo * AMBIENT * gain)
         q = max(float(diffuse.max()), 1e-9) / 255.0
         size = (cam.width_px, cam.height_px)
         alpha = colour = None
         if hand is not None:
             alpha, colour = hand.on_grid(coarse.size)
-            diffuse = diffuse * (1.0 - alpha)
-        d8 = cv2.resize(np.rint(diffuse / q).astype(np.uint8), size,
+            diffuse = cv2.multiply(diffuse, 1.0 - alpha)
+        d8 = cv2.resize(cv2.convertScaleAbs(diffuse, alpha=1.0 / q), size,
                         interpolation=cv2.INTER_LINEAR)  # grey: upsampled as one channel
-        img8 = cv2.multiply(albedo, cv2.merge([d8, d8, d8]), scale=q)
+        img8 = cv2.multiply(albedo, cv2.cvtColor(d8, cv2.COLOR_GRAY2BGR), scale=q)
         extra: F32 | None = None  # the additive layer (DN): specular, hand colour
         if tex.specular > 0:
-            spec = 255.0 * tex.specular * lit * cos_inc ** np.float32(tex.shininess)
+            spec = cv2.multiply(lit, _power(cos_inc, tex.shininess), scale=255.0 * tex.specular)
             if spec.max() >= 0.5:
                 extra = np.minimum(spec, 255.0).astype(np.float32)
         if alpha is not None and colour is not None:
             extra = colour if extra is None else cv2.merge([extra * (1.0 - alpha)] * 3) + colour
+        if led is not None:
+            spot = _led_spot(*_led_profiles(led, coarse.size, coarse.to_pixel))
+            extra = spot if extra is None else cv2.add(
+                extra if extra.ndim == 3 else cv2.merge([extra] * 3), spot)
         if extra is not None:
             e8 = cv2.resize(cv2.convertScaleAbs(extra), size, interpolation=cv2.INTER_LINEAR)
-            img8 = cv2.add(img8, e8 if e8.ndim == 3 else cv2.merge([e8, e8, e8]))
+            img8 = cv2.add(img8, e8 if e8.ndim == 3 else cv2.cvtColor(e8, cv2.COLOR_GRAY2BGR))
         return img8
 
     def _hand_layers(self, occ: Occluder, gain: float) -> _HandLayers:
@@ -531,18 +590,15 @@ class CameraScene:
                            colour)
         return out
 
-    def _led(self, img: Image, led: LedSpot) -> Image:
+    def _led(self, img: Image, led: LedSpot,
+             to_pixel: NDArray[np.float64] | None = None) -> Image:
         """Add a saturating LED spot (Gaussian core + wide halo), white-blue.
 
-        Both Gaussians are separable: the spot is a rank-2 product of 1-D profiles.
+        ``img`` is on a coarser grid when ``to_pixel`` (grid -> full-resolution pixel) is
+        given: the spot is evaluated at the grid points' full-resolution positions.
         """
-        cam = self.camera
-        x = np.arange(cam.width_px, dtype=np.float32) - np.float32(led.center_px[0])
-        y = np.arange(cam.height_px, dtype=np.float32) - np.float32(led.center_px[1])
-        sigma2 = max(led.radius_px, 1.0) ** 2
-        cols = np.stack([np.exp(-x * x / (0.5 * sigma2)), np.exp(-x * x / (6 * sigma2))])
-        rows = np.stack([np.exp(-y * y / (0.5 * sigma2)), np.exp(-y * y / (6 * sigma2))], 1)
-        rows *= np.float32(255.0 * led.intensity) * np.float32((1.0, 0.25))
+        h, w = img.shape[:2]
+        rows, cols = _led_profiles(led, (w, h), to_pixel)
         # Only the rows / columns where the spot can reach half a DN (it rounds to 0 elsewhere;
         # the profiles are <= 1, so a row's sum bounds the spot along it).
         ys = np.flatnonzero(rows.sum(axis=1) >= 0.5)
@@ -550,15 +606,20 @@ class CameraScene:
         if ys.size == 0 or xs.size == 0:
             return img
         y0, y1, x0, x1 = int(ys[0]), int(ys[-1]) + 1, int(xs[0]), int(xs[-1]) + 1
-        spot = rows[y0:y1] @ cols[:, x0:x1]
         out = img.copy()
-        out[y0:y1, x0:x1] = cv2.add(img[y0:y1, x0:x1], cv2.merge(
-            [cv2.convertScaleAbs(spot, alpha=a) for a in LED_BGR]))
+        out[y0:y1, x0:x1] = cv2.add(img[y0:y1, x0:x1],
+                                    cv2.convertScaleAbs(_led_spot(rows[y0:y1], cols[:, x0:x1])))
         return out
 
     def _motion_blur(self, img: Image, c: NDArray[np.float64], rot: NDArray[np.float64],
-                     previous: Pose, exposure_fraction: float) -> Image:
-        """Blur along the image motion of the centre ray's scene point since ``previous``."""
+                     previous: Pose, exposure_fraction: float,
+                     to_pixel: NDArray[np.float64] | None = None) -> Image:
+        """Blur along the image motion of the centre ray's scene point since ``previous``.
+
+        With ``to_pixel`` (grid -> full-resolution pixel) ``img`` is on a coarser grid: the
+        line is scaled to it, and short lines are splatted bilinearly into the kernel (on the
+        grid they may be shorter than a pixel).
+        """
         axis = rot[:, 2]
         if axis[2] <= 1e-6:
             return img
@@ -572,7 +633,12 @@ class CameraScene:
         if length < 1.0:
             return img
         k = int(min(MAX_BLUR_PX, 2 * math.ceil(length / 2) + 1))
-        return _line_blur(img, motion / length, min(length, k - 1), k)
+        if to_pixel is None:
+            return _line_blur(img, motion / length, min(length, k - 1), k)
+        motion = motion * min(length, k - 1) / length / np.diag(to_pixel)[:2]
+        length = float(np.hypot(*motion))
+        k = 2 * math.ceil(length / 2) + 1
+        return _line_blur(img, motion / length, length, k, splat=True)
 
     def _add_noise(self, img: Image, std_dn: float, rng: np.random.Generator) -> Image:
         """Add rounded Gaussian noise: a window of a fixed tile at an rng-drawn offset/sign."""
@@ -590,11 +656,56 @@ class CameraScene:
 _SUM3 = np.ones((1, 3), np.float32)
 
 
+def _power(x: F32, exponent: float) -> F32:
+    """``x ** exponent`` for x >= 0 (float32): repeated squaring for a whole exponent (several
+    times faster than ``cv2.pow`` / exp-log), exp-log otherwise."""
+    n = int(exponent)
+    if n != exponent or not 0 < n <= 1024:
+        with np.errstate(divide="ignore"):
+            return np.exp(np.float32(exponent) * np.log(x))
+    out: F32 | None = None
+    sq = x
+    while True:
+        if n & 1:
+            out = sq if out is None else cv2.multiply(out, sq)
+        n >>= 1
+        if not n:
+            return out if out is not None else np.ones_like(x)
+        sq = cv2.multiply(sq, sq)
+
+
 @cache
 def _hand_grid(h: int, w: int) -> tuple[F32, F32]:
     """Coarse-grid (x, y) cell coordinates about the image centre for the hand silhouette."""
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     return xx - np.float32((w - 1) / 2), yy - np.float32((h - 1) / 2)
+
+
+def _led_profiles(led: LedSpot, size: tuple[int, int],
+                  to_pixel: NDArray[np.float64] | None) -> tuple[F32, F32]:
+    """The LED spot as a rank-2 product: rows (h, 2) DN and cols (2, w) of the core and halo
+    Gaussians, over ``size`` (w, h) pixels (grid points when ``to_pixel`` maps them)."""
+    x = np.arange(size[0], dtype=np.float64)
+    y = np.arange(size[1], dtype=np.float64)
+    if to_pixel is not None:
+        x = to_pixel[0, 0] * x + to_pixel[0, 2]
+        y = to_pixel[1, 1] * y + to_pixel[1, 2]
+    x = (x - led.center_px[0]).astype(np.float32)
+    y = (y - led.center_px[1]).astype(np.float32)
+    sigma2 = max(led.radius_px, 1.0) ** 2
+    core, halo = np.float32(-2 / sigma2), np.float32(-1 / (6 * sigma2))
+    x2, y2 = x * x, y * y
+    cols = np.stack([np.exp(x2 * core), np.exp(x2 * halo)])
+    rows = np.stack([np.exp(y2 * core), np.exp(y2 * halo)], 1)
+    rows *= np.float32(255.0 * led.intensity) * np.float32((1.0, 0.25))
+    return rows, cols
+
+
+def _led_spot(rows: F32, cols: F32) -> F32:
+    """(h, w, 3) BGR spot (DN) from its profiles: one product with the colour folded in."""
+    h, w = rows.shape[0], cols.shape[1]
+    cols3 = (cols[:, :, None] * np.asarray(LED_BGR, np.float32)).reshape(2, 3 * w)
+    return (rows @ cols3).reshape(h, w, 3)
 
 
 def _tile_shift(homography: NDArray[np.float64], size: tuple[int, int],
@@ -619,10 +730,12 @@ def _tile_shift(homography: NDArray[np.float64], size: tuple[int, int],
     return homography, cv2.BORDER_WRAP
 
 
-def _line_blur(img: Image, direction: NDArray[np.float64], length_px: float, k: int) -> Image:
+def _line_blur(img: Image, direction: NDArray[np.float64], length_px: float, k: int,
+               splat: bool = False) -> Image:
     """Average along a line of ``length_px`` in ``direction`` (unit, image x/y), kernel k x k.
 
-    Short lines: the rasterised line kernel with ``cv2.filter2D``. Long ones (where a dense
+    Short lines: the rasterised line kernel with ``cv2.filter2D`` (``splat``: the samples
+    spread bilinearly over their 4 cells, for lines of a few px or less). Long ones (where a dense
     k x k filter gets slow): rotate so the motion is along x, box-average, rotate back. Lines of
     ``SPARSE_BLUR_PX`` or more are sampled every ~``BLUR_SAMPLE_PX`` along the motion in the
     rotated canvas (the box of n px is then ~n / 1.5 samples of exactly the same length): the
@@ -633,7 +746,15 @@ def _line_blur(img: Image, direction: NDArray[np.float64], length_px: float, k: 
         kernel = np.zeros((k, k), np.float32)
         half = (k - 1) / 2
         a = np.linspace(-0.5, 0.5, 4 * k)[:, None] * length_px * direction + half
-        np.add.at(kernel, (np.rint(a[:, 1]).astype(int), np.rint(a[:, 0]).astype(int)), 1.0)
+        if splat:
+            a0 = np.minimum(np.floor(a).astype(int), k - 2)
+            f = a - a0
+            for dy, dx in ((0, 0), (0, 1), (1, 0), (1, 1)):
+                wy = f[:, 1] if dy else 1.0 - f[:, 1]
+                wx = f[:, 0] if dx else 1.0 - f[:, 0]
+                np.add.at(kernel, (a0[:, 1] + dy, a0[:, 0] + dx), wy * wx)
+        else:
+            np.add.at(kernel, (np.rint(a[:, 1]).astype(int), np.rint(a[:, 0]).astype(int)), 1.0)
         kernel /= kernel.sum()
         return cv2.filter2D(img, -1, kernel, borderType=cv2.BORDER_REFLECT)
     h, w = img.shape[:2]
