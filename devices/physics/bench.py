@@ -149,6 +149,8 @@ def main(argv: list[str]) -> int:
     """Print the plant physics figures as a table; returns 0."""
     ap = argparse.ArgumentParser(prog="hil bench plant", description=__doc__)
     ap.add_argument("--seconds", type=float, default=5.0, help="simulated seconds per run")
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="timed runs per plant and case; the best is shown (default 3)")
     ap.add_argument("--rate-hz", type=float, default=1000.0, help="physics (actuator) rate")
     ap.add_argument("--body-rate-hz", type=float, default=100.0, help="rod solve rate")
     ap.add_argument("--fmu", default="builtin", help="actuator FMU (default: build ours)")
@@ -188,7 +190,8 @@ def main(argv: list[str]) -> int:
                     "us/physics step", "rod solves", "us/solve"):
             table.add_column(col, justify="left" if col == "plant" else "right")
         for name, (model, command, target) in plants.items():
-            r = _time_plant(model, sec, rate, hz, command)
+            runs = [_time_plant(model, sec, rate, hz, command) for _ in range(args.repeat)]
+            r = max(runs, key=lambda run: run["rtf_cpu"])  # best of N: other load only adds
             solves = f"{r['solves']:.0f}" if r["solves"] else ""
             per_solve = f"{r['us_solve']:.0f}" if r["solves"] else ""
             table.add_row(name, f"{r['rtf_cpu']:,.1f}x", f"{r['rtf_wall']:,.1f}x",
