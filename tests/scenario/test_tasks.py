@@ -18,6 +18,20 @@ from hil.tasks import ImageTargetParams, lesion_metrics
 ROOT = Path(__file__).resolve().parents[2]
 CIRCLE = (ROOT / "scenarios" / "ch3-cc-circle.toml").read_text().split("[variants.")[0]
 TARGETS = "[[5.0, 0.0, 94.0], [0.0, 5.0, 94.0], [-5.0, 0.0, 94.0]]"
+#: An Aurora with two sensors (8 mm apart) and a tip estimator on each.
+TWO_EM_ESTIMATORS = """[devices.em]
+type = "ndi_aurora"
+n_sensors = 2
+
+[estimators.em_front]
+type = "em_tip"
+sensor = "em.sensor0"
+
+[estimators.em_back]
+type = "em_tip"
+sensor = "em.sensor1"
+sensor_offset_mm = [0.0, 0.0, -13.0]
+"""
 
 
 def _scenario(tmp_path: Path, task: str, extra: str = "", duration_s: float = 30.0) -> Path:
@@ -90,20 +104,7 @@ def test_image_target_projection_and_type_check(tmp_path: Path) -> None:
 
 
 def test_inputs_by_name_and_two_estimators_in_one_run(tmp_path: Path) -> None:
-    devices = """[devices.em]
-type = "ndi_aurora"
-n_sensors = 2
-
-[estimators.em_front]
-type = "em_tip"
-sensor = "em.sensor0"
-
-[estimators.em_back]
-type = "em_tip"
-sensor = "em.sensor1"
-sensor_offset_mm = [0.0, 0.0, -13.0]
-"""
-    path = _scenario(tmp_path, devices, duration_s=4.0)
+    path = _scenario(tmp_path, TWO_EM_ESTIMATORS, duration_s=4.0)
     text = path.read_text().replace('feedback = "ground_truth"', 'feedback = "em_front.pose"')
     path.write_text(text)
     result = run_scenario(load(str(path)))
@@ -140,20 +141,7 @@ def test_fuser_tables_are_named_and_checked(tmp_path: Path) -> None:
 
 
 def test_two_fusers_side_by_side_one_feeding_the_controller(tmp_path: Path) -> None:
-    text = CIRCLE.replace("duration_s = 130.0", "duration_s = 4.0") + """
-[devices.em]
-type = "ndi_aurora"
-n_sensors = 2
-
-[estimators.em_front]
-type = "em_tip"
-sensor = "em.sensor0"
-
-[estimators.em_back]
-type = "em_tip"
-sensor = "em.sensor1"
-sensor_offset_mm = [0.0, 0.0, -13.0]
-
+    text = CIRCLE.replace("duration_s = 130.0", "duration_s = 4.0") + "\n" + TWO_EM_ESTIMATORS + """
 [fusers.both]
 type = "covariance_weighted"
 estimates = ["em_front.pose", "em_back.pose"]
