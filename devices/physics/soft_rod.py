@@ -179,23 +179,25 @@ def segment_transforms(q: FloatArray, length_mm: float) -> tuple[FloatArray, Flo
 
 def _homogeneous(q: FloatArray, length_mm: float) -> FloatArray:
     """Segment transforms as homogeneous matrices (n,4,4) (see segment_transforms)."""
-    out = _exp_flat(q * length_mm, False)
+    out = _exp_flat(q, False, length_mm)
     out[:, 3:12:4] *= length_mm
     return out.reshape(q.shape[0], 4, 4)
 
 
-def _exp_flat(u: FloatArray, position_only: bool) -> FloatArray:
-    """Exponentials of twists u (m,3) as flat 4x4 (m,16) or their positions (m,3), per unit
-    length.
+def _exp_flat(u: FloatArray, position_only: bool, scale: float = 1.0) -> FloatArray:
+    """Exponentials of twists ``u * scale`` (m,3) as flat 4x4 (m,16) or their positions (m,3),
+    per unit length.
 
     Every entry is a quadratic form w^T Q_o(theta^2) w in w = (1, u), and A, B, C are power
     series in theta^2 = |u|^2, so a whole batch is three matrix products with constant maps
     (a handful of numpy calls for any m). Beyond theta = 1 the closed form of A, B, C is used.
     """
     m = u.shape[0]
-    w = np.concatenate((np.ones((m, 1)), u), axis=1)
+    w = np.empty((m, 4))  # (1, u * scale), built in place
+    w[:, 0] = 1.0
+    np.multiply(u, scale, out=w[:, 1:])
     t2 = (w * w) @ _T2_PICK
-    if m and t2.max() > 1.0:
+    if m and _MAX(t2) > 1.0:
         a, b, c = _coefficients(np.sqrt(t2))
         coef = np.stack([np.ones_like(a), a, b, c], -1)
         maps = _Q_CLOSED
@@ -223,6 +225,7 @@ _N_TERMS = 10  # theta <= 1: the first term left out is theta^20 / 21! < 2e-20
 _SERIES = _series_table(_N_TERMS)
 _SERIES_POWERS = np.arange(_N_TERMS, dtype=float)
 _T2_PICK = np.array([0.0, 1.0, 1.0, 1.0])  # |u|^2 from w * w, w = (1, u)
+_MAX = np.maximum.reduce  # ndarray.max without its Python wrapper (hot path)
 
 
 def _h_map() -> FloatArray:
@@ -275,13 +278,23 @@ _I4 = np.eye(4)
 
 def _chain(q: FloatArray, segment_length_mm: float) -> tuple[FloatArray, FloatArray]:
     """(starts (n+1,4,4): base, end_0, ..., end_{n-1} = tip; midpoints (n,4,4))."""
+    n = q.shape[0]
+    frames = _frames(q, segment_length_mm)
+    return frames[:n + 1], frames[n + 1:]
+
+
+def _frames(q: FloatArray, segment_length_mm: float) -> FloatArray:
+    """One (2n+1,4,4) buffer: base, end_0, ..., end_{n-1} = tip, then the n midpoint frames
+    (so the tip and the midpoints are adjacent, rows n..2n, for the moment map)."""
+    n = q.shape[0]
     half = _homogeneous(q, segment_length_mm / 2)
-    chain = np.empty((q.shape[0] + 1, 4, 4))
-    chain[0] = _I4
-    ends = chain[1:]
+    frames = np.empty((2 * n + 1, 4, 4))
+    frames[0] = _I4
+    ends = frames[1:n + 1]
     np.matmul(half, half, out=ends)  # exp(x h) = exp(x h/2)^2 for a constant twist
     _scan(ends)
-    return chain, chain[:-1] @ half
+    np.matmul(frames[:n], half, out=frames[n + 1:])
+    return frames
 
 
 def forward(q: FloatArray, segment_length_mm: float
@@ -343,6 +356,14 @@ def _loads(n: int, h: float, rho: float, tip_mass_g: float, load: RodLoad
     return seg, tip
 
 
+def _uniform_forces(h: float, rho: float, tip_mass_g: float, load: RodLoad) -> FloatArray:
+    """(6,) N: the weight of each segment (as every row of ``_loads``), then the tip force."""
+    g = [v * 1e-3 for v in load.gravity_m_s2]  # N per g
+    mass = tip_mass_g + load.tip_mass_g
+    return np.array([rho * h * v for v in g]
+                    + [mass * v + f for v, f in zip(g, load.tip_force_n, strict=True)])
+
+
 def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
     """Row-wise cross product of (m,3) arrays (faster than np.cross for small m)."""
     out = np.empty(np.broadcast_shapes(a.shape, b.shape))
@@ -371,22 +392,25 @@ def _moments(mids: FloatArray, tip: FloatArray, f_seg: FloatArray, f_tip: FloatA
     return upper @ _cross(pts, forces) - _cross(mids, upper @ forces)
 
 
-def _moment_map(f_seg: FloatArray, f_tip: FloatArray) -> FloatArray:
+def _moment_map(f_seg: FloatArray, f_tip: FloatArray, tip_first: bool = False) -> FloatArray:
     """(3n, 3n+3) matrix L with M.ravel() = L @ [c_0, ..., c_{n-1}, tip].ravel() (``_moments``
-    for these fixed forces: M_j = sum_{k>j} x_k x F_k - c_j x sum_{k>j} F_k)."""
+    for these fixed forces: M_j = sum_{k>j} x_k x F_k - c_j x sum_{k>j} F_k); with
+    ``tip_first`` its columns are for [tip, c_0, ..., c_{n-1}] (the order of ``_frames``)."""
     n = f_seg.shape[0]
+    basis = _MOMENT_BASIS[n]
     if (f_seg == f_seg[0]).all():  # uniform weight (as _loads makes): 6 force components
-        return (np.concatenate((f_seg[0], f_tip)) @ _MOMENT_BASIS[n][1]).reshape(
+        return (np.concatenate((f_seg[0], f_tip)) @ basis[3 if tip_first else 1]).reshape(
             3 * n, 3 * (n + 1))
     forces = np.concatenate([f_seg, f_tip[None]]).ravel()
-    return (forces @ _MOMENT_BASIS[n][0]).reshape(3 * n, 3 * (n + 1))
+    return (forces @ basis[2 if tip_first else 0]).reshape(3 * n, 3 * (n + 1))
 
 
 class _MomentBasis(dict):
-    """n -> (basis (3(n+1), 3n * 3(n+1)), the same for uniform segment forces (6, ...)):
-    ``_moment_map`` is linear in the forces (per point and component)."""
+    """n -> (basis (3(n+1), 3n * 3(n+1)), the same for uniform segment forces (6, ...), then
+    both with the tip's columns first): ``_moment_map`` is linear in the forces (per point
+    and component)."""
 
-    def __missing__(self, n: int) -> tuple[FloatArray, FloatArray]:
+    def __missing__(self, n: int) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         eps = np.zeros((3, 3, 3))  # Levi-Civita: (x x e_a)_r = eps[r, s, a] x_s
         for r, s_, a in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
             eps[r, s_, a], eps[s_, r, a] = 1.0, -1.0
@@ -397,7 +421,13 @@ class _MomentBasis(dict):
                     basis[k, a, j, :, k, :] += eps[:, :, a]
                     basis[k, a, j, :, j, :] -= eps[:, :, a]
         flat = basis.reshape(n + 1, 3, -1)
-        self[n] = (flat.reshape(3 * (n + 1), -1), np.concatenate([flat[:n].sum(0), flat[n]]))
+        pair = (flat.reshape(3 * (n + 1), -1), np.concatenate([flat[:n].sum(0), flat[n]]))
+
+        def tip_first(b: FloatArray) -> FloatArray:
+            cols = b.reshape(b.shape[0], 3 * n, 3 * (n + 1))
+            return np.roll(cols, 3, axis=2).reshape(b.shape[0], -1).copy()
+
+        self[n] = (*pair, tip_first(pair[0]), tip_first(pair[1]))
         return self[n]
 
 
@@ -444,14 +474,15 @@ class _Eval(NamedTuple):
 
 def _evaluate(q: FloatArray, q0: FloatArray, h: float, stiff: FloatArray, moment_map: FloatArray
               ) -> _Eval:
-    """Residual K (q - q0) - R_j^T M_j at q; ``moment_map`` from ``_moment_map``."""
+    """Residual K (q - q0) - R_j^T M_j at q; ``moment_map`` from ``_moment_map(tip_first)``."""
     n = q.shape[0]
-    chain, mid = _chain(q, h)
-    pts = np.concatenate((mid[:, :3, 3], chain[-1:, :3, 3]))
-    moments = (moment_map @ pts.reshape(-1)).reshape(n, 3)
+    frames = _frames(q, h)
+    chain, mid = frames[:n + 1], frames[n + 1:]
+    moments = (moment_map @ frames[n:, :3, 3].reshape(-1)).reshape(n, 3)  # tip, c_0, ...
     m_body = (moments[:, None, :] @ mid[:, :3, :3]).reshape(n, 3)  # R_j^T M_j
     resid = stiff * (q - q0) - m_body
-    return _Eval(q, resid, float(np.abs(resid / stiff).max()), chain, mid, moments)
+    err = float(_MAX(np.abs(resid / stiff), axis=None))
+    return _Eval(q, resid, err, chain, mid, moments)
 
 
 def _jacobian(ev: _Eval, h: float, stiff: FloatArray, f_seg: FloatArray, f_tip: FloatArray
@@ -528,27 +559,31 @@ _LOWER_MASK = _Masks()
 
 
 def _newton(start: FloatArray | _Eval, q0: FloatArray, h: float, stiff: FloatArray,
-            f_seg: FloatArray, f_tip: FloatArray, params: RodParams, inv_jac: FloatArray | None
+            forces: FloatArray, params: RodParams, inv_jac: FloatArray | None
             ) -> tuple[_Eval, int, bool, FloatArray | None]:
     """Damped quasi-Newton from ``start`` (q or its evaluation) with an inverse Jacobian.
 
     A given ``inv_jac`` (3n,3n) is reused and kept current by Broyden rank-1 updates along
     the steps taken (Sherman-Morrison form); it is recomputed when progress slows.
+    ``forces`` (6,) N: the weight of every segment, then the tip force (``_uniform_forces``).
     """
     n = q0.shape[0]
     tol = params.tolerance_per_mm
-    lmat = _moment_map(f_seg, f_tip)
+    # _moment_map(f_seg, f_tip, tip_first=True) for the uniform weight, in one product
+    lmat = (forces @ _MOMENT_BASIS[n][3]).reshape(3 * n, 3 * (n + 1))
     ev = start if isinstance(start, _Eval) else _evaluate(start, q0, h, stiff, lmat)
     err = ev.err
     for it in range(1, params.max_iterations + 1):
         if err <= tol:
             return ev, it - 1, True, inv_jac
         if inv_jac is None:
-            inv_jac = np.linalg.inv(_jacobian(ev, h, stiff, f_seg, f_tip))
+            f_seg = np.broadcast_to(forces[:3], (n, 3))
+            inv_jac = np.linalg.inv(_jacobian(ev, h, stiff, f_seg, forces[3:]))
         step = (inv_jac @ ev.resid.reshape(-1)).reshape(n, 3)
         lam = 1.0
         while True:  # backtracking on the scaled residual
-            trial = _evaluate(ev.q - lam * step, q0, h, stiff, lmat)
+            trial = _evaluate(ev.q - (lam * step if lam != 1.0 else step), q0, h, stiff,
+                              lmat)
             err_t = trial.err
             if err_t < err or lam < 1e-3:
                 break
@@ -560,8 +595,12 @@ def _newton(start: FloatArray | _Eval, q0: FloatArray, h: float, stiff: FloatArr
             dr = (trial.resid - ev.resid).reshape(-1)
             dq_inv = dq @ inv_jac
             denom = float(dq_inv @ dr)
-            if abs(denom) > 1e-300:
-                inv_jac = inv_jac + ((dq - inv_jac @ dr) / denom)[:, None] * dq_inv
+            if abs(denom) > 1e-300:  # a new matrix: the guess's own stays as it was
+                u = dq - inv_jac @ dr
+                u /= denom
+                update = u[:, None] * dq_inv
+                update += inv_jac
+                inv_jac = update
         ev, err = trial, err_t
     return ev, params.max_iterations, err <= tol, inv_jac
 
@@ -597,7 +636,7 @@ def solve(params: RodParams, free_q: ArrayLike, length_mm: float, chamber_offset
         return guess  # same loads and a free shape within a tenth of the tolerance
     h = length_mm / n
     stiff, rho = _stiffness(params, chamber_offset_mm)
-    f_seg, f_tip = _loads(n, h, rho, params.tip_mass_g, load)
+    forces = _uniform_forces(h, rho, params.tip_mass_g, load)  # (6,): segment, tip
     if not (any(load.gravity_m_s2) or any(load.tip_force_n)):  # rho > 0: else f_seg != 0
         chain, mid = _chain(q0, h)
         return RodSolution(q0, mid[:, :3, 3], _own_read_only(chain[-1, :3, 3]),
@@ -611,19 +650,18 @@ def solve(params: RodParams, free_q: ArrayLike, length_mm: float, chamber_offset
             # predictor: r(q_prev; q0_new) = -K dq0 (r_prev ~ 0), one step with the old Jacobian
             dq0 = (stiff * (q0 - guess.free_q)).reshape(-1)
             start = guess.q + (guess.inverse_jacobian @ dq0).reshape(n, 3)
-        ev, total, ok, jac = _newton(start, q0, h, stiff, f_seg, f_tip, params,
+        ev, total, ok, jac = _newton(start, q0, h, stiff, forces, params,
                                      guess.inverse_jacobian)
     if not ok:  # continuation in load from the free shape
         q = q0
         for frac in (0.25, 0.5, 0.75, 1.0):
-            ev, its, ok, jac = _newton(q, q0, h, stiff, frac * f_seg, frac * f_tip, params,
-                                       None)
+            ev, its, ok, jac = _newton(q, q0, h, stiff, frac * forces, params, None)
             q = ev.q
             total += its
         if not ok:
             raise RodSolveError(f"soft rod static solve did not converge in {total} Newton "
-                                f"iterations (tip load {np.linalg.norm(f_tip):.3g} N is beyond "
-                                "what the body can carry)")
+                                f"iterations (tip load {np.linalg.norm(forces[3:]):.3g} N is "
+                                "beyond what the body can carry)")
     chain = ev.chain
     return RodSolution(ev.q, ev.mids, _own_read_only(chain[-1, :3, 3]),
                        _own_read_only(chain[-1, :3, :3]), h, total, jac, q0, inputs,
