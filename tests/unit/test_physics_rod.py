@@ -188,3 +188,32 @@ def test_moment_map_matches_direct_moments(uniform: bool) -> None:
     lmat = sr._moment_map(f_seg, f_tip)
     got = (lmat @ np.concatenate([mids, tip[None]]).ravel()).reshape(n, 3)
     np.testing.assert_allclose(got, sr._moments(mids, tip, f_seg, f_tip), atol=1e-12)
+    tip_first = sr._moment_map(f_seg, f_tip, tip_first=True)  # columns for [tip, c_0, ...]
+    got = (tip_first @ np.concatenate([tip[None], mids]).ravel()).reshape(n, 3)
+    np.testing.assert_allclose(got, sr._moments(mids, tip, f_seg, f_tip), atol=1e-12)
+
+
+def test_frames_buffer_holds_chain_then_midpoints() -> None:
+    """``_frames`` rows: base, segment ends (tip last), then the midpoints, as ``_chain``."""
+    q = np.random.default_rng(5).standard_normal((6, 3)) * 0.02
+    frames = sr._frames(q, 8.0)
+    chain, mids = sr._chain(q, 8.0)
+    np.testing.assert_array_equal(frames[:7], chain)
+    np.testing.assert_array_equal(frames[7:], mids)
+    rot, pos, tip, _ = sr.forward(q, 8.0)
+    np.testing.assert_allclose(frames[6, :3, 3], tip, atol=0)
+    # each midpoint is half a segment past its start frame
+    for j in range(6):
+        half = sr._homogeneous(q[j:j + 1], 4.0)[0]
+        np.testing.assert_allclose(frames[7 + j], frames[j] @ half, atol=1e-13)
+    np.testing.assert_allclose(frames[7:, :3, 3], pos, atol=0)
+
+
+def test_uniform_forces_are_the_loads() -> None:
+    """The (6,) forces the solver uses are exactly every segment row and the tip of _loads."""
+    load = sr.RodLoad((1.0, -2.0, 9.81), 3.5, (0.01, 0.0, -0.02))
+    f_seg, f_tip = sr._loads(10, 6.7, 0.12, 12.0, load)
+    forces = sr._uniform_forces(6.7, 0.12, 12.0, load)
+    np.testing.assert_array_equal(forces[:3], f_seg[0])
+    np.testing.assert_array_equal(f_seg, np.tile(forces[:3], (10, 1)))
+    np.testing.assert_array_equal(forces[3:], f_tip)
