@@ -35,7 +35,9 @@ black:
   coarse grid (into the image only where the horizon crosses it);
 * motion blur: a line kernel along the image motion of the centre ray's scene point between the
   previous and current pose, times ``exposure_fraction`` (exposure time × frame rate); long
-  lines rotate into a canvas sampled every 1.5 px along the motion, box-average, rotate back;
+  lines are a short line kernel and a comb of whole-pixel shifted copies (step doubling); on
+  the liver's coarse grid they rotate into a canvas sampled every 1.5 px along the motion,
+  box-average, rotate back;
 * sensor noise: Gaussian, ``noise_std_dn`` (8-bit digital numbers): a window of a fixed noise
   tile at an offset and sign drawn from the caller's rng.
 
@@ -71,7 +73,8 @@ AMBIENT = 0.04
 EXPOSURE = 1.7
 #: Longest motion-blur kernel (px).
 MAX_BLUR_PX = 41
-#: Longer blur kernels than this go through rotate + box average instead of ``cv2.filter2D``.
+#: Longer blur kernels than this go through a comb (or rotate + box average on a coarse grid)
+#: instead of one ``cv2.filter2D``.
 DIRECT_BLUR_PX = 11
 #: Box lengths (px) from which the long blur samples the motion line every ~BLUR_SAMPLE_PX.
 SPARSE_BLUR_PX = 24
@@ -79,6 +82,9 @@ SPARSE_BLUR_PX = 24
 #: pixel (about as close to the line kernel as 1 px sampling; at 2 px they alias), with 2/3 of
 #: the canvas to warp.
 BLUR_SAMPLE_PX = 1.5
+#: Longest short line (px) a long (non-splat) blur is built from: the rest is a comb of
+#: whole-pixel shifted copies (about 5 filter2D taps plus one image add per doubling).
+COMB_SEGMENT_PX = 6.0
 #: Mip levels below the full-resolution texture.
 MIP_LEVELS = 4
 #: Step (px) of the coarse grid the smooth shading of flat textures is computed on.
@@ -736,12 +742,15 @@ def _line_blur(img: Image, direction: NDArray[np.float64], length_px: float, k: 
 
     Short lines: the rasterised line kernel with ``cv2.filter2D`` (``splat``: the samples
     spread bilinearly over their 4 cells, for lines of a few px or less). Long ones (where a dense
-    k x k filter gets slow): rotate so the motion is along x, box-average, rotate back. Lines of
+    k x k filter gets slow): ``_comb_line_blur``; with ``splat`` (a coarse render grid): rotate
+    so the motion is along x, box-average, rotate back. Lines of
     ``SPARSE_BLUR_PX`` or more are sampled every ~``BLUR_SAMPLE_PX`` along the motion in the
     rotated canvas (the box of n px is then ~n / 1.5 samples of exactly the same length): the
     average along the line removes those frequencies anyway, and detail across the motion keeps
     full resolution.
     """
+    if k > DIRECT_BLUR_PX and not splat:
+        return _comb_line_blur(img, direction, length_px)
     if k <= DIRECT_BLUR_PX:
         kernel = np.zeros((k, k), np.float32)
         half = (k - 1) / 2
@@ -780,6 +789,46 @@ def _line_blur(img: Image, direction: NDArray[np.float64], length_px: float, k: 
     return cv2.warpAffine(canvas, to_canvas, (w, h),
                           flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                           borderMode=cv2.BORDER_REPLICATE)
+
+
+def _comb_line_blur(img: Image, direction: NDArray[np.float64], length_px: float) -> Image:
+    """A long line average as a short line kernel (``cv2.filter2D``, <= ``COMB_SEGMENT_PX``)
+    convolved with a comb: each stage averages two copies of the image shifted by whole pixels
+    ``step`` apart along the motion (step doubling: 2**n segments in n stages). The comb shifts
+    are integer views (no resampling, detail across the motion keeps full resolution); their
+    rounding moves the centre by up to 0.5 px per stage, which the short kernel takes back.
+    """
+    h, w = img.shape[:2]
+    n_seg = 1 << max(math.ceil(math.log2(length_px / COMB_SEGMENT_PX)), 0)
+    seg = length_px / n_seg
+    shifts = []  # (back, forward) integer (x, y) offsets per stage
+    step = seg
+    while step < length_px - 1e-9:
+        v = step * direction
+        back = np.rint(v / 2).astype(int)
+        shifts.append((back, np.rint(v).astype(int) - back))
+        step *= 2
+    # Sample offset centre of the comb (filter2D correlates: a tap at q reads img(p + q)).
+    centre = sum(((fwd - back) / 2 for back, fwd in shifts), np.zeros(2))
+    k = 2 * math.ceil(seg / 2 + float(np.abs(centre).max())) + 1
+    kernel = np.zeros((k, k), np.float32)
+    a = np.linspace(-0.5, 0.5, 4 * k)[:, None] * seg * direction + (k - 1) / 2 - centre
+    np.add.at(kernel, (np.rint(a[:, 1]).astype(int), np.rint(a[:, 0]).astype(int)), 1.0)
+    kernel /= kernel.sum()
+    # Reflect-pad by all the line can reach, so the comb's views stay inside the image.
+    pad = math.ceil(length_px / 2) + k // 2 + 2
+    out = cv2.copyMakeBorder(img, pad, pad, pad, pad, cv2.BORDER_REFLECT)
+    out = cv2.filter2D(out, -1, kernel, borderType=cv2.BORDER_REFLECT)
+    oy = ox = 0  # padded-image coordinates of out[0, 0]
+    for back, fwd in shifts:
+        hy, wx = out.shape[:2]
+        y0, y1 = oy + max(back[1], -fwd[1]), oy + hy + min(back[1], -fwd[1])
+        x0, x1 = ox + max(back[0], -fwd[0]), ox + wx + min(back[0], -fwd[0])
+        out = cv2.addWeighted(
+            out[y0 - back[1] - oy:y1 - back[1] - oy, x0 - back[0] - ox:x1 - back[0] - ox], 0.5,
+            out[y0 + fwd[1] - oy:y1 + fwd[1] - oy, x0 + fwd[0] - ox:x1 + fwd[0] - ox], 0.5, 0.0)
+        oy, ox = y0, x0
+    return np.ascontiguousarray(out[pad - oy:pad - oy + h, pad - ox:pad - ox + w])
 
 
 def orb_feature_count(image: Image, n_features: int = 20000) -> int:
