@@ -163,12 +163,12 @@ def test_the_hand_covers_the_sky_too(lego: CameraScene) -> None:
     assert img[sky].min() > 60  # skin, not black
 
 
-@pytest.mark.parametrize("angle_deg", [0.0, 30.0, 45.0, 100.0])
+@pytest.mark.parametrize("angle_deg", [0.0, 10.0, 30.0, 45.0, 100.0, 200.0])
 @pytest.mark.parametrize("length_px", [14.0, 30.0, 40.0])
 def test_long_blur_matches_the_line_kernel(lego: CameraScene, angle_deg: float,
                                            length_px: float) -> None:
-    """The rotated box average (sampled every ~1.5 px along long lines) against the rasterised
-    line kernel applied directly: a few DN apart, and as blurred along the motion."""
+    """The comb (short line kernel + whole-pixel shifted copies) against the rasterised line
+    kernel applied directly: a few DN apart, and as blurred along / across the motion."""
     img = lego.render(*_bent(8.0), Conditions())
     a = math.radians(angle_deg)
     direction = np.array([math.cos(a), math.sin(a)])
