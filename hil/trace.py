@@ -46,29 +46,49 @@ class Recording:
 
 
 def _stack(prefix: str, msgs: list[Message | None]) -> Table:
-    """One prefix's columns over the rows, field by field (rows without a message are NaN)."""
+    """One prefix's columns over the rows, field by field (rows without a value are NaN).
+
+    The common case, a field of one numeric shape in every message, is one ``np.stack``; a
+    field whose shape or type varies is flattened message by message, so nothing is lost.
+    """
     present = [i for i, m in enumerate(msgs) if m is not None]
-    if not present:
-        return {}
-    kept = [msgs[i] for i in present]
+    kept = [m for m in msgs if m is not None]
+    names = dict.fromkeys(n for t in dict.fromkeys(type(m) for m in kept)
+                          for n in traced_fields(t))
     cols: Table = {}
-    for name in traced_fields(type(kept[0])):
-        values = [m.__dict__.get(name) for m in kept]  # type: ignore[union-attr]
+    for name in names:
+        values = [m.__dict__.get(name) for m in kept]
         first = values[0]
-        if isinstance(first, np.ndarray):
-            if first.dtype.kind not in "fiub" or any(
-                    not isinstance(v, np.ndarray) or v.shape != first.shape for v in values):
-                continue  # not numeric, or a shape that changes: left out, as columns() would
+        if isinstance(first, np.ndarray) and first.dtype.kind in "fiub" and all(
+                isinstance(v, np.ndarray) and v.shape == first.shape for v in values):
             flat = np.stack(values).reshape(len(values), -1).astype(float)
             for j in range(flat.shape[1]):
-                col = np.full(len(msgs), np.nan)
-                col[present] = flat[:, j]
-                cols[f"{prefix}.{name}[{j}]"] = col
-        elif isinstance(first, bool | int | float | np.floating | np.integer):
-            col = np.full(len(msgs), np.nan)
-            col[present] = np.array(values, dtype=float)
-            cols[f"{prefix}.{name}"] = col
+                cols[f"{prefix}.{name}[{j}]"] = _spread(len(msgs), present, flat[:, j])
+        elif all(isinstance(v, _SCALARS) for v in values):
+            cols[f"{prefix}.{name}"] = _spread(len(msgs), present, np.array(values, float))
+        else:
+            for row, v in zip(present, values, strict=True):
+                for key, x in _flatten(f"{prefix}.{name}", v):
+                    cols.setdefault(key, np.full(len(msgs), np.nan))[row] = x
     return cols
+
+
+_SCALARS = (bool, int, float, np.floating, np.integer)
+
+
+def _spread(n: int, rows: list[int], values: np.ndarray) -> np.ndarray:
+    col = np.full(n, np.nan)
+    col[rows] = values
+    return col
+
+
+def _flatten(key: str, value: object) -> list[tuple[str, float]]:
+    """``key[i]`` per element of a numeric array, ``key`` for a number, nothing otherwise."""
+    if isinstance(value, np.ndarray) and value.dtype.kind in "fiub":
+        return [(f"{key}[{i}]", float(x)) for i, x in enumerate(value.reshape(-1).tolist())]
+    if isinstance(value, _SCALARS):
+        return [(key, float(value))]
+    return []
 
 
 def write_trace(path: str | Path, table: Table) -> None:

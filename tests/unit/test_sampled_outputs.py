@@ -115,3 +115,21 @@ def test_lazy_plant_gives_the_metrics_of_stepping_every_period(
     gt = [c for c in lazy.table if c.startswith("gt.tip_position_mm")]
     for c in gt:  # the same true trajectory, step by step
         np.testing.assert_allclose(lazy.table[c], eager.table[c], atol=1e-5)
+
+
+def test_recording_keeps_fields_whose_shape_changes() -> None:
+    """A traced array whose size changes between rows, or a row without a message, loses
+    nothing: every element gets its column, NaN where a row has none."""
+    from hil.messages import ActuatorState
+    from hil.trace import Recording
+
+    rec = Recording(["dev"])
+    rec.append(0.0, [None])
+    rec.append(0.1, [ActuatorState(t_sample_s=0.1, position=np.array([1.0, 2.0]),
+                                   velocity=np.zeros(2))])
+    rec.append(0.2, [ActuatorState(t_sample_s=0.2, position=np.array([3.0, 4.0, 5.0]),
+                                   velocity=np.zeros(3))])
+    t = rec.table()
+    np.testing.assert_array_equal(t["dev.position[0]"], [np.nan, 1.0, 3.0])
+    np.testing.assert_array_equal(t["dev.position[2]"], [np.nan, np.nan, 5.0])
+    np.testing.assert_array_equal(t["dev.t_sample_s"], [np.nan, 0.1, 0.2])
