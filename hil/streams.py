@@ -52,11 +52,10 @@ class StreamSpec:
 
 @dataclass
 class StreamReport:
-    """What one stream delivered: message count, first/last arrival and gaps [(from, to)] s."""
+    """What one stream delivered: message count, last arrival and gaps [(from, to)] s."""
 
     spec: StreamSpec
     messages: int = 0
-    first_s: float = float("nan")
     last_s: float = float("nan")
     gaps: list[tuple[float, float]] = field(default_factory=list)
 
@@ -89,8 +88,6 @@ class StreamWatch(Node):
         t = ctx.time_s
         if r.messages and t - r.last_s > r.spec.gap_s:
             r.gaps.append((r.last_s, t))
-        if not r.messages:
-            r.first_s = t
         r.messages += 1
         r.last_s = t
 

@@ -34,9 +34,6 @@ class Recording:
         for prefix, msg in zip(self.prefixes, messages, strict=True):
             self.rows[prefix].append(msg)
 
-    def __len__(self) -> int:
-        return len(self.t_s)
-
     def table(self) -> Table:
         """Columns ``t_s`` then each prefix's fields, in prefix order."""
         out: Table = {"t_s": np.array(self.t_s, dtype=float)}

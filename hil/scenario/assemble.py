@@ -74,8 +74,9 @@ def _add(kind: str, name: str, spec: ComponentSpec, ctx: AssemblyContext,
     comp = registry.load(kind, spec.type)
     claimed |= set(comp.disturbance_kinds)
     ports = comp.add(name, spec.params, ctx)
+    outputs = ctx.builder.outputs_paths()
     ctx.outputs.update({f"{name}.{port}": path for port, path in ports.items()
-                        if path in ctx.builder.outputs_paths()})
+                        if path in outputs})
     for port, src in spec.inputs.items():
         wiring.append((f"{spec.key}.inputs.{port}", src, ports.get(port, f"{name}.{port}")))
     return comp, ports
@@ -168,7 +169,7 @@ def _assemble(sc: Scenario) -> Assembly:
         for name, spec in table.items():
             _, ports = _add(kind, name, spec, ctx, claimed, wiring)
             estimates |= {f"est.{name}.{port}": path for port, path in ports.items()
-                          if path in b.outputs_paths()}
+                          if ctx.outputs.get(f"{name}.{port}") == path}
 
     feedback = "ground_truth.pose" if sc.feedback == "ground_truth" else \
         ctx.outputs.get(sc.feedback, sc.feedback)
