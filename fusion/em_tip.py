@@ -5,9 +5,10 @@ pose). Its pose arrives from the Aurora driver in the robot base frame; the tip 
 position moved by the sensor-to-tip lever arm in the sensor frame:
 ``p_tip = p_sensor - R_sensor · offset``. The lever arm is the *nominal* mounting offset
 (the lab's drawing, not the emulator's value), so its error shows up in the estimate, as it
-would on the bench. The covariance is the datasheet RMS (0.48-0.8 mm, REFERENCE.md) as an
-isotropic position variance, plus the lever-arm uncertainty. Readings flagged missing or out of
-volume give no estimate: a pose outside the field is never passed on as a good one.
+would on the bench. The covariance is isotropic: the datasheet RMS (0.48-0.8 mm, REFERENCE.md)
+is the 3-D RMS, so each axis has variance ``rms² / 3``, plus the lever-arm uncertainty per axis.
+Readings flagged missing or out of volume give no estimate: a pose outside the field is never
+passed on as a good one.
 """
 
 from __future__ import annotations
@@ -33,8 +34,9 @@ class EmTipParams:
     """The EM sensor output by scenario name (``<device>.sensor<k>``)."""
     sensor_offset_mm: tuple[float, float, float] = (0.0, 0.0, -5.0)
     """Nominal sensor position in the tip frame (mm), from the mounting drawing."""
-    offset_std_mm: float = 0.5
-    """Uncertainty of that mounting offset (mm, 1 sigma per axis)."""
+    offset_std_mm: float = 0.2
+    """Uncertainty of that mounting offset (mm, 1 sigma per axis): a pivot-calibrated mount;
+    raise it for an offset taken from the drawing alone."""
     position_rms_mm: float = 0.7
     """Datasheet position RMS of the tracker (mm); 0.48-0.8 mm for a 6-DoF Aurora sensor."""
 
@@ -51,7 +53,7 @@ class EmTipNode(Node):
     def __init__(self, name: str, params: EmTipParams) -> None:
         super().__init__(name)
         self.offset = np.asarray(params.sensor_offset_mm, dtype=float)
-        var = params.position_rms_mm ** 2 + params.offset_std_mm ** 2
+        var = params.position_rms_mm ** 2 / 3.0 + params.offset_std_mm ** 2
         self.cov = frozen_array(np.eye(3) * var)
         self.declare_input("sensor", EmSensorPose, on_message=self._on_sensor)
         self.declare_output("pose", PoseEstimate)

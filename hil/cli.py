@@ -80,7 +80,9 @@ def _parser() -> argparse.ArgumentParser:
                      "type (e.g. tendon_planar, cc_model, ndi_aurora) or of a scenario table: "
                      f"{', '.join(SCENARIO_TABLES)}")
     for name, helptext in (("serve", "run one device emulator as its own process"),
-                           ("bench", "run benchmarks (e.g. hil bench devices)")):
+                           ("bench", "run benchmarks (e.g. hil bench devices)"),
+                           ("calibrate", "run a calibration that writes a file an estimator "
+                            "loads (e.g. hil calibrate fbg-shape)")):
         sp = sub.add_parser(name, help=helptext, add_help=False)
         sp.add_argument("target", nargs="?")
         sp.add_argument("args", nargs=argparse.REMAINDER)
@@ -111,6 +113,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                             overrides=tuple(args.overrides))
     out.print(_metrics_table(sc.name, sc.seed, result.metrics,
                              {n: r.metrics for n, r in results.items()}))
+    if result.estimators:
+        out.print(_estimators_table(result.estimators,
+                                    {n: r.estimators for n, r in results.items()}))
     for name, r in ({"": result} | results).items():
         for stream in r.streams:
             if stream.gaps:
@@ -202,6 +207,26 @@ def _metrics_table(name: str, seed: int, main: dict[str, float],
             pct = relative_change_pct({k: ov}, {k: value}).get(k)
             row += [f"{ov:.4g}", "" if pct is None or pct != pct else f"{pct:+.1f} %"]
         table.add_row(*row)
+    return table
+
+
+def _fmt(value: object) -> str:
+    return f"{value:.4g}" if isinstance(value, float | int) else str(value)
+
+
+def _estimators_table(main: dict[str, dict[str, object]],
+                      variants: dict[str, dict[str, dict[str, object]]]) -> Table:
+    """Each estimator's figures against ground truth, beside each variant's."""
+    table = Table(title="estimators, against ground truth at their sample times")
+    table.add_column("estimator")
+    table.add_column("figure")
+    table.add_column("this run", justify="right")
+    for v in variants:
+        table.add_column(v, justify="right")
+    for est, figures in main.items():
+        for k, value in figures.items():
+            table.add_row(est, k, _fmt(value),
+                          *(_fmt(other.get(est, {}).get(k, "")) for other in variants.values()))
     return table
 
 
@@ -328,12 +353,13 @@ def _cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
-def _plugin(group: str, name: str | None, args: list[str]) -> int:
+def _plugin(group: str, name: str | None, args: list[str], command: str = "") -> int:
     known = registry.names(group)
+    command = command or group
     if not name or name in ("-h", "--help"):
-        out.print(f"hil {group}: one of {', '.join(known) or 'none'}")
+        out.print(f"hil {command}: one of {', '.join(known) or 'none'}")
         return 0 if name else 2
-    return int(registry.load(group, name, what=f"hil {group} target")(args) or 0)
+    return int(registry.load(group, name, what=f"hil {command} target")(args) or 0)
 
 
 def _bench_help() -> int:
@@ -380,10 +406,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         # they are still declared in the parser so that `hil --help` lists them
         if argv and argv[0] in registry.names("commands"):
             return _plugin("commands", argv[0], argv[1:])
-        if argv and argv[0] in ("serve", "bench"):
+        if argv and argv[0] in ("serve", "bench", "calibrate"):
             target = argv[1] if len(argv) > 1 else None
             if argv[0] == "serve":
                 return _plugin("serve", target, argv[2:])
+            if argv[0] == "calibrate":
+                return _plugin("calibrations", target, argv[2:], "calibrate")
             return _cmd_bench(target, argv[2:])
         args = _parser().parse_args(argv)
         if args.command == "run":

@@ -19,10 +19,13 @@ table can connect any declared input of a component to any output. Ports by conv
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from hil.graph import GraphBuilder
 from hil.node import Node
+
+if TYPE_CHECKING:
+    from hil.estimates import EstimateRun
 
 
 @dataclass(frozen=True)
@@ -126,7 +129,17 @@ class Estimator(Component):
     ``add`` finds its inputs with ``ctx.output(name, ...)``, adds its node(s) and returns
     ``{output name: node.port}``; the assembler records them as ``<name>.<output>`` so that
     later components, the controller's ``feedback`` and the trace (``est.*``) can use them.
+    After the run, ``metrics`` scores it against ground truth (``hil run --json``:
+    ``estimators.<name>``).
     """
+
+    @classmethod
+    def metrics(cls, name: str, params: Any, run: EstimateRun) -> dict[str, Any]:
+        """Figures of this estimator's run; default: every PoseEstimate output against truth
+        at its sample times (`hil.estimates.default_metrics`). Override to add your own."""
+        from hil.estimates import default_metrics
+
+        return default_metrics(name, run)
 
 
 class Controller(Component):

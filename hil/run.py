@@ -7,7 +7,7 @@ import os
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -16,8 +16,9 @@ import numpy as np
 from hil import metrics
 from hil.clock import WallClock
 from hil.errors import HilError
+from hil.estimates import EstimateRun
 from hil.runtime import Runtime, make_clock
-from hil.scenario.assemble import RECORDER, STREAMS, Assembly, assemble
+from hil.scenario.assemble import ESTIMATE_LOG, RECORDER, STREAMS, Assembly, assemble
 from hil.scenario.model import Scenario
 from hil.streams import StreamReport
 
@@ -40,12 +41,16 @@ class RunResult:
     """What each required device stream delivered, with its gaps (reported at the end)."""
     overrides: tuple[str, ...] = ()
     """The ``--set key=value`` overrides of this run, in the order given."""
+    estimators: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Each estimator's and fuser's figures against ground truth (``Estimator.metrics``)."""
 
     def to_json(self) -> str:
         """Deterministic JSON: same scenario + seed + overrides => same bytes."""
         doc = {"scenario": self.scenario.name, "seed": self.seed,
                "overrides": list(self.overrides), "metrics": self.metrics,
                "comparisons": self.comparisons}
+        if self.estimators:
+            doc["estimators"] = self.estimators
         return json.dumps(_finite(doc), indent=2, sort_keys=True, allow_nan=False) + "\n"
 
     def write_json(self, path: str | Path) -> None:
@@ -80,7 +85,22 @@ def run_scenario(sc: Scenario, *, realtime: bool = False,
     watch = runtime.contexts.get(STREAMS)
     streams = tuple(watch.state) if watch is not None else ()
     return RunResult(sc, sc.seed, table, scores, {}, assembly.path_mm, wall, realtime, lateness,
-                     streams)
+                     streams, estimators=score_estimators(sc, assembly, runtime, table))
+
+
+def score_estimators(sc: Scenario, assembly: Assembly, runtime: Runtime,
+                     table: metrics.Table) -> dict[str, dict[str, Any]]:
+    """Each estimator's ``metrics`` on the estimate log (truth at the estimates' sample times)."""
+    if not assembly.estimators:
+        return {}
+    log = runtime.contexts[ESTIMATE_LOG]
+    node = assembly.graph.nodes[ESTIMATE_LOG]
+    types = {path: node.inputs[port].msg_type for path, port in node.ports.items()}
+    scenario_dir = str(Path(sc.file).parent) if sc.file else "."
+    run = EstimateRun(log.state.messages, log.state.truth, table,
+                      {e.name: e.ports for e in assembly.estimators}, types,
+                      start_s=sc.metrics.start_s, scenario_dir=scenario_dir)
+    return {e.name: e.cls.metrics(e.name, e.params, run) for e in assembly.estimators}
 
 
 def relative_change_pct(variant: dict[str, float], main: dict[str, float]) -> dict[str, float]:
@@ -97,6 +117,7 @@ def with_comparisons(main: RunResult, variants: dict[str, RunResult]) -> RunResu
     """Attach each variant's metrics and its change relative to the main run."""
     comps = {name: {"metrics": r.metrics,
                     "variant_vs_main_pct": relative_change_pct(r.metrics, main.metrics)}
+             | ({"estimators": r.estimators} if r.estimators else {})
              for name, r in variants.items()}
     return replace(main, comparisons=comps)
 

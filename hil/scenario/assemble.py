@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from hil import registry
 from hil.components import AssemblyContext, PlantInfo
 from hil.errors import HilError, ScenarioError
+from hil.estimates import EstimateLog
 from hil.graph import Graph, GraphBuilder
 from hil.nodes import GroundTruthPose, TraceRecorder
 from hil.scenario.model import ComponentSpec, Scenario
@@ -27,6 +28,7 @@ from hil.streams import StreamSpec, StreamWatch
 from hil.tasks import reference_polyline
 
 RECORDER = "recorder"
+ESTIMATE_LOG = "estimate_log"
 STREAMS = "streams"
 TASK = "task"
 
@@ -42,6 +44,19 @@ class Assembly:
     task: Any = None
     """The task component class (it scores the run) and its parameters."""
     task_params: Any = None
+    estimators: tuple[EstimatorEntry, ...] = ()
+    """Every estimator and fuser, to be scored after the run (empty: no estimate log)."""
+
+
+@dataclass(frozen=True)
+class EstimatorEntry:
+    """An estimator or fuser of the scenario: its class, parameters and logged outputs."""
+
+    name: str
+    cls: Any
+    params: Any
+    ports: dict[str, str]
+    """Output port -> node.port path, as logged by the estimate log."""
 
 
 def reference_path(sc: Scenario) -> tuple[NDArray[np.float64], bool]:
@@ -165,11 +180,14 @@ def _assemble(sc: Scenario) -> Assembly:
     b.connect("plant.state", "ground_truth.plant")
     ctx.outputs["ground_truth.pose"] = "ground_truth.pose"
     estimates: dict[str, str] = {}
+    entries: list[EstimatorEntry] = []
     for kind, table in (("estimators", sc.estimators), ("fusers", sc.fusers)):
         for name, spec in table.items():
-            _, ports = _add(kind, name, spec, ctx, claimed, wiring)
-            estimates |= {f"est.{name}.{port}": path for port, path in ports.items()
-                          if ctx.outputs.get(f"{name}.{port}") == path}
+            cls, ports = _add(kind, name, spec, ctx, claimed, wiring)
+            outs = {port: path for port, path in ports.items()
+                    if ctx.outputs.get(f"{name}.{port}") == path}
+            estimates |= {f"est.{name}.{port}": path for port, path in outs.items()}
+            entries.append(EstimatorEntry(name, cls, spec.params, outs))
 
     feedback = "ground_truth.pose" if sc.feedback == "ground_truth" else \
         ctx.outputs.get(sc.feedback, sc.feedback)
@@ -188,5 +206,18 @@ def _assemble(sc: Scenario) -> Assembly:
     _check_disturbances(sc, claimed)
     _add_watch_and_trace(b, devs, {"est.feedback": feedback} | devs.taps | estimates,
                          task_ports["target"])
+    if entries:
+        _add_estimate_log(b, entries, sc.metrics.truth_rate_hz)
     path_mm, closed = task_cls.path_mm(task_spec.params, scenario_dir, sc.file)
-    return Assembly(b.build(), path_mm, closed, info, task_cls, task_spec.params)
+    return Assembly(b.build(), path_mm, closed, info, task_cls, task_spec.params, tuple(entries))
+
+
+def _add_estimate_log(b: GraphBuilder, entries: list[EstimatorEntry],
+                      truth_rate_hz: float) -> None:
+    paths = {path for e in entries for path in e.ports.values()}
+    log = EstimateLog(ESTIMATE_LOG, {p: b.output_port(p).msg_type for p in sorted(paths)},
+                      truth_rate_hz)
+    b.add(log)
+    b.connect("plant.state", f"{ESTIMATE_LOG}.truth")
+    for path, port in log.ports.items():
+        b.connect(path, f"{ESTIMATE_LOG}.{port}")

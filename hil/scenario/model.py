@@ -7,6 +7,7 @@ component's ``Params`` dataclass by the loader.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -115,8 +116,13 @@ class MetricsSpec:
     """Rows before this simulated time are not scored (s): the approach onto the path."""
     reach_tolerance_mm: float = 0.0
     """> 0: also report when and how often the tip came this close to its target (mm)."""
+    truth_rate_hz: float = 100.0
+    """Rate at which ground truth is sampled to score estimators at their sample times (Hz);
+    only in scenarios with estimators or fusers."""
 
     def __post_init__(self) -> None:
+        if not (self.truth_rate_hz > 0 and math.isfinite(self.truth_rate_hz)):
+            raise ParamError("truth_rate_hz", "a rate > 0 Hz", self.truth_rate_hz)
         if self.start_s < 0:
             raise ParamError("start_s", "a time >= 0 s", self.start_s)
         if self.reach_tolerance_mm < 0:
