@@ -20,7 +20,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from controllers.cc_kinematics import ChamberCCModel, KinematicModel, TendonCCModel
+from hil.cc_models import ChamberCCModel, KinematicModel, TendonCCModel
 from hil.components import AssemblyContext, Controller
 from hil.errors import HilError
 from hil.messages import ActuatorCommand, ActuatorState, Target, TipPose

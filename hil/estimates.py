@@ -161,8 +161,11 @@ class EstimateRun:
     def __init__(self, messages: Mapping[str, Sequence[Message]], truth: Sequence[PlantState],
                  table: Table, ports: Mapping[str, Mapping[str, str]],
                  types: Mapping[str, type[Message]], start_s: float = 0.0,
-                 scenario_dir: str = ".") -> None:
+                 scenario_dir: str = ".", states: Mapping[str, Any] | None = None) -> None:
         self._messages = messages
+        self.states = dict(states or {})
+        """Run-time state of each estimator node named like its estimator (e.g. the factors a
+        fuser added, for an offline reference), for its own ``metrics`` hook."""
         self.ports = ports
         """Estimator name -> {output port: path} of every estimator and fuser of the run."""
         self.types = types
@@ -277,7 +280,7 @@ def pose_metrics(run: EstimateRun, path: str) -> dict[str, float]:
     out |= {"position_rmse_mm": float(np.sqrt(np.mean(dist ** 2))),
             "position_mean_mm": float(np.mean(dist)), "position_max_mm": float(np.max(dist))}
     if np.all(np.isfinite(lat)):
-        out["latency_mean_s"] = float(np.mean(lat))
+        out["latency_mean_s"] = round(float(np.mean(lat)), 9)  # no -4e-16 s from float sums
     out |= trajectory_metrics(t, pos, rot, true_pos, true_rot)
     out |= nees_consistency(err, cov).as_dict()
     return out

@@ -158,3 +158,24 @@ class TissueContact(Message):
     force_n: float
     indentation_mm: float
     impedance_ohm: float
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class FusedPose(PoseEstimate):
+    """A fuser's tip pose: ``dead_reckoning_s`` is how long since the newest absolute
+    measurement it used was sampled (s; inf before the first), so a consumer can see when the
+    estimate rests on motion alone."""
+
+    dead_reckoning_s: float = math.inf
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Event(Message):
+    """Something worth a line in the log: loss of track, a rejected measurement, a fault.
+
+    ``kind`` is a short machine-readable tag (``"rejected"``, ``"lost_track"``), ``source`` the
+    component or sensor it concerns, ``text`` a human-readable sentence."""
+
+    kind: str
+    source: str
+    text: str

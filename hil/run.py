@@ -99,7 +99,9 @@ def score_estimators(sc: Scenario, assembly: Assembly, runtime: Runtime,
     scenario_dir = str(Path(sc.file).parent) if sc.file else "."
     run = EstimateRun(log.state.messages, log.state.truth, table,
                       {e.name: e.ports for e in assembly.estimators}, types,
-                      start_s=sc.metrics.start_s, scenario_dir=scenario_dir)
+                      start_s=sc.metrics.start_s, scenario_dir=scenario_dir,
+                      states={e.name: runtime.contexts[e.name].state for e in assembly.estimators
+                              if e.name in runtime.contexts})
     return {e.name: e.cls.metrics(e.name, e.params, run) for e in assembly.estimators}
 
 

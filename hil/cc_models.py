@@ -1,14 +1,14 @@
-"""The controller's own kinematic models: constant curvature in actuator units.
+"""Nominal kinematic models in actuator units: constant curvature (for controllers and fusion).
 
-These are what a model-based controller *believes* (Eq. 3.2, 3.19, 3.20-3.21, 6.41); the plant
-may differ. Each model maps actuator positions q (n,) to the tip position (3,) mm and gives the
-analytic Jacobian dp/dq (3, n).
+These are what a model-based controller or a fuser *believes* (Eq. 3.2, 3.19, 3.20-3.21,
+6.41); the plant may differ. Each model maps actuator positions q (n,) to the tip position (3,)
+mm and gives the analytic Jacobian dp/dq (3, n).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Literal, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -56,3 +56,23 @@ class ChamberCCModel:
     def jacobian(self, q: FloatArray) -> FloatArray:
         j_len = kinematics.chamber_lengths_jacobian(self._lengths(q), self.chamber_offset_mm)
         return j_len / np.asarray(self.steps_per_mm)[None, :]
+
+
+@dataclass(frozen=True)
+class NominalModelParams:
+    """A scenario table naming a nominal CC model and its datasheet parameters."""
+
+    model: Literal["tendon_planar", "pneumatic_3ch"] = "pneumatic_3ch"
+    length_mm: float = 90.0
+    """Bendable length (mm), nominal."""
+    tendon_spacing_mm: float = 2.0
+    """Tendon spacing (mm), tendon model only."""
+    chamber_offset_mm: float = 4.0
+    """Chamber offset (mm), pneumatic model only."""
+    steps_per_mm: tuple[float, float, float] = (100.0, 100.0, 100.0)
+    """Linear stepper map of Eq. 6.41 (steps/mm), pneumatic model only."""
+
+    def build(self) -> KinematicModel:
+        if self.model == "tendon_planar":
+            return TendonCCModel(self.length_mm, self.tendon_spacing_mm)
+        return ChamberCCModel(self.length_mm, self.chamber_offset_mm, self.steps_per_mm)

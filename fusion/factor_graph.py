@@ -1,0 +1,250 @@
+"""Fixed-lag factor-graph smoothing of the tip pose (GTSAM), measurement by measurement.
+
+States are tip positions ``X(k)`` (``gtsam.Point3``, mm, base frame) on a fixed time grid
+``t_k = k / rate_hz``. Every sensor of the thesis measures the tip position (the EM sensor also
+its orientation, which the controllers do not use), and a position state keeps the motion
+factors in the base frame, so an unobserved orientation cannot leak into the position.
+Each step adds only the new factors (GTSAM's python examples): the motion between the two
+newest states, and the measurements that arrived since, each attached to the state nearest
+its *sample* time, so a late measurement lands where its data were taken:
+
+* absolute positions (EM, FBG-ELM, FBG shape tip, aligned SLAM): ``PriorFactorPoint3`` on X(k);
+* relative motion (consecutive SLAM/VO poses, the kinematic model's predicted motion from the
+  actuators): ``BetweenFactorPoint3``.
+
+Absolute factors carry a robust kernel (Huber or Cauchy) and are first gated on their
+innovation: a measurement whose Mahalanobis distance to the current estimate exceeds the
+``gate`` quantile is rejected and logged, not averaged in (a SLAM jump after relocalisation, an
+EM sensor at the edge of the field). A measurement older than the smoother's window is counted
+and dropped. The smoother is ``gtsam.IncrementalFixedLagSmoother`` (iSAM2 underneath); the
+output is the newest state with its marginal covariance. Every factor is also kept (``log``) so
+that an offline full-batch Levenberg-Marquardt over the whole run can be the reference.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+from scipy.stats import chi2
+
+FloatArray = NDArray[np.float64]
+
+
+def X(k: int) -> int:  # noqa: N802 - GTSAM's symbol-key convention
+    """Symbol key of the state at grid index ``k``."""
+    return int(gtsam.symbol("x", k))
+
+
+@dataclass(frozen=True)
+class FactorGraphConfig:
+    """Grid, window, robustness and the motion prior between states."""
+
+    rate_hz: float = 50.0
+    """State (and output) rate (Hz); a measurement attaches to the nearest grid time."""
+    lag_s: float = 2.0
+    """Smoother window (s): later measurements are inserted, older ones dropped."""
+    kernel: Literal["huber", "cauchy", "none"] = "huber"
+    kernel_k: float = 1.345
+    """Robust kernel threshold on the whitened error (sigmas)."""
+    gate_probability: float = 0.9999
+    """Absolute measurements beyond this chi-square quantile of their innovation are rejected."""
+    relock_after: int = 10
+    """After this many rejections in a row from one source, its next measurement is taken
+    anyway (the estimate, not the sensor, may be what went wrong)."""
+    random_walk_mm_per_sqrt_s: float = 20.0
+    """Position random walk between states when no motion is known (mm/√s)."""
+    initial_sigma_mm: float = 50.0
+    """Prior on the first state, about the initial guess (mm, per axis)."""
+    relinearize_threshold_mm: float = 0.05
+    """iSAM2 relinearises a state that moved more than this (mm), checked at every update, so
+    the robust kernels' weights follow the estimate as a batch solution's would (to a few µm;
+    1e-3 mm gets within ~1 µm at 3-5x the cost)."""
+
+    def __post_init__(self) -> None:
+        for name in ("rate_hz", "lag_s", "kernel_k", "random_walk_mm_per_sqrt_s",
+                     "initial_sigma_mm"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v}")
+        if not 0.5 < self.gate_probability < 1.0:
+            raise ValueError(f"gate_probability must be in (0.5, 1), got {self.gate_probability}")
+        if self.lag_s * self.rate_hz < 2:
+            raise ValueError(f"lag_s ({self.lag_s} s) must span at least 2 states at "
+                             f"{self.rate_hz} Hz")
+
+
+@dataclass
+class Counters:
+    """What happened to the measurements, per source name."""
+
+    accepted: dict[str, int] = field(default_factory=dict)
+    rejected: dict[str, int] = field(default_factory=dict)
+    dropped_late: dict[str, int] = field(default_factory=dict)
+    relocked: dict[str, int] = field(default_factory=dict)
+    invalid: dict[str, int] = field(default_factory=dict)
+    """Measurements without a finite position and positive-definite covariance."""
+    in_a_row: dict[str, int] = field(default_factory=dict)
+
+    def bump(self, table: dict[str, int], source: str) -> None:
+        table[source] = table.get(source, 0) + 1
+
+
+@dataclass(frozen=True)
+class LoggedFactor:
+    """One factor as added (for the offline batch): its keys' grid indices and the factor."""
+
+    ks: tuple[int, ...]
+    factor: gtsam.NonlinearFactor
+
+
+class FixedLagGraph:
+    """The smoother and its bookkeeping: grid states, gates and counters."""
+
+    def __init__(self, config: FactorGraphConfig, initial_mm: FloatArray) -> None:
+        self.config = config
+        self.dt_s = 1.0 / config.rate_hz
+        isam = gtsam.ISAM2Params()
+        isam.relinearizeSkip = 1
+        isam.setRelinearizeThreshold(config.relinearize_threshold_mm)
+        self.smoother = gtsam.IncrementalFixedLagSmoother(config.lag_s, isam)
+        self.k_latest = -1
+        self.estimate = np.asarray(initial_mm, dtype=float).copy()
+        self.cov = np.eye(3) * config.initial_sigma_mm ** 2
+        self.counters = Counters()
+        self.log: list[LoggedFactor] = []
+        self.last_absolute_s = -math.inf
+        self._graph = gtsam.NonlinearFactorGraph()
+        self._values = gtsam.Values()
+        self._stamps: dict[int, float] = {}
+        self._gate = float(chi2.ppf(config.gate_probability, 3))
+
+    # --------------------------------------------------------------------- grid
+    def index(self, t_s: float) -> int:
+        """Grid index nearest ``t_s``."""
+        return int(round(t_s * self.config.rate_hz))
+
+    def oldest_alive(self) -> int:
+        """Oldest grid index still inside the window (measurements there are inserted)."""
+        return max(0, self.k_latest - int(self.config.lag_s * self.config.rate_hz) + 1)
+
+    def add_state(self, k: int, motion_mm: FloatArray | None = None,
+                  motion_cov_mm2: FloatArray | None = None) -> None:
+        """Create X(k) = X(k-1) + motion (k = k_latest + 1), with the motion's covariance, or a
+        random walk when ``motion_mm`` is None. The first state gets the initial prior."""
+        if k != self.k_latest + 1:
+            raise ValueError(f"states are added in order: expected {self.k_latest + 1}, got {k}")
+        if k == 0:
+            noise = gtsam.noiseModel.Isotropic.Sigma(3, self.config.initial_sigma_mm)
+            self._add(gtsam.PriorFactorPoint3(X(0), self.estimate, noise), (0,))
+            guess = self.estimate
+        else:
+            if motion_mm is None:
+                sigma = self.config.random_walk_mm_per_sqrt_s * math.sqrt(self.dt_s)
+                motion_mm, motion_cov_mm2 = np.zeros(3), np.eye(3) * sigma ** 2
+            assert motion_cov_mm2 is not None
+            noise = gtsam.noiseModel.Gaussian.Covariance(np.asarray(motion_cov_mm2, float))
+            motion = np.asarray(motion_mm, dtype=float)
+            self._add(gtsam.BetweenFactorPoint3(X(k - 1), X(k), motion, noise), (k - 1, k))
+            guess = self.estimate + motion
+        self._values.insert(X(k), guess)
+        self._stamps[X(k)] = k * self.dt_s
+        self.k_latest = k
+
+    # -------------------------------------------------------------- measurements
+    def _where(self, t_sample_s: float, source: str) -> int | None:
+        """The grid index a measurement sampled at ``t_sample_s`` attaches to, or None (too old:
+        counted as dropped). Measurements ahead of the newest state attach to it."""
+        k = min(self.index(t_sample_s), self.k_latest)
+        if k < self.oldest_alive() or k < 0:
+            self.counters.bump(self.counters.dropped_late, source)
+            return None
+        return k
+
+    def _robust(self, base: gtsam.noiseModel.Base) -> gtsam.noiseModel.Base:
+        c = self.config
+        if c.kernel == "none":
+            return base
+        m = (gtsam.noiseModel.mEstimator.Huber.Create(c.kernel_k) if c.kernel == "huber"
+             else gtsam.noiseModel.mEstimator.Cauchy.Create(c.kernel_k))
+        return gtsam.noiseModel.Robust.Create(m, base)
+
+    def _gated(self, d2: float, source: str) -> bool:
+        """True when the measurement is rejected (and counted); re-lock after a long run."""
+        c = self.counters
+        if d2 <= self._gate:
+            c.in_a_row[source] = 0
+            return False
+        if c.in_a_row.get(source, 0) >= self.config.relock_after:
+            c.in_a_row[source] = 0
+            c.bump(c.relocked, source)
+            return False
+        c.bump(c.in_a_row, source)
+        c.bump(c.rejected, source)
+        return True
+
+    def add_position(self, t_sample_s: float, position_mm: FloatArray, cov_mm2: FloatArray,
+                     source: str) -> bool:
+        """An absolute tip position; False when rejected (gate) or dropped (too old)."""
+        k = self._where(t_sample_s, source)
+        if k is None:
+            return False
+        z = np.asarray(position_mm, dtype=float)
+        cov = np.asarray(cov_mm2, dtype=float)
+        innov = z - self.estimate
+        if self._gated(float(innov @ np.linalg.solve(cov + self.cov, innov)), source):
+            return False
+        noise = self._robust(gtsam.noiseModel.Gaussian.Covariance(cov))
+        self._add(gtsam.PriorFactorPoint3(X(k), z, noise), (k,))
+        self.counters.bump(self.counters.accepted, source)
+        self.last_absolute_s = max(self.last_absolute_s, t_sample_s)
+        return True
+
+    def add_relative(self, t0_s: float, t1_s: float, motion_mm: FloatArray,
+                     cov_mm2: FloatArray, source: str) -> bool:
+        """Relative motion (mm, base frame) from the state at ``t0_s`` to the one at ``t1_s``."""
+        k0, k1 = self._where(t0_s, source), self._where(t1_s, source)
+        if k0 is None or k1 is None or k0 == k1:
+            return False
+        noise = self._robust(gtsam.noiseModel.Gaussian.Covariance(np.asarray(cov_mm2, float)))
+        self._add(gtsam.BetweenFactorPoint3(X(k0), X(k1), np.asarray(motion_mm, float), noise),
+                  (k0, k1))
+        self.counters.bump(self.counters.accepted, source)
+        return True
+
+    def _add(self, factor: gtsam.NonlinearFactor, ks: tuple[int, ...]) -> None:
+        self._graph.add(factor)
+        self.log.append(LoggedFactor(ks, factor))
+
+    # -------------------------------------------------------------------- solve
+    def update(self) -> None:
+        """Send the pending factors and states to the smoother; refresh the newest estimate."""
+        if self.k_latest < 0:
+            return
+        stamps = gtsam.FixedLagSmootherKeyTimestampMap()
+        for key, t in self._stamps.items():
+            stamps.insert((key, t))
+        self.smoother.update(self._graph, self._values, stamps)
+        self._graph = gtsam.NonlinearFactorGraph()
+        self._values = gtsam.Values()
+        self._stamps = {}
+        key = X(self.k_latest)
+        self.estimate = np.asarray(self.smoother.calculateEstimatePoint3(key), dtype=float)
+        self.cov = np.asarray(self.smoother.marginalCovariance(key), dtype=float)
+
+
+def batch_solve(log: list[LoggedFactor], guesses: dict[int, FloatArray]) -> gtsam.Values:
+    """Offline reference: Levenberg-Marquardt over every logged factor of the run."""
+    graph = gtsam.NonlinearFactorGraph()
+    for f in log:
+        graph.add(f.factor)
+    values = gtsam.Values()
+    for k, p in guesses.items():
+        values.insert(X(k), np.asarray(p, dtype=float))
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(50)
+    return gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
