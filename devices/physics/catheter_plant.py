@@ -4,8 +4,9 @@ Thesis §5.4-§5.7. Actuators [knob_rad, rotation_rad, insertion_mm]. Each physi
 handle actuators slew, the transmission updates its hysteresis memory, and the ground truth is
 the true PCC shape (``catheter.py``) displaced by pulsatile flow / pushes and held back by the
 left-atrium wall (``la_phantom.py``). ``fixture_deg`` clamps the bendable section into one of the
-rigid grooves of §5.7.2 (``fixtures.py``) instead. The node also emits ``contact``
-(`TissueContact`: force, impedance) for the ablation logic of §5.6.3.
+rigid grooves of §5.7.2 (``fixtures.py``) instead; ``fixture_schedule_deg`` moves it from groove
+to groove, one every ``fixture_dwell_s`` (the shape-sensing test of §5.7.2 in one run). The node
+also emits ``contact`` (`TissueContact`: force, impedance) for the ablation logic of §5.6.3.
 """
 
 from __future__ import annotations
@@ -50,6 +51,10 @@ class CatheterPlantParams(CatheterParams):
     """False: the tip moves freely (shape-sensing and path-following tests)."""
     fixture_deg: float | None = None
     """Hold the bendable section in a rigid groove of this signed angle (0-105°, §5.7.2)."""
+    fixture_schedule_deg: tuple[float, ...] = ()
+    """Grooves (signed deg) visited in turn, ``fixture_dwell_s`` each; the last one is kept."""
+    fixture_dwell_s: float = 2.0
+    """Time in each groove of ``fixture_schedule_deg`` (s)."""
     push_compliance_mm_per_n: float = 25.0
     """Tip displacement per newton of an external ``push`` (mm/N) (assumed)."""
 
@@ -60,6 +65,24 @@ class CatheterPlantParams(CatheterParams):
                              f"{self.fixture_deg}")
         if self.push_compliance_mm_per_n < 0:
             raise ValueError("push_compliance_mm_per_n must be >= 0")
+        if self.fixture_schedule_deg:
+            if self.fixture_deg is not None:
+                raise ValueError("give fixture_deg or fixture_schedule_deg, not both")
+            bad = [a for a in self.fixture_schedule_deg if not abs(a) <= fixtures.MAX_ANGLE_DEG]
+            if bad:
+                raise ValueError(f"fixture_schedule_deg: every angle must be within "
+                                 f"±{fixtures.MAX_ANGLE_DEG}°, got {bad}")
+            if not (math.isfinite(self.fixture_dwell_s) and self.fixture_dwell_s > 0):
+                raise ValueError(f"fixture_dwell_s must be a time > 0 s, got "
+                                 f"{self.fixture_dwell_s}")
+
+    def fixture_at(self, t_s: float) -> float | None:
+        """The groove angle (deg) holding the section at time ``t_s``, None when free."""
+        sched = self.fixture_schedule_deg
+        if not sched:
+            return self.fixture_deg
+        k = min(max(int(t_s / self.fixture_dwell_s + 1e-9), 0), len(sched) - 1)
+        return float(sched[k])
 
 
 @dataclass(frozen=True, eq=False)
@@ -108,7 +131,7 @@ class CatheterRobot:
         """(what the pose depends on: distal values, and the time with events; the pose)."""
         self._check = AdvanceCheck(3)
         self._plans: dict[tuple[float, ...], Any] = {}  # lengths -> backbone sampling plan
-        self._planar_memo: tuple[float, _Planar] | None = None
+        self._planar_memo: tuple[tuple[float, float | None], _Planar] | None = None
         self._free_contact = la_phantom.contact(params.phantom, params.phantom.center_mm)
         """The contact of a disabled phantom (free: the tip at the centre)."""
 
@@ -203,7 +226,8 @@ class CatheterRobot:
         if distal is None:
             distal = cath.transmit(p, np.zeros(3), state.actuator_position)
         values = distal.tolist()
-        key = (value_key(values), state.time_s if self.events else None)
+        key = (value_key(values), state.time_s if self.events else None,
+               p.fixture_at(state.time_s))
         held = self._pose_memo  # the pose depends on the distal values (and time, with events)
         if held is not None and held[0] == key:
             self._memo = (state, held[1])
@@ -216,7 +240,7 @@ class CatheterRobot:
         p = self.params
         dl, rot, insertion = distal
         rot_tip = p.torsion_k * rot
-        planar = self._planar(dl)
+        planar = self._planar(dl, p.fixture_at(state.time_s))
         c, s = math.cos(rot_tip), math.sin(rot_tip)
         x_tip = planar.x_tip  # Eq. 5.10: the backbone ends at the rigid tip
         tip = [x_tip * c, x_tip * s, planar.z_tip + insertion]
@@ -246,15 +270,16 @@ class CatheterRobot:
         return CatheterPose(pts[-1], _frozen_own(rotation), pts, planar.kappa, planar.lengths,
                             contact)
 
-    def _planar(self, distal_dl_mm: float) -> _Planar:
-        """The shape in its bending plane for a distal tendon displacement (memoised for the
-        last one: it holds while the knob is in its play)."""
+    def _planar(self, distal_dl_mm: float, fixture_deg: float | None = None) -> _Planar:
+        """The shape in its bending plane for a distal tendon displacement, or held in the
+        groove ``fixture_deg`` (memoised for the last one: it holds while the knob is in its
+        play)."""
         memo = self._planar_memo
-        if memo is not None and memo[0] == distal_dl_mm:
+        if memo is not None and memo[0] == (distal_dl_mm, fixture_deg):
             return memo[1]
         p = self.params
-        if p.fixture_deg is not None:
-            kappa, lengths = fixtures.groove_segments(p.fixture_deg, p.bendable_length_mm)
+        if fixture_deg is not None:
+            kappa, lengths = fixtures.groove_segments(fixture_deg, p.bendable_length_mm)
         else:
             theta = cath.tip_bend_rad(p, distal_dl_mm)
             kappa, lengths = cath.segment_curvatures(p, theta), cath.segment_lengths(p)
@@ -269,7 +294,7 @@ class CatheterRobot:
         out = _Planar(frozen(kappa), frozen(lengths),
                       np.stack([x_p, z_p, np.ones_like(x_p), weight], 1),
                       float(x_p[-1]), float(z_p[-1]), math.cos(th), math.sin(th))
-        self._planar_memo = (distal_dl_mm, out)
+        self._planar_memo = ((distal_dl_mm, fixture_deg), out)
         return out
 
     def tip_position_mm(self, state: RobotState) -> FloatArray:
