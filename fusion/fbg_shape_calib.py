@@ -136,7 +136,7 @@ fiber = "multicore_3x21"
 rate_hz = {rate_hz}
 noise_pm = {noise_pm}
 [controller]
-type = "hold"
+type = "scripted"
 [reference]
 path = "circle"
 mode = "waypoints"
