@@ -262,3 +262,37 @@ class FbgShape(Estimator):
             ctx.builder.connect(ctx.output(p.em_sensor, f"estimators.{name}.em_sensor"),
                                 f"{name}.em")
         return {"shape": f"{name}.shape", "pose": f"{name}.pose"}
+
+    @classmethod
+    def metrics(cls, name: str, params: Any, run: Any) -> dict[str, Any]:
+        """The pose scores of the base class plus the three shape errors of §5.7.2-5.7.3,
+        each beside the thesis's figure, and the NEES of the scored (still) tips."""
+        from hil.estimates import nees_consistency
+
+        out: dict[str, Any] = dict(super().metrics(name, params, run))
+        shapes = [m for m in run.messages(f"{name}.shape")
+                  if isinstance(m, ShapeEstimate) and m.t_sample_s >= run.start_s]
+        if not shapes or len(run.truth_t_s) < 2 or run.truth_backbone_mm.size == 0:
+            return out
+        scores = fm.shape_errors(
+            [m.t_sample_s for m in shapes], [m.window_s for m in shapes], shapes[0].s_mm,
+            np.stack([m.backbone_mm for m in shapes]),
+            np.stack([m.bend_angle_deg for m in shapes]),
+            np.stack([m.tip_position_mm for m in shapes]), run.truth_t_s,
+            run.truth_backbone_mm, run.truth_position_mm)
+        out |= scores
+        out |= {"thesis_bend_angle_error_mean_deg": 2.33, "thesis_along_bend_error_mean_mm": 0.63,
+                "thesis_tip_error_mean_mm": 1.64}
+        poses = [m for m in run.messages(f"{name}.pose")
+                 if isinstance(m, PoseEstimate) and m.t_sample_s >= run.start_s]
+        if poses:
+            t = np.array([m.t_sample_s for m in poses])
+            win = {m.t_sample_s: m.window_s for m in shapes}
+            still = fm.still_mask(t, np.array([win.get(x, 0.0) for x in t]), run.truth_t_s,
+                                  run.truth_backbone_mm)
+            if still.sum() >= 2:
+                pos = np.stack([m.position_mm for m in poses])[still]
+                cov = np.stack([m.position_cov_mm2 for m in poses])[still]
+                err = pos - run.truth_pose_at(t[still])[0]
+                out |= nees_consistency(err, cov).as_dict("still_nees")
+        return out

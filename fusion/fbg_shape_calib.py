@@ -70,29 +70,32 @@ def fit_calibration(straight_scans_nm: ArrayLike, fixture_scans_nm: dict[float, 
     if not inside.any():
         raise ValueError("no grating lies fully on the groove arc: check arc_margin_mm")
     ang = 2.0 * np.pi * np.arange(CORES) / CORES
-    rows, ys = [], []
+    rows, ys, fit = [], [], []
     for angle, scans in sorted(fixture_scans_nm.items()):
         if angle == 0.0:
             continue
         m = _good_scans(scans, f"{angle}°").mean(axis=0)
         y = (m - lam0) / lam0
         y = y - y.mean(axis=0)  # common mode removed (Σ a_c = 0 for cores at 120°)
-        kappa = groove_mean_curvature_per_mm(angle, s, grating_length_mm)[inside]
+        kappa = groove_mean_curvature_per_mm(angle, s, grating_length_mm)
         for c in range(CORES):
             rows.append(np.column_stack([kappa * math.cos(ang[c]), -kappa * math.sin(ang[c])]))
-            ys.append(y[c, inside])
+            ys.append(y[c])
+            fit.append(inside)
     if not rows:
         raise ValueError("calibration needs at least one bent fixture besides 0°")
-    x, yv = np.vstack(rows), np.concatenate(ys)
+    x_all, y_all, on_arc = np.vstack(rows), np.concatenate(ys), np.concatenate(fit)
+    x, yv = x_all[on_arc], y_all[on_arc]
     pq, *_ = np.linalg.lstsq(x, yv, rcond=None)
     gain, roll = float(np.hypot(*pq)), float(math.atan2(pq[1], pq[0]))
     resid = yv - x @ pq
-    dof = max(yv.size - 2, 1)
-    sigma2 = float(resid @ resid) / dof
+    sigma2 = float(resid @ resid) / max(yv.size - 2, 1)
     cov = sigma2 * np.linalg.inv(x.T @ x)
     u = pq / gain
     gain_rel_std = float(math.sqrt(u @ cov @ u)) / gain
-    # a residual of relative shift r on one core is a curvature error of about r / G
+    # model error: the fit residual on the arc; a relative shift r is a curvature r / G. (Over
+    # every grating it would be dominated by the arc ends, where the drawing's step curvature
+    # is not what a grating spanning the step sees: far too pessimistic for the others.)
     resid_kappa = float(math.sqrt(sigma2)) / gain
     a = gain * np.column_stack([np.cos(roll + ang), np.sin(roll + ang)])
     return ShapeCalibration(
@@ -137,6 +140,7 @@ rate_hz = {rate_hz}
 noise_pm = {noise_pm}
 [controller]
 type = "scripted"
+waypoints = [[0.0, 0.0, 0.0, 0.0]]
 [reference]
 path = "circle"
 mode = "waypoints"

@@ -246,3 +246,79 @@ def rigid_registration(src: ArrayLike, dst: ArrayLike) -> tuple[FloatArray, Floa
     t = cb - r @ ca
     res = float(np.sqrt(np.mean(np.sum((a @ r.T + t - b) ** 2, axis=1))))
     return r, t, res
+
+
+# ------------------------------------------------------------------ scoring against truth
+
+
+def _polyline_at(points: FloatArray, s_mm: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Points (k, 3) and bend angles from +z (k,) rad at arc positions of a truth polyline.
+
+    Positions are interpolated along the chords; tangent angles between chord midpoints (a
+    chord of an arc is parallel to the arc's tangent at its middle), 0 at the base.
+    """
+    chords = np.diff(points, axis=0)
+    lengths = np.linalg.norm(chords, axis=1)
+    s_pts = np.concatenate([[0.0], np.cumsum(lengths)])
+    pos = np.column_stack([np.interp(s_mm, s_pts, points[:, i]) for i in range(3)])
+    ang = np.arccos(np.clip(chords[:, 2] / lengths, -1.0, 1.0))
+    s_mid = 0.5 * (s_pts[1:] + s_pts[:-1])
+    bend = np.interp(s_mm, np.concatenate([[0.0], s_mid]), np.concatenate([[0.0], ang]))
+    return pos, bend
+
+
+def shape_errors(t_sample_s: ArrayLike, window_s: ArrayLike, s_mm: ArrayLike,
+                 backbone_mm: ArrayLike, bend_angle_deg: ArrayLike, tip_mm: ArrayLike,
+                 truth_t_s: ArrayLike, truth_backbone_mm: ArrayLike, truth_tip_mm: ArrayLike,
+                 still_mm: float = 0.05) -> dict[str, float]:
+    """The three figures of §5.7.2-5.7.3 over the estimates whose window saw a still shape.
+
+    Estimates (n): sample times, averaging windows, grating positions (k,), points (n, k, 3),
+    bend angles (n, k) deg, tips (n, 3); truth (m) at its own times, backbones (m, p, 3) base
+    first with tangent +z at the base (the plant's frame), tips (m, 3). An estimate is scored
+    against the truth sample nearest its sample time, if the truth backbone moved less than
+    ``still_mm`` over its window (a groove change inside the window is not a shape error).
+    Returns the mean bend-angle error over all gratings (deg), the mean point distance along
+    the bend (mm), the mean tip error (mm) and how many estimates were scored.
+    """
+    t = np.asarray(t_sample_s, dtype=float)
+    tt = np.asarray(truth_t_s, dtype=float)
+    tb = np.asarray(truth_backbone_mm, dtype=float)
+    s = np.asarray(s_mm, dtype=float)
+    pts, ang = np.asarray(backbone_mm, dtype=float), np.asarray(bend_angle_deg, dtype=float)
+    tips, ttip = np.asarray(tip_mm, dtype=float), np.asarray(truth_tip_mm, dtype=float)
+    still = still_mask(t, window_s, tt, tb, still_mm)
+    i_mid = _nearest(tt, t)
+    angle_err, along_err, tip_err = [], [], []
+    for j in np.flatnonzero(still):
+        true_pts, true_bend = _polyline_at(tb[i_mid[j]], s)
+        angle_err.append(np.abs(ang[j] - np.degrees(true_bend)))
+        along_err.append(np.linalg.norm(pts[j] - true_pts, axis=1))
+        tip_err.append(float(np.linalg.norm(tips[j] - ttip[i_mid[j]])))
+    if not tip_err:
+        return {"shape_estimates_scored": 0}
+    return {"bend_angle_error_mean_deg": float(np.mean(angle_err)),
+            "along_bend_error_mean_mm": float(np.mean(along_err)),
+            "tip_error_mean_mm": float(np.mean(tip_err)),
+            "tip_error_max_mm": float(np.max(tip_err)),
+            "shape_estimates_scored": len(tip_err)}
+
+
+def _nearest(tt: FloatArray, x: FloatArray) -> NDArray[np.intp]:
+    """Index of the truth sample nearest each time (truth times increasing)."""
+    i = np.clip(np.searchsorted(tt, x), 1, len(tt) - 1)
+    return np.where(np.abs(tt[i - 1] - x) <= np.abs(tt[i] - x), i - 1, i)
+
+
+def still_mask(t_sample_s: ArrayLike, window_s: ArrayLike, truth_t_s: ArrayLike,
+               truth_backbone_mm: ArrayLike, still_mm: float = 0.05) -> NDArray[np.bool_]:
+    """Estimates (n,) whose averaging window lies in the truth and saw the backbone move less
+    than ``still_mm`` (no groove change inside it)."""
+    t = np.asarray(t_sample_s, dtype=float)
+    half = 0.5 * np.asarray(window_s, dtype=float)
+    tt, tb = np.asarray(truth_t_s, dtype=float), np.asarray(truth_backbone_mm, dtype=float)
+    inside = (t - half >= tt[0]) & (t + half <= tt[-1])
+    i_mid, i_lo, i_hi = _nearest(tt, t), _nearest(tt, t - half), _nearest(tt, t + half)
+    lo = np.max(np.linalg.norm(tb[i_lo] - tb[i_mid], axis=2), axis=1)
+    hi = np.max(np.linalg.norm(tb[i_hi] - tb[i_mid], axis=2), axis=1)
+    return inside & (np.maximum(lo, hi) <= still_mm)
