@@ -119,3 +119,27 @@ def test_catheter_fixture_schedule_switches_grooves() -> None:
         CatheterPlantParams(fixture_deg=10.0, fixture_schedule_deg=(30.0,))
     with pytest.raises(ValueError, match="fixture_dwell_s"):
         CatheterPlantParams(fixture_schedule_deg=(30.0,), fixture_dwell_s=0.0)
+
+
+def test_tip_covariance_from_wavelength_noise_is_consistent(lam0: np.ndarray) -> None:
+    """Noise-only case: NEES of the tip inside its chi-square bounds (no model error terms)."""
+    from fusion.fbg_shape import CODE_STEP_NM, FbgShapeParams, ShapeReconstructor
+    from hil.estimates import nees_consistency
+
+    cal = fm.ShapeCalibration(lambda0_nm=lam0.tolist(), gain_vectors=exact_gains(0.5).tolist(),
+                              grating_s_mm=fm.nominal_grating_s_mm().tolist(), lambda0_std_nm=0.0,
+                              gain_rel_std=0.0, residual_curvature_per_mm=0.0,
+                              spacing_rel_std=0.0)
+    rec = ShapeReconstructor(cal, FbgShapeParams(tip_length_std_mm=0.0, noise_pm=1.0))
+    kv = np.tile([0.02 * math.cos(1.0), 0.02 * math.sin(1.0)], (21, 1))
+    clean = synthetic_nm(lam0, 0.5, kv)
+    true_tip = rec.shape(clean)[3]
+    sigma_nm = math.sqrt(1e-6 + CODE_STEP_NM ** 2 / 12)
+    rng = np.random.default_rng(2)
+    errs, covs = [], []
+    for _ in range(200):
+        kv_hat, _, _, tip, _ = rec.shape(clean + rng.normal(0, sigma_nm, clean.shape))
+        errs.append(tip - true_tip)
+        covs.append(rec.tip_cov(kv_hat, 1))
+    res = nees_consistency(np.array(errs), np.array(covs))
+    assert res.lower <= res.mean <= res.upper, res
