@@ -57,7 +57,8 @@ class ScriptedNode(Node):
                  upper: np.ndarray) -> None:
         super().__init__(name)
         self.params = params
-        rows = np.array(params.waypoints, dtype=float).reshape(len(params.waypoints), -1)
+        rows = (np.array(params.waypoints, dtype=float) if params.waypoints
+                else np.zeros((0, 1 + len(u0))))
         self.t_s = rows[:, 0]
         self.u = rows[:, 1:]
         self.u0, self.lower, self.upper = u0, lower, upper

@@ -30,6 +30,8 @@ class EmulatorNodeState:
     emu: FbgEmulatorState
     clean_nm: NDArray[np.float64]
     plant: PlantState | None = None
+    backbone_mm: NDArray[np.float64] | None = None
+    """The backbone the clean wavelengths were computed for (a still robot reuses them)."""
 
 
 class FbgEmulatorNode(Node):
@@ -56,9 +58,11 @@ class FbgEmulatorNode(Node):
         st: EmulatorNodeState = ctx.state
         plant = ctx.latest("plant")
         if isinstance(plant, PlantState) and plant is not st.plant:
-            profile = CurvatureProfile.from_backbone(plant.backbone_mm)
-            st.clean_nm = self.emulator.clean_wavelengths_nm(profile)
             st.plant = plant
+            if st.backbone_mm is None or not np.array_equal(plant.backbone_mm, st.backbone_mm):
+                profile = CurvatureProfile.from_backbone(plant.backbone_mm)
+                st.clean_nm = self.emulator.clean_wavelengths_nm(profile)
+                st.backbone_mm = plant.backbone_mm
         for data in self.emulator.scan(st.emu, ctx.time_s, st.clean_nm, ctx.rng):
             ctx.send("wire", data)
         ctx.schedule(st.emu.scan_interval_us * 1e-6, self._tick)

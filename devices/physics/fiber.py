@@ -37,6 +37,7 @@ the device table; a grating pushed outside the code range reads "no peak", as on
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -113,19 +114,9 @@ class CurvatureProfile:
         s_pts = np.concatenate([[0.0], np.cumsum(arcs)])
         length = float(s_pts[-1])
         e1, e2 = _base_frame(tangents[0])
-        n_int = pts.shape[0] - 2
-        kx = np.empty(n_int)
-        ky = np.empty(n_int)
-        for i in range(n_int):
-            t0, t1 = tangents[i], tangents[i + 1]
-            kappa = 2.0 * np.sin(0.5 * beta[i]) / (0.5 * (lengths[i] + lengths[i + 1]))
-            u1, u2 = t1 @ e1, t1 @ e2
-            norm = np.hypot(u1, u2)
-            if norm > 1e-15:
-                kx[i], ky[i] = kappa * u1 / norm, kappa * u2 / norm
-            else:
-                kx[i] = ky[i] = 0.0
-            e1, e2 = _transport(e1, e2, t0, t1)
+        kappa = 2.0 * np.sin(0.5 * beta) / (0.5 * (lengths[:-1] + lengths[1:]))
+        kx, ky = _transported_components(tangents.tolist(), e1.tolist(), e2.tolist(),
+                                         kappa.tolist())
         return cls(s_pts[1:-1].copy(), kx, ky, length)
 
     def at(self, s_mm: ArrayLike) -> tuple[FloatArray, FloatArray]:
@@ -144,21 +135,53 @@ def _base_frame(t0: FloatArray) -> tuple[FloatArray, FloatArray]:
     return e1, np.cross(t0, e1)
 
 
-def _transport(
-    e1: FloatArray, e2: FloatArray, t0: FloatArray, t1: FloatArray
-) -> tuple[FloatArray, FloatArray]:
-    """Rotate the frame by the minimal rotation taking tangent t0 to t1 (Rodrigues)."""
-    axis = np.cross(t0, t1)
-    s = float(np.linalg.norm(axis))
-    c = float(t0 @ t1)
+Vec = list[float]
+
+
+def _cross(a: Vec, b: Vec) -> Vec:
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+def _dot(a: Vec, b: Vec) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _transport(e1: Vec, e2: Vec, t0: Vec, t1: Vec) -> tuple[Vec, Vec]:
+    """Rotate the frame by the minimal rotation taking tangent t0 to t1 (Rodrigues).
+
+    Plain floats: the frame is carried vertex by vertex, and 3-vector numpy calls in that loop
+    cost ~20x the arithmetic (the FBG emulator does it every scan).
+    """
+    axis = _cross(t0, t1)
+    s = math.sqrt(_dot(axis, axis))
+    c = _dot(t0, t1)
     if s < 1e-15:
         return e1, e2
-    k = axis / s
+    k = [axis[0] / s, axis[1] / s, axis[2] / s]
 
-    def rot(v: FloatArray) -> FloatArray:
-        return v * c + np.cross(k, v) * s + k * (k @ v) * (1.0 - c)
+    def rot(v: Vec) -> Vec:
+        kv = _cross(k, v)
+        f = _dot(k, v) * (1.0 - c)
+        return [v[i] * c + kv[i] * s + k[i] * f for i in range(3)]
 
     return rot(e1), rot(e2)
+
+
+def _transported_components(tangents: list[Vec], e1: Vec, e2: Vec, kappa: list[float]
+                            ) -> tuple[FloatArray, FloatArray]:
+    """Curvature components (kx, ky) at each interior vertex in the parallel-transported
+    cross-section frame: the next chord's direction projected on the current frame."""
+    n = len(kappa)
+    kx = np.zeros(n)
+    ky = np.zeros(n)
+    for i in range(n):
+        t0, t1 = tangents[i], tangents[i + 1]
+        u1, u2 = _dot(t1, e1), _dot(t1, e2)
+        norm = math.hypot(u1, u2)
+        if norm > 1e-15:
+            kx[i], ky[i] = kappa[i] * u1 / norm, kappa[i] * u2 / norm
+        e1, e2 = _transport(e1, e2, t0, t1)
+    return kx, ky
 
 
 # ------------------------------------------------------------------------ optics
