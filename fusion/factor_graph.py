@@ -30,7 +30,8 @@ from typing import Literal
 import gtsam
 import numpy as np
 from numpy.typing import NDArray
-from scipy.stats import chi2
+
+from fusion.gating import InnovationGate
 
 FloatArray = NDArray[np.float64]
 
@@ -80,15 +81,10 @@ class FactorGraphConfig:
 
 @dataclass
 class Counters:
-    """What happened to the measurements, per source name."""
+    """What happened to the measurements, per source name (rejections: ``FixedLagGraph.gate``)."""
 
     accepted: dict[str, int] = field(default_factory=dict)
-    rejected: dict[str, int] = field(default_factory=dict)
     dropped_late: dict[str, int] = field(default_factory=dict)
-    relocked: dict[str, int] = field(default_factory=dict)
-    invalid: dict[str, int] = field(default_factory=dict)
-    """Measurements without a finite position and positive-definite covariance."""
-    in_a_row: dict[str, int] = field(default_factory=dict)
 
     def bump(self, table: dict[str, int], source: str) -> None:
         table[source] = table.get(source, 0) + 1
@@ -121,7 +117,7 @@ class FixedLagGraph:
         self._graph = gtsam.NonlinearFactorGraph()
         self._values = gtsam.Values()
         self._stamps: dict[int, float] = {}
-        self._gate = float(chi2.ppf(config.gate_probability, 3))
+        self.gate = InnovationGate(config.gate_probability, 3, config.relock_after)
 
     # --------------------------------------------------------------------- grid
     def index(self, t_s: float) -> int:
@@ -173,20 +169,6 @@ class FixedLagGraph:
              else gtsam.noiseModel.mEstimator.Cauchy.Create(c.kernel_k))
         return gtsam.noiseModel.Robust.Create(m, base)
 
-    def _gated(self, d2: float, source: str) -> bool:
-        """True when the measurement is rejected (and counted); re-lock after a long run."""
-        c = self.counters
-        if d2 <= self._gate:
-            c.in_a_row[source] = 0
-            return False
-        if c.in_a_row.get(source, 0) >= self.config.relock_after:
-            c.in_a_row[source] = 0
-            c.bump(c.relocked, source)
-            return False
-        c.bump(c.in_a_row, source)
-        c.bump(c.rejected, source)
-        return True
-
     def add_position(self, t_sample_s: float, position_mm: FloatArray, cov_mm2: FloatArray,
                      source: str) -> bool:
         """An absolute tip position; False when rejected (gate) or dropped (too old)."""
@@ -196,7 +178,7 @@ class FixedLagGraph:
         z = np.asarray(position_mm, dtype=float)
         cov = np.asarray(cov_mm2, dtype=float)
         innov = z - self.estimate
-        if self._gated(float(innov @ np.linalg.solve(cov + self.cov, innov)), source):
+        if self.gate.rejects(float(innov @ np.linalg.solve(cov + self.cov, innov)), source):
             return False
         noise = self._robust(gtsam.noiseModel.Gaussian.Covariance(cov))
         self._add(gtsam.PriorFactorPoint3(X(k), z, noise), (k,))

@@ -28,6 +28,17 @@ model = "pneumatic_3ch"
 length_mm = 90.0
 chamber_offset_mm = 4.0
 steps_per_mm = [100.0, 100.0, 100.0]
+
+[fusers.ekf]
+type = "ekf"
+absolute = ["em_tip.pose"]
+inputs = { command = "controller.command" }
+
+[fusers.ekf.kinematics]
+model = "pneumatic_3ch"
+length_mm = 90.0
+chamber_offset_mm = 4.0
+steps_per_mm = [100.0, 100.0, 100.0]
 """
 
 
@@ -42,8 +53,10 @@ def _scenario(tmp_path: Path, extra: str = "") -> Path:
 
 def test_fusing_em_with_the_commanded_motion_beats_em_alone(tmp_path: Path) -> None:
     est = run_scenario(load(_scenario(tmp_path))).estimators
-    em, fused = est["em_tip"], est["fused"]
+    em, fused, ekf = est["em_tip"], est["fused"], est["ekf"]
     assert fused["position_rmse_mm"] < 0.6 * em["position_rmse_mm"]
+    assert ekf["position_rmse_mm"] < 0.8 * em["position_rmse_mm"]  # same inputs, a filter
+    assert ekf["estimates"] == fused["estimates"]
     assert fused["estimates"] == 16 * 50 - 2 * 50 + 1  # every state, 50 Hz, from start_s
     assert fused["accepted.em_tip.pose"] > 500
     assert 0.0 < fused["batch_rmse_mm"] <= fused["position_rmse_mm"] * 1.05

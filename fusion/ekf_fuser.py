@@ -1,0 +1,133 @@
+"""``ekf``: the baseline filter over the same measurements, noise and process model (filterpy).
+
+The state is the tip position (3,) mm with its covariance. Each fusion step predicts with the
+nominal model's motion and its covariance (`fusion.fuser_inputs`; a random walk without a
+model), then updates with every measurement that arrived since, in sample-time order, each with
+its own covariance and the same innovation gate as the smoother. A filter has no past states:
+a late measurement updates the present as if it were current (its latency becomes error), and a
+relative motion ``Δ`` from a stream's previous estimate at ``t0`` is taken as a measurement
+``x̂(t0) + Δ`` of the present with covariance ``cov(Δ) + P(t0)``, the usual loosely-coupled
+shortcut that ignores the correlation with ``x̂(t0)``. The process and measurement models are
+linear in the position, so the EKF is a linear Kalman filter here; ``filterpy.kalman`` does
+the algebra.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from fusion.fuser_inputs import (
+    FuserInputParams,
+    FuserNode,
+    InputState,
+    connect_fuser,
+    counter_figures,
+    dead_reckoning_figures,
+    initial_actuators,
+)
+from fusion.gating import InnovationGate
+from hil.components import AssemblyContext, Estimator
+from hil.estimates import EstimateRun, default_metrics
+from hil.messages import FusedPose, frozen_array
+from hil.node import Context
+
+#: Past filter states kept for relative measurements (s).
+HISTORY_S = 2.0
+
+
+@dataclass
+class EkfState:
+    """The filter, its recent past (for relative measurements) and the shared inputs."""
+
+    kf: KalmanFilter
+    inputs: InputState
+    history: deque[tuple[float, np.ndarray, np.ndarray]] = field(default_factory=deque)
+    gate: InnovationGate = field(default_factory=lambda: InnovationGate(0.9999))
+    accepted: dict[str, int] = field(default_factory=dict)
+    last_absolute_s: float = -np.inf
+
+
+class EkfNode(FuserNode):
+    """Pose estimates + commanded motion in, FusedPose at rate_hz out (Kalman filter)."""
+
+    def initial_state(self, rng: np.random.Generator) -> Any:
+        kf = KalmanFilter(dim_x=3, dim_z=3)
+        kf.x = self.start_position().copy()
+        kf.P = np.eye(3) * self.params.initial_sigma_mm ** 2
+        kf.F = np.eye(3)
+        kf.H = np.eye(3)
+        return EkfState(kf, self.inputs_state(), gate=InnovationGate(self.params.gate_probability))
+
+    def _update(self, st: EkfState, z: np.ndarray, r: np.ndarray, source: str) -> bool:
+        kf = st.kf
+        innov = z - kf.x
+        if st.gate.rejects(float(innov @ np.linalg.solve(kf.P + r, innov)), source):
+            return False
+        kf.update(z, R=r)
+        st.accepted[source] = st.accepted.get(source, 0) + 1
+        return True
+
+    def _past(self, st: EkfState, t_s: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """The filter's estimate and covariance at the step nearest ``t_s`` (None if gone)."""
+        if not st.history or t_s < st.history[0][0] - 0.5 / self.params.rate_hz:
+            return None
+        times = np.array([h[0] for h in st.history])
+        i = int(np.argmin(np.abs(times - t_s)))
+        return st.history[i][1], st.history[i][2]
+
+    def step(self, ctx: Context, t_s: float) -> None:
+        st: EkfState = ctx.state
+        kf, ins = st.kf, st.inputs
+        motion, q = self.predicted_motion(ins)
+        if motion is None:
+            sigma = self.params.random_walk_mm_per_sqrt_s / np.sqrt(self.params.rate_hz)
+            motion, q = np.zeros(3), np.eye(3) * sigma ** 2
+        kf.predict(u=motion, B=np.eye(3), Q=q)
+        for p in self.take_pending(ins):
+            m = p.msg
+            if p.kind == "abs":
+                if self._update(st, np.asarray(m.position_mm, float),
+                                np.asarray(m.position_cov_mm2, float), p.source):
+                    ins.rotation = np.asarray(m.rotation)
+                    st.last_absolute_s = max(st.last_absolute_s, m.t_sample_s)
+            else:
+                assert p.previous is not None
+                past = self._past(st, p.previous.t_sample_s)
+                if past is not None:
+                    d = np.asarray(m.position_mm) - np.asarray(p.previous.position_mm)
+                    r = (np.asarray(m.position_cov_mm2) + np.asarray(p.previous.position_cov_mm2)
+                         + past[1])
+                    self._update(st, past[0] + d, r, p.source)
+            self.report(ctx, "rejected", p.source, st.gate.rejected.get(p.source, 0))
+        st.history.append((t_s, kf.x.copy(), kf.P.copy()))
+        while st.history and st.history[0][0] < t_s - HISTORY_S:
+            st.history.popleft()
+        self.emit_pose(ctx, FusedPose(
+            t_sample_s=t_s, position_mm=frozen_array(kf.x), rotation=frozen_array(ins.rotation),
+            position_cov_mm2=frozen_array(0.5 * (kf.P + kf.P.T)),
+            dead_reckoning_s=t_s - st.last_absolute_s))
+
+
+class Ekf(Estimator):
+    """Kalman-filter baseline over the same inputs as the smoother (registered as ``ekf``)."""
+
+    Params: ClassVar[type] = FuserInputParams
+
+    @classmethod
+    def add(cls, name: str, params: Any, ctx: AssemblyContext) -> dict[str, str]:
+        return connect_fuser(EkfNode(name, params, initial_actuators(ctx)), name, ctx)
+
+    @classmethod
+    def metrics(cls, name: str, params: Any, run: EstimateRun) -> dict[str, Any]:
+        out: dict[str, Any] = default_metrics(name, run)
+        st = run.states.get(name)
+        if isinstance(st, EkfState):
+            out |= counter_figures({"accepted": st.accepted, "rejected": st.gate.rejected,
+                                    "relocked": st.gate.relocked, "invalid": st.inputs.invalid})
+        out |= dead_reckoning_figures(run.messages(f"{name}.pose"))
+        return out

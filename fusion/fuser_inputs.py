@@ -1,0 +1,243 @@
+"""What every pose fuser takes in, so that the GTSAM smoother and its baselines are compared on
+exactly the same measurements, noise models and process model.
+
+Inputs by scenario name (any subset works):
+
+* ``absolute``: PoseEstimate outputs taken as absolute tip positions with their covariances
+  (``em_tip.pose``, the FBG-ELM pose, the FBG shape tip, aligned SLAM);
+* ``relative``: PoseEstimate outputs whose consecutive estimates give relative motion (VO /
+  SLAM: its short-term motion, without trusting its absolute frame);
+* ``command`` (connect with ``inputs = {command = "controller.command"}``) or, better, the
+  drives' measured ``actuator_state`` (``inputs = {actuator_state = "drives.state"}``), with a
+  nominal ``kinematics`` model: the model's predicted motion between fusion steps, with a
+  1-sigma error of ``motion_floor_mm + motion_error_fraction · |motion|`` (the model's known
+  error). Commands lead the actuators by their lag, which that error must cover; position
+  actual does not. Without either the position follows a random walk.
+
+Measurements are queued as they arrive and handed to the fuser at its next step, in sample-time
+order. A measurement without a finite position and positive-definite covariance is counted as
+invalid and never used.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from hil.cc_models import NominalModelParams
+from hil.components import AssemblyContext
+from hil.messages import ActuatorCommand, ActuatorState, Event, FusedPose, Message, PoseEstimate
+from hil.node import Context, Node
+
+
+@dataclass(frozen=True)
+class FuserInputParams:
+    """The scenario keys every fuser shares."""
+
+    absolute: tuple[str, ...] = ()
+    """PoseEstimate outputs used as absolute positions (``"em_tip.pose"``)."""
+    relative: tuple[str, ...] = ()
+    """PoseEstimate outputs used for their motion between consecutive estimates."""
+    relative_max_gap_s: float = 0.5
+    """No relative motion across a longer gap (a relocalised SLAM restarts its chain)."""
+    kinematics: NominalModelParams | None = None
+    """The nominal model that predicts motion from the ``command`` input; none = random walk."""
+    motion_error_fraction: float = 0.3
+    """1-sigma error of the predicted motion, as a fraction of its size (model error)."""
+    motion_floor_mm: float = 0.02
+    """1-sigma error of the predicted motion per fusion step even when still (mm)."""
+    random_walk_mm_per_sqrt_s: float = 20.0
+    """Position random walk when no motion is predicted (mm/√s)."""
+    rate_hz: float = 50.0
+    """Fusion (and output) rate (Hz)."""
+    gate_probability: float = 0.9999
+    """Absolute measurements beyond this chi-square quantile of their innovation are rejected."""
+    initial_position_mm: tuple[float, float, float] | None = None
+    """Initial guess (mm); default: the kinematic model at the plant's initial actuators."""
+    initial_sigma_mm: float = 50.0
+    """1-sigma of that initial guess (mm, per axis)."""
+    latency_s: float = 0.0
+    """Declared processing latency of each fused output (s)."""
+
+    def __post_init__(self) -> None:
+        for name in ("relative_max_gap_s", "motion_error_fraction", "motion_floor_mm",
+                     "random_walk_mm_per_sqrt_s", "rate_hz", "initial_sigma_mm"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v}")
+        if not (math.isfinite(self.latency_s) and self.latency_s >= 0):
+            raise ValueError(f"latency_s must be >= 0, got {self.latency_s}")
+        if not 0.5 < self.gate_probability < 1.0:
+            raise ValueError(f"gate_probability must be in (0.5, 1), got {self.gate_probability}")
+        if not (self.absolute or self.relative):
+            raise ValueError("absolute / relative: name at least one pose estimate output")
+
+
+@dataclass
+class Pending:
+    """One measurement waiting for the next fusion step."""
+
+    kind: str  # "abs" or "rel"
+    source: str
+    msg: PoseEstimate
+    previous: PoseEstimate | None = None
+    """For "rel": the stream's previous estimate (the motion is msg - previous)."""
+
+
+@dataclass
+class InputState:
+    """Measurements waiting, the command in force, and the model's last predicted position."""
+
+    pending: list[Pending] = field(default_factory=list)
+    previous: dict[str, PoseEstimate] = field(default_factory=dict)
+    command: np.ndarray | None = None
+    """Actuator positions the model predicts from: the command, or the measured positions."""
+    measured: bool = False
+    model_mm: np.ndarray | None = None
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    invalid: dict[str, int] = field(default_factory=dict)
+    reported: dict[str, int] = field(default_factory=dict)
+
+
+class FuserNode(Node):
+    """Declares the shared inputs and outputs; subclasses implement ``step(ctx, t_s)``."""
+
+    def __init__(self, name: str, params: FuserInputParams, u0: np.ndarray | None) -> None:
+        super().__init__(name)
+        self.params = params
+        self.model = params.kinematics.build() if params.kinematics else None
+        self.u0 = u0
+        self.sources: dict[str, str] = {}
+        for kind, names in (("absolute", params.absolute), ("relative", params.relative)):
+            for i, src in enumerate(names):
+                port = f"{kind}{i}"
+                self.sources[port] = src
+                self.declare_input(port, PoseEstimate, feedthrough=False,
+                                   on_message=lambda c, m, k=kind[:3], s=src: self._queue(
+                                       c, k, s, m))
+        self.declare_input("command", ActuatorCommand, required=False, feedthrough=False,
+                           on_message=self._on_command)
+        self.declare_input("actuator_state", ActuatorState, required=False, feedthrough=False,
+                           on_message=self._on_actuator_state)
+        self.declare_output("pose", FusedPose)
+        self.declare_output("events", Event)
+        self.declare_periodic(1.0 / params.rate_hz, self._tick)
+
+    # ---------------------------------------------------------------- helpers
+    def start_position(self) -> np.ndarray:
+        p = self.params
+        if p.initial_position_mm is not None:
+            return np.asarray(p.initial_position_mm, dtype=float)
+        if self.model is not None and self.u0 is not None:
+            return self.model_mm(self.u0)
+        return np.zeros(3)
+
+    def model_mm(self, u: np.ndarray) -> np.ndarray:
+        assert self.model is not None
+        return np.asarray(self.model.tip_position_mm(u), dtype=float)
+
+    def inputs_state(self) -> InputState:
+        st = InputState()
+        if self.model is not None and self.u0 is not None:
+            st.command = self.u0.copy()
+            st.model_mm = self.model_mm(self.u0)
+        return st
+
+    def predicted_motion(self, st: InputState) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The model's motion since the last call (mm) and its covariance, or (None, None)."""
+        if self.model is None or st.command is None:
+            return None, None
+        now = self.model_mm(st.command)
+        before = now if st.model_mm is None else st.model_mm
+        st.model_mm = now
+        d = now - before
+        sigma = self.params.motion_floor_mm + self.params.motion_error_fraction * float(
+            np.linalg.norm(d))
+        return d, np.eye(3) * sigma ** 2
+
+    def take_pending(self, st: InputState) -> list[Pending]:
+        """The queued measurements in sample-time order (the queue is emptied)."""
+        out, st.pending = sorted(st.pending, key=lambda p: p.msg.t_sample_s), []
+        return out
+
+    def emit_pose(self, ctx: Context, pose: FusedPose) -> None:
+        if self.params.latency_s > 0:
+            ctx.schedule(self.params.latency_s, lambda c, m=pose: c.emit("pose", m))
+        else:
+            ctx.emit("pose", pose)
+
+    def report(self, ctx: Context, kind: str, source: str, count: int) -> None:
+        """One Event each time a source's count of ``kind`` (rejected, dropped_late) grows."""
+        key = f"{kind}:{source}"
+        st = self.inputs_of(ctx)
+        if count > st.reported.get(key, 0):
+            st.reported[key] = count
+            ctx.emit("events", Event(t_sample_s=ctx.time_s, kind=kind, source=source,
+                                     text=f"{self.name}: {source} measurement "
+                                          f"{kind.replace('_', ' ')} ({count} so far)"))
+
+    def inputs_of(self, ctx: Context) -> InputState:
+        """The InputState inside this node's run-time state."""
+        return ctx.state.inputs
+
+    # ---------------------------------------------------------------- handlers
+    def _queue(self, ctx: Context, kind: str, source: str, msg: Message) -> None:
+        assert isinstance(msg, PoseEstimate)
+        st = self.inputs_of(ctx)
+        cov = np.asarray(msg.position_cov_mm2)
+        if not (np.isfinite(msg.position_mm).all() and np.isfinite(cov).all()
+                and np.all(np.linalg.eigvalsh(0.5 * (cov + cov.T)) > 0)):
+            st.invalid[source] = st.invalid.get(source, 0) + 1
+            return
+        if kind == "abs":
+            st.pending.append(Pending("abs", source, msg))
+            return
+        prev = st.previous.get(source)
+        st.previous[source] = msg
+        if prev is not None and msg.t_sample_s - prev.t_sample_s <= self.params.relative_max_gap_s:
+            st.pending.append(Pending("rel", source, msg, prev))
+
+    def _on_command(self, ctx: Context, msg: Message) -> None:
+        assert isinstance(msg, ActuatorCommand)
+        st = self.inputs_of(ctx)
+        if not st.measured:  # position actual, once it comes, wins over commands
+            st.command = np.asarray(msg.position, dtype=float)
+
+    def _on_actuator_state(self, ctx: Context, msg: Message) -> None:
+        assert isinstance(msg, ActuatorState)
+        st = self.inputs_of(ctx)
+        st.measured = True
+        st.command = np.asarray(msg.position, dtype=float)
+
+    def _tick(self, ctx: Context) -> None:
+        self.step(ctx, ctx.time_s)
+
+    def step(self, ctx: Context, t_s: float) -> None:
+        raise NotImplementedError
+
+
+def connect_fuser(node: FuserNode, name: str, ctx: AssemblyContext) -> dict[str, str]:
+    """Add the node, connect its named inputs, return its outputs."""
+    ctx.builder.add(node)
+    for port, src in node.sources.items():
+        ctx.builder.connect(ctx.output(src, f"fusers.{name}.{port}"), f"{name}.{port}")
+    return {"pose": f"{name}.pose", "events": f"{name}.events"}
+
+
+def initial_actuators(ctx: AssemblyContext) -> np.ndarray | None:
+    return np.array(ctx.plant.initial_position, dtype=float) if ctx.plant else None
+
+
+def counter_figures(tables: dict[str, dict[str, int]]) -> dict[str, Any]:
+    """``{"accepted": {"em_tip.pose": 3}}`` -> ``{"accepted.em_tip.pose": 3.0}``."""
+    return {f"{label}.{src}": float(n) for label, table in tables.items()
+            for src, n in sorted(table.items())}
+
+
+def dead_reckoning_figures(poses: list[Message]) -> dict[str, float]:
+    dr = np.array([m.dead_reckoning_s for m in poses if isinstance(m, FusedPose)])
+    dr = dr[np.isfinite(dr)]
+    return {"dead_reckoning_max_s": float(np.max(dr))} if len(dr) else {}
