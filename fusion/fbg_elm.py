@@ -1,0 +1,310 @@
+"""``fbg_elm``: the tip pose from the helical FBG wavelengths, by an online ELM (§6.4.2).
+
+An RBF extreme learning machine (``fusion.elm``) maps the wavelength vector of one
+interrogator scan to the tip pose ``z = [p, q]`` (position in mm and the unit quaternion, the
+thesis's 7-vector of Eq. 6.17). It learns against a reference pose stream (the EM tip estimate
+or a SLAM pose, never ground truth):
+
+* each reference pose is paired with the wavelengths at its own sample time, interpolated
+  between the two FBG scans around it (every scan is kept in a short ring buffer);
+* the first ``n_init`` pairs (N0 = 450) fix the input normalisation (mean and standard
+  deviation per grating: there is no λ0 from the emulator, and centring on the mean is the
+  same affine shift as λ - λ0) and the initial output weights by batch least squares;
+* every later pair is one RLS step with forgetting weight ``w`` (Eq. 6.30-6.37), as long as
+  ``train = "online"`` and its sample time is before ``train_until_s``; ``"frozen"`` keeps
+  the initial weights (a pure predictor).
+
+Predictions run on the FBG stream decimated to ``update_rate_hz`` (one scan per period), so
+the cost is bounded whatever the interrogator's rate. Each estimate has the scan's sample time
+and is emitted ``latency_s`` later. Its covariance comes from the running residual: the
+exponentially weighted covariance ``S`` of the prediction errors against the reference, each
+taken *before* the update that uses it (out-of-sample), inflated by the RLS parameter
+uncertainty at this input, ``C = S (1 + phi^T P phi)`` (the RLS predictive variance, with the
+residual covariance standing in for the noise). Nothing is emitted before initialisation.
+A grating without a peak (NaN) holds its last valid wavelength; a scan before any valid value
+of every grating is skipped.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from devices.fbg.messages import FbgPeaks
+from fusion.elm import FloatArray, RbfLayer, RlsElm
+from hil.components import AssemblyContext, Estimator
+from hil.messages import Message, PoseEstimate, frozen_array
+from hil.node import Context, Node
+
+#: FBG scans kept for pairing a reference with the wavelengths at its sample time.
+RING_SCANS = 2048
+
+
+@dataclass(frozen=True)
+class FbgElmParams:
+    """Inputs, network size, training schedule and output rate of the FBG ELM."""
+
+    peaks: str = "fbg.peaks"
+    """The FBG output (FbgPeaks) by scenario name."""
+    reference: str = "em_tip.pose"
+    """The reference pose stream it learns from (PoseEstimate): EM tip or SLAM, never truth."""
+    n_hidden: int = 200
+    """Hidden RBF nodes N (thesis: 200)."""
+    n_init: int = 450
+    """Pairs N0 for normalisation and the batch initialisation (thesis: 450)."""
+    forgetting: float = 0.9995
+    """Forgetting weight w of the RLS update (Eq. 6.35-6.37), in (0, 1]; 1 = no forgetting."""
+    ridge: float = 1e-3
+    """Tikhonov term of the initial batch fit (stands in for the pseudo-inverse of Eq. 6.25)."""
+    centre_spread: float = 1.0
+    """Std of the random RBF centres, in units of the normalised input."""
+    width_scale: float = 1.0
+    """RBF widths b_i = l * width_scale * U(0.5, 2) for l inputs (normalised units)."""
+    learn_orientation: bool = True
+    """Learn the quaternion too (the thesis's 7-vector); False: position only, identity R."""
+    update_rate_hz: float = 50.0
+    """Predictions per second: the FBG stream decimated to this rate (Hz)."""
+    latency_s: float = 0.001
+    """Declared processing latency: an estimate is emitted this long after its scan (s)."""
+    residual_forgetting: float = 0.98
+    """Weight of the running residual covariance per reference (memory ~ 1/(1 - x) pairs)."""
+    max_pair_gap_s: float = 0.02
+    """A reference is paired only if FBG scans lie within this of its sample time (s)."""
+    max_white_gap_s: float = 0.1
+    """Successive residuals this close in time (s) measure the reference's white noise."""
+    min_std_mm: float = 0.05
+    """Floor of the reported position std per principal axis (mm)."""
+    train: Literal["online", "frozen"] = "online"
+    """online: RLS on every reference after initialisation; frozen: initial weights only."""
+    train_until_s: float = math.inf
+    """No training on references sampled after this time (s); inf = never stop."""
+
+    def __post_init__(self) -> None:
+        if self.n_hidden < 1:
+            raise ValueError(f"n_hidden must be >= 1, got {self.n_hidden}")
+        if self.n_init < 2:
+            raise ValueError(f"n_init must be >= 2, got {self.n_init}")
+        if not (0.0 < self.forgetting <= 1.0):
+            raise ValueError(f"forgetting must be in (0, 1], got {self.forgetting}")
+        if not (0.0 < self.residual_forgetting < 1.0):
+            raise ValueError(f"residual_forgetting must be in (0, 1), got "
+                             f"{self.residual_forgetting}")
+        for name in ("ridge", "centre_spread", "width_scale", "max_pair_gap_s",
+                     "max_white_gap_s", "min_std_mm"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v}")
+        if not (math.isfinite(self.latency_s) and self.latency_s >= 0):
+            raise ValueError(f"latency_s must be finite and >= 0, got {self.latency_s}")
+        if self.train not in ("online", "frozen"):
+            raise ValueError(f"train must be 'online' or 'frozen', got {self.train!r}")
+        if math.isnan(self.train_until_s):
+            raise ValueError("train_until_s must be a time in s (or inf), got nan")
+
+
+@dataclass
+class ElmState:
+    """Run-time state: scan ring, pending references, initial pairs, model and residuals."""
+
+    rng: np.random.Generator
+    ring_t: FloatArray = field(default_factory=lambda: np.full(RING_SCANS, -math.inf))
+    ring_x: FloatArray | None = None
+    ring_n: int = 0
+    hold: FloatArray | None = None
+    next_update_s: float = -math.inf
+    pending: deque[PoseEstimate] = field(default_factory=deque)
+    init_x: list[FloatArray] = field(default_factory=list)
+    init_z: list[FloatArray] = field(default_factory=list)
+    mean: FloatArray | None = None
+    std: FloatArray | None = None
+    z_mean: FloatArray | None = None
+    elm: RlsElm | None = None
+    residual_cov: FloatArray | None = None
+    white_cov: FloatArray | None = None
+    last_err: FloatArray | None = None
+    last_err_t_s: float = -math.inf
+    q_prev: FloatArray | None = None
+    pairs: int = 0
+    dropped_refs: int = 0
+
+
+def _quat_wxyz(rot: FloatArray) -> FloatArray:
+    """Unit quaternion [w, x, y, z] of a rotation matrix, on the w >= 0 hemisphere."""
+    x, y, z, w = Rotation.from_matrix(rot).as_quat()
+    q = np.array([w, x, y, z])
+    return -q if w < 0 else q
+
+
+class FbgElmNode(Node):
+    """Inputs ``peaks`` (FbgPeaks) and ``reference`` (PoseEstimate); output ``pose``."""
+
+    def __init__(self, name: str, params: FbgElmParams) -> None:
+        super().__init__(name)
+        self.p = params
+        self.period_s = 1.0 / params.update_rate_hz
+        self.n_out = 7 if params.learn_orientation else 3
+        self.declare_input("peaks", FbgPeaks, on_message=self._on_peaks)
+        self.declare_input("reference", PoseEstimate, on_message=self._on_reference,
+                           feedthrough=False)
+        self.declare_output("pose", PoseEstimate)
+
+    def initial_state(self, rng: np.random.Generator) -> ElmState:
+        return ElmState(rng=rng)
+
+    # -- FBG scans -------------------------------------------------------------------------
+    def _on_peaks(self, ctx: Context, msg: Message) -> None:
+        assert isinstance(msg, FbgPeaks)
+        s: ElmState = ctx.state
+        lam = np.asarray(msg.wavelength_nm, dtype=float).reshape(-1)
+        if s.hold is None:
+            s.hold = np.full(lam.size, np.nan)
+            s.ring_x = np.zeros((RING_SCANS, lam.size))
+        elif lam.size != s.hold.size:
+            raise ValueError(f"{self.name}: FbgPeaks wavelength_nm has {lam.size} values, "
+                             f"expected {s.hold.size} as in the first scan")
+        ok = np.isfinite(lam)
+        s.hold[ok] = lam[ok]
+        if not np.all(np.isfinite(s.hold)):
+            return
+        assert s.ring_x is not None
+        i = s.ring_n % RING_SCANS
+        s.ring_t[i], s.ring_x[i] = msg.t_sample_s, s.hold
+        s.ring_n += 1
+        while s.pending and s.pending[0].t_sample_s <= msg.t_sample_s:
+            self._train(ctx, s, s.pending.popleft())
+        if msg.t_sample_s >= s.next_update_s:
+            s.next_update_s = max(s.next_update_s + self.period_s, msg.t_sample_s)
+            if s.elm is not None:
+                self._predict(ctx, s, msg.t_sample_s, s.hold)
+
+    def _predict(self, ctx: Context, s: ElmState, t_s: float, lam: FloatArray) -> None:
+        assert s.elm is not None and s.residual_cov is not None and s.z_mean is not None
+        phi = s.elm.layer((lam - s.mean) / s.std)
+        z = s.elm.predict_phi(phi) + s.z_mean
+        cov = self._model_cov(s) * (1.0 + s.elm.leverage(phi))
+        if self.p.learn_orientation:
+            q = z[3:7] / max(float(np.linalg.norm(z[3:7])), 1e-9)
+            rot = Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()
+        else:
+            rot = np.eye(3)
+        est = PoseEstimate(t_sample_s=t_s, position_mm=frozen_array(z[:3]),
+                           rotation=frozen_array(rot),
+                           position_cov_mm2=frozen_array(0.5 * (cov + cov.T)))
+        ctx.schedule(self.p.latency_s, lambda c: c.emit("pose", est))
+
+    # -- reference poses -------------------------------------------------------------------
+    def _on_reference(self, ctx: Context, msg: Message) -> None:
+        assert isinstance(msg, PoseEstimate)
+        s: ElmState = ctx.state
+        if not np.all(np.isfinite(msg.position_mm)):
+            return
+        newest = s.ring_t[(s.ring_n - 1) % RING_SCANS] if s.ring_n else -math.inf
+        if msg.t_sample_s > newest:
+            s.pending.append(msg)  # the scans of its time have not arrived yet
+            if len(s.pending) > 64:
+                s.pending.popleft()
+                s.dropped_refs += 1
+            return
+        self._train(ctx, s, msg)
+
+    def _interp(self, s: ElmState, t_s: float) -> FloatArray | None:
+        """Wavelengths at ``t_s``, linear between the scans around it; None if none close."""
+        assert s.ring_x is not None
+        n = min(s.ring_n, RING_SCANS)
+        order = (np.arange(s.ring_n - n, s.ring_n)) % RING_SCANS
+        ts = s.ring_t[order]
+        k = int(np.searchsorted(ts, t_s))
+        gap = self.p.max_pair_gap_s
+        if k == 0 or k >= n:
+            j = order[min(k, n - 1)]
+            return s.ring_x[j].copy() if abs(s.ring_t[j] - t_s) <= gap else None
+        t0, t1 = ts[k - 1], ts[k]
+        if t_s - t0 > gap and t1 - t_s > gap:
+            return None
+        a = 0.0 if t1 == t0 else (t_s - t0) / (t1 - t0)
+        return (1 - a) * s.ring_x[order[k - 1]] + a * s.ring_x[order[k]]
+
+    def _target(self, s: ElmState, msg: PoseEstimate) -> FloatArray:
+        pos = np.asarray(msg.position_mm, dtype=float)
+        if not self.p.learn_orientation:
+            return pos
+        q = _quat_wxyz(np.asarray(msg.rotation, dtype=float))
+        return np.concatenate([pos, q])
+
+    def _train(self, ctx: Context, s: ElmState, msg: PoseEstimate) -> None:
+        lam = self._interp(s, msg.t_sample_s)
+        if lam is None:
+            s.dropped_refs += 1
+            return
+        z = self._target(s, msg)
+        s.pairs += 1
+        if s.elm is None:
+            s.init_x.append(lam)
+            s.init_z.append(z)
+            if len(s.init_x) >= self.p.n_init:
+                self._initialise(s)
+            return
+        if self.p.train == "frozen" or msg.t_sample_s > self.p.train_until_s:
+            phi = s.elm.layer((lam - s.mean) / s.std)
+            err = z - s.z_mean - s.elm.predict_phi(phi)
+        else:
+            err = s.elm.update((lam - s.mean) / s.std, z - s.z_mean)
+        assert s.residual_cov is not None and s.white_cov is not None
+        g = self.p.residual_forgetting
+        e = err[:3]
+        s.residual_cov = g * s.residual_cov + (1 - g) * np.outer(e, e)
+        if msg.t_sample_s - s.last_err_t_s <= self.p.max_white_gap_s:
+            d = e - s.last_err
+            s.white_cov = g * s.white_cov + (1 - g) * 0.5 * np.outer(d, d)
+        s.last_err, s.last_err_t_s = e, msg.t_sample_s
+
+    def _model_cov(self, s: ElmState) -> FloatArray:
+        """Residual covariance less the reference's white noise, floored (mm^2)."""
+        assert s.residual_cov is not None and s.white_cov is not None
+        c = s.residual_cov - s.white_cov
+        val, vec = np.linalg.eigh(0.5 * (c + c.T))
+        floor = self.p.min_std_mm ** 2 + 0.0 * val
+        return (vec * np.maximum(val, floor)) @ vec.T
+
+    def _initialise(self, s: ElmState) -> None:
+        """Normalisation, random RBF layer and batch LS on the first N0 pairs (Eq. 6.25)."""
+        x = np.asarray(s.init_x)
+        z = np.asarray(s.init_z)
+        s.mean = x.mean(axis=0)
+        std = x.std(axis=0)
+        s.std = np.where(std > 1e-9, std, 1.0)  # a grating that never moved: no information
+        s.z_mean = z.mean(axis=0)
+        layer = RbfLayer.random(x.shape[1], self.p.n_hidden, s.rng, self.p.centre_spread,
+                                self.p.width_scale)
+        s.elm = RlsElm(layer, forgetting=self.p.forgetting, ridge=self.p.ridge)
+        xn = (x - s.mean) / s.std
+        s.elm.initialise(xn, z - s.z_mean)
+        # Start the running residual from the leave-one-out errors of the batch fit (exact for
+        # a ridge fit: e_i / (1 - h_ii), h_ii = phi_i^T P phi_i): the in-sample residual alone
+        # would start over-confident.
+        phi = layer(xn)
+        h = np.einsum("ij,jk,ik->i", phi, s.elm.p, phi)
+        e = (z[:, :3] - s.z_mean[:3] - phi @ s.elm.beta[:, :3]) / (1.0 - h)[:, None]
+        s.residual_cov = e.T @ e / len(e)
+        s.white_cov = np.zeros((3, 3))
+        s.init_x, s.init_z = [], []
+
+
+class FbgElm(Estimator):
+    """Tip pose from helical FBG wavelengths by an online RBF ELM (registered as ``fbg_elm``)."""
+
+    Params: ClassVar[type] = FbgElmParams
+
+    @classmethod
+    def add(cls, name: str, params: Any, ctx: AssemblyContext) -> dict[str, str]:
+        ctx.builder.add(FbgElmNode(name, params))
+        ctx.builder.connect(ctx.output(params.peaks, f"estimators.{name}.peaks"),
+                            f"{name}.peaks")
+        ctx.builder.connect(ctx.output(params.reference, f"estimators.{name}.reference"),
+                            f"{name}.reference")
+        return {"pose": f"{name}.pose"}
