@@ -143,10 +143,12 @@ class RlsElm:
             raise RuntimeError("ELM not initialised")
         n = self.p @ phi                                   # N^(k) = P_{k-1} phi
         denom = self.w + float(phi @ n)
-        self.p = (self.p - np.outer(n, n / denom)) / self.w  # Eq. 6.37 (Sherman-Morrison)
+        gain = n / denom                                    # P_k phi (the RLS gain)
+        self.p -= np.outer(n, gain)                         # Eq. 6.37 (Sherman-Morrison)
+        if self.w != 1.0:
+            self.p /= self.w
         err = np.asarray(z, dtype=float) - phi @ self.beta
-        # P_k phi = n / denom (the RLS gain): Eq. 6.30 without recomputing P_k phi.
-        self.beta = self.beta + np.outer(n / denom, err)
+        self.beta = self.beta + np.outer(gain, err)         # Eq. 6.30 with P_k phi = gain
         self.n_updates += 1
         return err
 

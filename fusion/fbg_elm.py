@@ -17,10 +17,13 @@ or a SLAM pose, never ground truth):
 Predictions run on the FBG stream decimated to ``update_rate_hz`` (one scan per period), so
 the cost is bounded whatever the interrogator's rate. Each estimate has the scan's sample time
 and is emitted ``latency_s`` later. Its covariance comes from the running residual: the
-exponentially weighted covariance ``S`` of the prediction errors against the reference, each
-taken *before* the update that uses it (out-of-sample), inflated by the RLS parameter
-uncertainty at this input, ``C = S (1 + phi^T P phi)`` (the RLS predictive variance, with the
-residual covariance standing in for the noise). Nothing is emitted before initialisation.
+prediction errors against the reference, each taken *before* the update that uses it (out of
+sample), are low-passed (time constant ``residual_smoothing_s``, so that the reference's own
+white noise, which the ELM averages out, does not count as ELM error) and their exponentially
+weighted covariance ``S`` (weight ``residual_forgetting`` per reference) is inflated by the RLS
+parameter uncertainty at this input: ``C = (S + min_std² I) (1 + phi^T P phi)``. It starts from
+the leave-one-out errors of the batch fit.
+Nothing is emitted before initialisation.
 A grating without a peak (NaN) holds its last valid wavelength; a scan before any valid value
 of every grating is skipped.
 """
@@ -38,6 +41,7 @@ from scipy.spatial.transform import Rotation
 from devices.fbg.messages import FbgPeaks
 from fusion.elm import FloatArray, RbfLayer, RlsElm
 from hil.components import AssemblyContext, Estimator
+from hil.estimates import EstimateRun
 from hil.messages import Message, PoseEstimate, frozen_array
 from hil.node import Context, Node
 
@@ -75,8 +79,12 @@ class FbgElmParams:
     """Weight of the running residual covariance per reference (memory ~ 1/(1 - x) pairs)."""
     max_pair_gap_s: float = 0.02
     """A reference is paired only if FBG scans lie within this of its sample time (s)."""
+    residual_smoothing_s: float = 0.15
+    """Time constant of the low-pass on the residuals before their covariance (s): the
+    reference's white noise averages out, the ELM's own error (steady over ~1 mm of travel)
+    stays. 0.15 s is ~6 EM poses at 40 Hz."""
     max_white_gap_s: float = 0.1
-    """Successive residuals this close in time (s) measure the reference's white noise."""
+    """A gap longer than this between references (s) restarts the residual smoothing."""
     min_std_mm: float = 0.05
     """Floor of the reported position std per principal axis (mm)."""
     train: Literal["online", "frozen"] = "online"
@@ -95,6 +103,7 @@ class FbgElmParams:
             raise ValueError(f"residual_forgetting must be in (0, 1), got "
                              f"{self.residual_forgetting}")
         for name in ("ridge", "centre_spread", "width_scale", "max_pair_gap_s",
+                     "residual_smoothing_s",
                      "max_white_gap_s", "min_std_mm"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -125,8 +134,7 @@ class ElmState:
     z_mean: FloatArray | None = None
     elm: RlsElm | None = None
     residual_cov: FloatArray | None = None
-    white_cov: FloatArray | None = None
-    last_err: FloatArray | None = None
+    smooth_err: FloatArray | None = None
     last_err_t_s: float = -math.inf
     q_prev: FloatArray | None = None
     pairs: int = 0
@@ -186,7 +194,8 @@ class FbgElmNode(Node):
         assert s.elm is not None and s.residual_cov is not None and s.z_mean is not None
         phi = s.elm.layer((lam - s.mean) / s.std)
         z = s.elm.predict_phi(phi) + s.z_mean
-        cov = self._model_cov(s) * (1.0 + s.elm.leverage(phi))
+        floor = self.p.min_std_mm ** 2 * np.eye(3)
+        cov = (s.residual_cov + floor) * (1.0 + s.elm.leverage(phi))
         if self.p.learn_orientation:
             q = z[3:7] / max(float(np.linalg.norm(z[3:7])), 1e-9)
             rot = Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()
@@ -254,22 +263,17 @@ class FbgElmNode(Node):
             err = z - s.z_mean - s.elm.predict_phi(phi)
         else:
             err = s.elm.update((lam - s.mean) / s.std, z - s.z_mean)
-        assert s.residual_cov is not None and s.white_cov is not None
-        g = self.p.residual_forgetting
+        assert s.residual_cov is not None
         e = err[:3]
-        s.residual_cov = g * s.residual_cov + (1 - g) * np.outer(e, e)
-        if msg.t_sample_s - s.last_err_t_s <= self.p.max_white_gap_s:
-            d = e - s.last_err
-            s.white_cov = g * s.white_cov + (1 - g) * 0.5 * np.outer(d, d)
-        s.last_err, s.last_err_t_s = e, msg.t_sample_s
-
-    def _model_cov(self, s: ElmState) -> FloatArray:
-        """Residual covariance less the reference's white noise, floored (mm^2)."""
-        assert s.residual_cov is not None and s.white_cov is not None
-        c = s.residual_cov - s.white_cov
-        val, vec = np.linalg.eigh(0.5 * (c + c.T))
-        floor = self.p.min_std_mm ** 2 + 0.0 * val
-        return (vec * np.maximum(val, floor)) @ vec.T
+        dt = msg.t_sample_s - s.last_err_t_s
+        if s.smooth_err is None or dt > self.p.max_white_gap_s:
+            s.smooth_err = e  # a gap in the reference: restart the smoothing
+        else:
+            a = math.exp(-dt / self.p.residual_smoothing_s) if dt > 0 else 1.0
+            s.smooth_err = a * s.smooth_err + (1 - a) * e
+        s.last_err_t_s = msg.t_sample_s
+        g = self.p.residual_forgetting
+        s.residual_cov = g * s.residual_cov + (1 - g) * np.outer(s.smooth_err, s.smooth_err)
 
     def _initialise(self, s: ElmState) -> None:
         """Normalisation, random RBF layer and batch LS on the first N0 pairs (Eq. 6.25)."""
@@ -291,7 +295,6 @@ class FbgElmNode(Node):
         h = np.einsum("ij,jk,ik->i", phi, s.elm.p, phi)
         e = (z[:, :3] - s.z_mean[:3] - phi @ s.elm.beta[:, :3]) / (1.0 - h)[:, None]
         s.residual_cov = e.T @ e / len(e)
-        s.white_cov = np.zeros((3, 3))
         s.init_x, s.init_z = [], []
 
 
@@ -308,3 +311,55 @@ class FbgElm(Estimator):
         ctx.builder.connect(ctx.output(params.reference, f"estimators.{name}.reference"),
                             f"{name}.reference")
         return {"pose": f"{name}.pose"}
+
+    @classmethod
+    def metrics(cls, name: str, params: Any, run: EstimateRun) -> dict[str, Any]:
+        """The default scores (vs truth, after init), plus: vs the reference, a trivial
+        baseline, the orientation error and when the ELM was initialised."""
+        out = dict(super().metrics(name, params, run))
+        pose_path = run.ports.get(name, {}).get("pose", f"{name}.pose")
+        ref_name, _, ref_port = params.reference.rpartition(".")
+        ref_path = run.ports.get(ref_name, {}).get(ref_port, params.reference)
+        est = [m for m in run.messages(pose_path) if isinstance(m, PoseEstimate)]
+        try:
+            ref = [m for m in run.messages(ref_path) if isinstance(m, PoseEstimate)]
+        except KeyError:
+            ref = []
+        out |= score(est, ref, run, run.start_s)
+        return out
+
+
+def score(est: list[PoseEstimate], ref: list[PoseEstimate], run: EstimateRun,
+          start_s: float) -> dict[str, float]:
+    """ELM figures over estimates sampled after ``start_s`` (and after initialisation).
+
+    ``init_t_s``: sample time of the first estimate; ``rmse_vs_reference_mm``: against the
+    reference interpolated at the estimates' sample times; ``reference_rmse_mm``: the
+    reference against truth (same times); ``baseline_mean_rmse_mm``: holding the mean true
+    position (the trivial predictor it must beat); ``orientation_rmse_deg``.
+    """
+    out: dict[str, float] = {}
+    if not est:
+        return out
+    out["init_t_s"] = float(est[0].t_sample_s)
+    t = np.array([m.t_sample_s for m in est])
+    keep = (t >= start_s) & run.covered(t)
+    if not np.any(keep):
+        return out
+    t = t[keep]
+    pos = np.stack([m.position_mm for m, k in zip(est, keep, strict=True) if k])
+    rot = np.stack([m.rotation for m, k in zip(est, keep, strict=True) if k])
+    true_pos, true_rot = run.truth_pose_at(t)
+    rms = lambda e: float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))  # noqa: E731
+    out["baseline_mean_rmse_mm"] = rms(true_pos - true_pos.mean(axis=0))
+    dr = Rotation.from_matrix(np.einsum("nji,njk->nik", rot, true_rot)).magnitude()
+    out["orientation_rmse_deg"] = float(np.degrees(np.sqrt(np.mean(dr ** 2))))
+    if len(ref) >= 2:
+        tr = np.array([m.t_sample_s for m in ref])
+        pr = np.stack([m.position_mm for m in ref])
+        inside = (t >= tr[0]) & (t <= tr[-1])
+        if np.any(inside):
+            at = np.column_stack([np.interp(t[inside], tr, pr[:, i]) for i in range(3)])
+            out["rmse_vs_reference_mm"] = rms(pos[inside] - at)
+            out["reference_rmse_mm"] = rms(at - true_pos[inside])
+    return out
