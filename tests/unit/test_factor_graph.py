@@ -57,7 +57,7 @@ def test_recovers_the_trajectory_within_the_measurement_noise() -> None:
 
 def test_a_gross_outlier_is_rejected() -> None:
     g, out = _run(_measurements(outlier_at=3.0))
-    assert g.counters.rejected == {"sensor": 1}
+    assert g.gate.rejected == {"sensor": 1}
     err = max(np.linalg.norm(out[k] - _truth(k / RATE)) for k in range(50, len(out)))
     assert err < 2.0
 
