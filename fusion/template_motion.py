@@ -1,0 +1,196 @@
+"""``template_motion``: 2D image motion by block template matching (thesis §4.2.2, Eq. 4.6-4.7).
+
+A square block of the previous processed frame (the template T, at the tracked position) is
+slid over a search window of the new frame; the coherence is OpenCV's ``TM_CCORR_NORMED``
+
+    R(xi, eta) = sum T(i,j) I(i+xi, j+eta) / sqrt(sum T^2 · sum I(i+xi, j+eta)^2)   (Eq. 4.6)
+
+and the motion is its arg max, ``[dw, dv] = argmax R`` (Eq. 4.7, ``cv2.minMaxLoc``: whole
+pixels, as in the thesis). The maximum ``beta = max R`` is the coherence of Eq. 6.6. The
+template is re-extracted from each processed frame at the matched position (the thesis tracks
+"the same template pattern" by updating it from the previous step), so per-step errors,
+including the whole-pixel rounding of slow motion, accumulate into the cumulative position
+``z_px``: the drift the thesis reports on the feature-poor liver. When the tracked block comes
+too close to the border the block is re-anchored at the image centre (z keeps accumulating).
+
+``min_interval_s`` sets the estimation step (thesis §6.3.2: one estimate per actuation step,
+~0.6 s for the 127-point Batman path at ~76 s per cycle); frames in between are skipped.
+
+Covariance (from beta only, never truth): per axis ``1/12 px^2`` (whole-pixel arg max) plus
+``var_per_incoherence_px2 · (1 - beta)``, a heuristic map from incoherence to uncertainty
+(1 - beta of a few 1e-3 on a textured match, > 1e-2 on a featureless or dark one).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from devices.camera.messages import CameraFrame
+from hil.components import AssemblyContext, Estimator
+from hil.messages import FloatArray, Message, frozen_array
+from hil.node import Context, Node
+
+U8 = NDArray[np.uint8]
+QUANTISATION_VAR_PX2 = 1.0 / 12.0
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Motion2dEstimate(Message):
+    """2D motion on the image plane between two sample times (px, u right, v down).
+
+    ``dz_px``: motion from ``t_previous_s`` to ``t_sample_s``; ``z_px``: the cumulative motion
+    since the first frame; ``beta``: coherence of the match in [0, 1] (NaN if not from a camera
+    match); ``cov_px2``: covariance of ``dz_px`` (2, 2).
+    """
+
+    t_previous_s: float
+    dz_px: FloatArray
+    beta: float
+    z_px: FloatArray
+    cov_px2: FloatArray
+
+
+def to_gray(image: U8) -> U8:
+    """(H, W) uint8 grey from a BGR or grey frame."""
+    return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+
+
+def match_block(previous: U8, current: U8, top_left: tuple[int, int], template_px: int,
+                search_px: int) -> tuple[FloatArray, float]:
+    """Eq. 4.6-4.7: motion (2,) px of the block at ``top_left`` (u, v) and its coherence beta.
+
+    The template is ``previous[v:v+T, u:u+T]``; it is searched in ``current`` within
+    ``search_px`` of its old place (clipped to the image). Returns (dz = (du, dv), beta).
+    """
+    u0, v0 = top_left
+    h, w = previous.shape[:2]
+    t = template_px
+    if not (u0 >= 0 and v0 >= 0 and u0 + t <= w and v0 + t <= h):
+        raise ValueError(f"template block at {top_left} of {t} px leaves the {w}x{h} image")
+    template = previous[v0:v0 + t, u0:u0 + t]
+    us, vs = max(u0 - search_px, 0), max(v0 - search_px, 0)
+    ue, ve = min(u0 + t + search_px, w), min(v0 + t + search_px, h)
+    window = current[vs:ve, us:ue]
+    response = cv2.matchTemplate(window, template, cv2.TM_CCORR_NORMED)
+    _, beta, _, loc = cv2.minMaxLoc(response)
+    if not math.isfinite(beta):  # an all-black window: no coherence at all
+        return np.zeros(2), 0.0
+    return np.array([us + loc[0] - u0, vs + loc[1] - v0], dtype=float), float(beta)
+
+
+@dataclass(frozen=True)
+class TemplateMotionParams:
+    """Block matching settings (px, s) and the covariance map; ``truth_*`` for scoring only."""
+
+    frames: str = "camera.frames"
+    """The camera output by scenario name (``<device>.frames``)."""
+    template_px: int = 100
+    """Side of the square template block (px); §4.3.3.1 uses a 100 px template."""
+    search_px: int = 40
+    """Search radius around the block's old place (px): the largest motion per step."""
+    min_interval_s: float = 0.0
+    """Shortest time between two processed frames (s); 0 = every frame."""
+    latency_s: float = 0.004
+    """Processing latency (s): the estimate is emitted this long after the frame arrives."""
+    var_per_incoherence_px2: float = 2.0e4
+    """Variance added per unit of incoherence 1 - beta (px^2), per axis."""
+    truth_plane_z_mm: float = 120.0
+    """Scoring only (never used to estimate): height of the true scene plane (mm), to project
+    the true image motion; 120 = 90 mm robot + 30 mm (liver distance, §6.3.2)."""
+    truth_focal_px: float = 282.84271247461896
+    """Scoring only: focal length of the true camera (px), 400x400 px at 90° diagonal."""
+    score_start_s: float = 0.0
+    """Scoring only: the accumulated errors count from this time (s) on (after the approach)."""
+    cycle_s: float = 0.0
+    """Scoring only: length of one path cycle (s) for per-cycle figures; 0 = one window."""
+
+    def __post_init__(self) -> None:
+        if self.template_px < 8 or self.search_px < 1:
+            raise ValueError(f"template_px must be >= 8 and search_px >= 1, got "
+                             f"{self.template_px}, {self.search_px}")
+        for name in ("min_interval_s", "latency_s", "var_per_incoherence_px2", "score_start_s",
+                     "cycle_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v}")
+
+
+@dataclass
+class _Track:
+    previous: U8 | None = None
+    t_previous_s: float = math.nan
+    top_left: tuple[int, int] = (0, 0)
+    z_px: FloatArray = field(default_factory=lambda: np.zeros(2))
+
+
+class TemplateMotionNode(Node):
+    """CameraFrame in, Motion2dEstimate out (sample time of the new frame, after latency)."""
+
+    def __init__(self, name: str, params: TemplateMotionParams) -> None:
+        super().__init__(name)
+        self.params = params
+        self.declare_input("frames", CameraFrame, on_message=self._on_frame)
+        self.declare_output("motion", Motion2dEstimate)
+
+    def initial_state(self, rng: np.random.Generator) -> Any:
+        return _Track()
+
+    def _centred(self, gray: U8) -> tuple[int, int]:
+        h, w = gray.shape
+        t = self.params.template_px
+        if t > min(h, w):
+            raise ValueError(f"{self.name}: template_px {t} is larger than the {w}x{h} frame")
+        return (w - t) // 2, (h - t) // 2
+
+    def _on_frame(self, ctx: Context, msg: Message) -> None:
+        assert isinstance(msg, CameraFrame)
+        p, s = self.params, ctx.state
+        gray = to_gray(msg.image)
+        if s.previous is None:
+            s.previous, s.t_previous_s, s.top_left = gray, msg.t_sample_s, self._centred(gray)
+            return
+        if msg.t_sample_s - s.t_previous_s < p.min_interval_s - 1e-9:
+            return
+        dz, beta = match_block(s.previous, gray, s.top_left, p.template_px, p.search_px)
+        s.z_px = s.z_px + dz
+        u, v = s.top_left[0] + int(dz[0]), s.top_left[1] + int(dz[1])
+        h, w = gray.shape
+        margin = p.search_px
+        if not (margin <= u <= w - p.template_px - margin and
+                margin <= v <= h - p.template_px - margin):
+            u, v = self._centred(gray)  # re-anchor the block; z keeps accumulating
+        var = QUANTISATION_VAR_PX2 + p.var_per_incoherence_px2 * max(1.0 - beta, 0.0)
+        est = Motion2dEstimate(t_sample_s=msg.t_sample_s, t_previous_s=s.t_previous_s,
+                               dz_px=frozen_array(dz), beta=beta, z_px=frozen_array(s.z_px),
+                               cov_px2=frozen_array(np.eye(2) * var))
+        s.previous, s.t_previous_s, s.top_left = gray, msg.t_sample_s, (u, v)
+        if p.latency_s > 0:
+            ctx.schedule(p.latency_s, lambda c: c.emit("motion", est))
+        else:
+            ctx.emit("motion", est)
+
+
+class TemplateMotion(Estimator):
+    """Image motion and coherence by TM_CCORR_NORMED block matching (``template_motion``)."""
+
+    Params: ClassVar[type] = TemplateMotionParams
+
+    @classmethod
+    def add(cls, name: str, params: Any, ctx: AssemblyContext) -> dict[str, str]:
+        ctx.builder.add(TemplateMotionNode(name, params))
+        ctx.builder.connect(ctx.output(params.frames, f"estimators.{name}.frames"),
+                            f"{name}.frames")
+        return {"motion": f"{name}.motion"}
+
+    @classmethod
+    def metrics(cls, name: str, params: Any, run: Any) -> dict[str, float | int | str]:
+        """Accumulated image-space error of ``z_px`` against the true image motion."""
+        from fusion.motion_fusion import score_run
+
+        return score_run(run, f"{name}.motion", params)

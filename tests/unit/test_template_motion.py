@@ -1,0 +1,99 @@
+"""Template matching (Eq. 4.6-4.7), the Eq. 6.6 weighting and the image-space scoring."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fusion.motion_fusion import accumulated_error, score_motion, true_step_motion, weighted_motion
+from fusion.template_motion import TemplateMotionParams, match_block
+
+
+def _texture(seed: int = 0, size: int = 300) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    import cv2
+
+    noise = rng.uniform(0, 255, (size, size)).astype(np.float32)
+    return cv2.GaussianBlur(noise, (0, 0), 2.0).clip(0, 255).astype(np.uint8)
+
+
+@pytest.mark.parametrize("shift", [(0, 0), (7, -3), (-12, 9), (25, 25)])
+def test_shifted_texture_recovers_the_shift_exactly(shift: tuple[int, int]) -> None:
+    tex = _texture()
+    du, dv = shift
+    previous = tex[50:250, 50:250]
+    current = tex[50 - dv:250 - dv, 50 - du:250 - du]  # content moved by (du, dv)
+    dz, beta = match_block(previous, current, (50, 50), 100, 30)
+    assert tuple(dz) == (du, dv)
+    assert beta == pytest.approx(1.0, abs=1e-5)
+
+
+def test_beta_drops_on_a_featureless_dark_image() -> None:
+    tex = _texture()
+    textured_beta = match_block(tex[:200, :200], tex[3:203, 5:205], (50, 50), 100, 30)[1]
+    rng = np.random.default_rng(1)
+    dark = rng.normal(6, 3, (200, 200)).clip(0, 255).astype(np.uint8)  # sensor noise only
+    dark_next = rng.normal(6, 3, (200, 200)).clip(0, 255).astype(np.uint8)
+    dark_beta = match_block(dark, dark_next, (50, 50), 100, 30)[1]
+    assert textured_beta > 0.999
+    assert dark_beta < textured_beta - 0.02
+    black = np.zeros((200, 200), np.uint8)
+    assert match_block(black, black, (50, 50), 100, 30)[1] == 0.0
+
+
+def test_block_outside_the_image_is_a_clear_error() -> None:
+    with pytest.raises(ValueError, match="leaves the"):
+        match_block(np.zeros((100, 100), np.uint8), np.zeros((100, 100), np.uint8),
+                    (60, 0), 50, 5)
+    with pytest.raises(ValueError, match="template_px"):
+        TemplateMotionParams(template_px=4)
+
+
+def test_eq_6_6_weights_camera_by_alpha_beta() -> None:
+    cam, fbg = np.array([10.0, -4.0]), np.array([2.0, 0.0])
+    dz, w = weighted_motion(cam, 1.0, fbg, 0.7)
+    assert w == pytest.approx(0.7)
+    assert np.allclose(dz, 0.7 * cam + 0.3 * fbg)
+    dz, w = weighted_motion(cam, 0.5, fbg, 0.7)
+    assert np.allclose(dz, 0.35 * cam + 0.65 * fbg)
+    dz, w = weighted_motion(cam, float("nan"), fbg, 0.7)  # no camera match: FBG alone
+    assert w == 0.0 and np.allclose(dz, fbg)
+
+
+def _pose_at_rotating(rate_rad_s: float):  # noqa: ANN202 - a small closure for the tests
+    def pose_at(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        t = np.asarray(t, dtype=float)
+        a = rate_rad_s * t
+        rot = np.zeros((len(t), 3, 3))
+        rot[:, 0, 0] = np.cos(a)
+        rot[:, 0, 2] = np.sin(a)
+        rot[:, 1, 1] = 1.0
+        rot[:, 2, 0] = -np.sin(a)
+        rot[:, 2, 2] = np.cos(a)
+        return np.zeros((len(t), 3)), rot
+    return pose_at
+
+
+def test_true_motion_of_a_camera_turning_about_its_centre() -> None:
+    """A camera at the origin turning about y by a: the centre point moves by -f·tan(a) in u."""
+    f, rate = 282.8, 0.01
+    t0, t1 = np.array([0.0]), np.array([1.0])
+    dz = true_step_motion(_pose_at_rotating(rate), t0, t1, 100.0, f)
+    assert dz[0, 0] == pytest.approx(-f * np.tan(rate), rel=1e-9)
+    assert dz[0, 1] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_accumulated_error_and_per_cycle_scores() -> None:
+    f, rate = 282.8, 0.01
+    t = np.arange(1, 21, dtype=float)
+    pose_at = _pose_at_rotating(rate)
+    true = true_step_motion(pose_at, t - 1, t, 100.0, f)
+    perfect = score_motion(t - 1, t, true, pose_at, 100.0, f, cycle_s=10.0)
+    assert perfect["rmse_px"] == pytest.approx(0.0, abs=1e-9)
+    biased = true + np.array([1.0, 0.0])  # 1 px too much per step
+    s = score_motion(t - 1, t, biased, pose_at, 100.0, f, cycle_s=10.0)
+    assert s["drift_px"] == pytest.approx(20.0)
+    assert s["cycle1.drift_px"] == pytest.approx(9.0)  # steps ending at t = 1..9
+    assert np.allclose(accumulated_error(biased, true)[:, 0], np.arange(1, 21))
+    late = score_motion(t - 1, t, biased, pose_at, 100.0, f, start_s=10.0)
+    assert late["steps"] == 10 and late["drift_px"] == pytest.approx(10.0)  # steps from t = 10
