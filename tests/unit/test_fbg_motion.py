@@ -1,0 +1,69 @@
+"""The FBG motion network (Eq. 6.4): fit, predict, model file, wavelengths over time."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from devices.fbg.messages import FbgPeaks
+from fusion.fbg_motion import FbgHistory, FbgMotionModel, load_model
+from fusion.fbg_motion_train import fit
+from hil.errors import HilError
+
+
+def _synthetic(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """dz = J(lambda) d_lambda with a smooth, configuration-dependent J (16 gratings)."""
+    rng = np.random.default_rng(seed)
+    lam = rng.uniform(-300, 300, (n, 16))
+    dlam = rng.normal(0, 20, (n, 16))
+    base = np.random.default_rng(99).normal(0, 0.05, (16, 2))
+    gain = 1.0 + 0.3 * np.tanh(lam[:, :1] / 300)
+    return dlam, lam, gain * (dlam @ base)
+
+
+def test_network_trains_and_predicts_unseen_synthetic_motion() -> None:
+    dlam, lam, dz = _synthetic(1500, 0)
+    model = fit(dlam, lam, dz, step_s=0.6, hidden=(32,), seed=0)
+    t_dlam, t_lam, t_dz = _synthetic(300, 1)
+    err = model.predict(t_dlam, t_lam) - t_dz
+    rms = np.sqrt(np.mean(err**2, axis=0))
+    spread = np.std(t_dz, axis=0)
+    assert np.all(rms < 0.15 * spread), (rms, spread)
+    assert np.all(model.residual_px < 0.15 * spread)  # its own held-out residual agrees
+    assert np.all(model.residual_px > 0)
+
+
+def test_model_file_round_trip_and_clear_errors(tmp_path: Path) -> None:
+    dlam, lam, dz = _synthetic(200, 2)
+    model = fit(dlam, lam, dz, step_s=0.6, hidden=(8,), seed=0)
+    path = tmp_path / "m.json"
+    model.save(path)
+    again = load_model("m.json", str(tmp_path), "estimators.x")
+    assert np.array_equal(again.predict(dlam[:5], lam[:5]), model.predict(dlam[:5], lam[:5]))
+    with pytest.raises(HilError, match="no such file"):
+        load_model("missing.json", str(tmp_path), "estimators.x")
+    with pytest.raises(HilError, match="calibration is empty"):
+        load_model("", str(tmp_path), "estimators.x")
+    doc = json.loads(path.read_text())
+    del doc["weights"]
+    path.write_text(json.dumps(doc))
+    with pytest.raises(HilError, match="'weights'"):
+        FbgMotionModel.load(path)
+    path.write_text("{")
+    with pytest.raises(HilError, match="not a JSON"):
+        FbgMotionModel.load(path)
+
+
+def test_fbg_history_interpolates_shifts_from_the_first_scan() -> None:
+    h = FbgHistory(keep_s=1.0)
+    for k in range(5):
+        lam = np.full((1, 16), 1550.0 + 0.001 * k)  # +1 pm per 10 ms
+        h.add(FbgPeaks(t_sample_s=0.01 * k, wavelength_nm=lam, frame_counter=k))
+    assert np.allclose(h.at(0.025), 2.5)  # pm, relative to the first scan
+    assert h.at(0.05) is None and h.at(-0.01) is None
+    nan = np.full((1, 16), np.nan)
+    h.add(FbgPeaks(t_sample_s=0.05, wavelength_nm=nan, frame_counter=5))
+    assert h.latest_s == pytest.approx(0.04)  # a scan with a missing peak is skipped
