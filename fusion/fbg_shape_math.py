@@ -79,7 +79,10 @@ class ShapeCalibration:
     residual_curvature_per_mm: float
     """RMS fit residual of the fixture data, as curvature (1/mm): the model error."""
     spacing_rel_std: float = 0.005
-    """Relative error of the grating positions (datasheet spacing tolerance, assumed 0.5 %)."""
+    """Relative error of the grating positions (datasheet spacing tolerance, assumed 0.5 %).
+
+    The emulated as-built fiber has this error for real: its grating pitch is drawn with the
+    same 0.5 % (the FBG device's ``grating_spacing_rel_std``), plus ±0.1 mm per grating."""
     fixtures_deg: list[float] | None = None
     """The fixture angles the fit used (deg)."""
     scans_per_fixture: int = 0

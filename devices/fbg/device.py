@@ -17,7 +17,7 @@ from devices.fbg import codec
 from devices.fbg.driver import FbgDriver
 from devices.fbg.emulator import FbgEmulatorConfig, FbgFaults, scan_interval_us
 from devices.fbg.nodes import FbgDriverNode, FbgEmulatorNode
-from devices.physics.fiber import make_fiber
+from devices.physics.fiber import AS_BUILT, MultiCoreTolerances, make_fiber
 from hil.device import AssemblyContext, Device, DeviceParams
 from hil.links.memory import MemoryLinkParams
 
@@ -34,6 +34,12 @@ class FbgParams(DeviceParams):
     tx_every_n_scans: continuous TX rate; drop/duplicate/reorder probabilities per datagram,
     stuck_channel (-1 none) from stuck_after_s. ``drop_probability`` is applied by the emulator
     (the frame counter shows the gap); the in-memory link itself does not drop.
+
+    The multi-core fiber is one as-built fiber in its catheter channel, drawn from the
+    tolerances below with ``fiber_seed`` (the helical fiber ignores them). The defaults are
+    `devices.physics.fiber.AS_BUILT` (sources there); all 0 gives the datasheet fiber exactly.
+    ``fiber_seed`` is the fiber's identity, not the run's seed: a calibration run and a
+    measurement run with different run seeds see the same fiber, as in the lab.
     """
 
     rate_hz: float = 1000.0
@@ -49,6 +55,43 @@ class FbgParams(DeviceParams):
     stuck_channel: int = -1
     stuck_after_s: float = 0.0
     configure_on_start: bool = True
+    fiber_seed: int = 1
+    """Which as-built multi-core fiber (its "serial number"); the run seed only draws noise."""
+    core_radius_std_um: float = AS_BUILT.core_radius_std_um
+    """Core distance from the fiber axis, 1 sigma (µm): MCF datasheets, 35 ± 1 µm pitch."""
+    core_angle_std_deg: float = AS_BUILT.core_angle_std_deg
+    """Core angle from its 120° slot, 1 sigma (deg): MCF datasheets, ~±1°."""
+    grating_position_std_mm: float = AS_BUILT.grating_position_std_mm
+    """Grating centre along the fiber, 1 sigma (mm): draw-tower grating placement ~±0.1 mm."""
+    grating_spacing_rel_std: float = AS_BUILT.grating_spacing_rel_std
+    """Scale error of the grating pitch, 1 sigma: the 0.5 % datasheet spacing tolerance."""
+    fiber_base_roll_range_deg: float = AS_BUILT.base_roll_range_deg
+    """Roll of the fiber at the section base, uniform ±range (deg): fed by hand, unkeyed."""
+    fiber_twist_std_deg_per_mm: float = AS_BUILT.twist_std_deg_per_mm
+    """Twist along the section, 1 sigma (deg/mm): ~3° over 63 mm (§5.7.3, "no significant")."""
+    fiber_roll_per_bend_std: float = AS_BUILT.roll_per_bend_std
+    """Roll per accumulated bend, 1 sigma (deg per rad of bend): assumption, ~2° at 105°."""
+    channel_play_mm: float = AS_BUILT.channel_play_mm
+    """Radial play in the water channel (mm): (Ø1 mm channel - Ø0.2 mm fiber) / 2, §5.5.1."""
+    channel_offset_mm: float = AS_BUILT.channel_offset_mm
+    """Channel axis from the catheter's neutral axis (mm): assumed lumen eccentricity."""
+    fiber_axial_bond: float = AS_BUILT.axial_bond
+    """0 = fiber slides in its channel (fixed only at the entrance, §5.5.1), 1 = bonded."""
+    strain_transfer_std: float = AS_BUILT.strain_transfer_std
+    """Per-grating strain transfer spread (eta = 1 - std |N|): 0, the cores are in the glass."""
+
+    def fiber_tolerances(self) -> MultiCoreTolerances:
+        """The as-built tolerances of the multi-core fiber from this table's fields."""
+        return MultiCoreTolerances(
+            core_radius_std_um=self.core_radius_std_um,
+            core_angle_std_deg=self.core_angle_std_deg,
+            grating_position_std_mm=self.grating_position_std_mm,
+            grating_spacing_rel_std=self.grating_spacing_rel_std,
+            base_roll_range_deg=self.fiber_base_roll_range_deg,
+            twist_std_deg_per_mm=self.fiber_twist_std_deg_per_mm,
+            roll_per_bend_std=self.fiber_roll_per_bend_std,
+            channel_play_mm=self.channel_play_mm, channel_offset_mm=self.channel_offset_mm,
+            axial_bond=self.fiber_axial_bond, strain_transfer_std=self.strain_transfer_std)
 
     def __post_init__(self) -> None:
         self.emulator_config()  # validates every field with a clear message
@@ -60,7 +103,8 @@ class FbgParams(DeviceParams):
             fiber=self.fiber, scan_interval_us=scan_interval_us(self.rate_hz),
             scans_per_datagram=self.scans_per_datagram, tx_every_n_scans=self.tx_every_n_scans,
             noise_pm=self.noise_pm, temperature_offset_c=self.temperature_offset_c,
-            temperature_drift_c_per_s=self.temperature_drift_c_per_s, faults=faults)
+            temperature_drift_c_per_s=self.temperature_drift_c_per_s, faults=faults,
+            fiber_tolerances=self.fiber_tolerances(), fiber_seed=self.fiber_seed)
 
     def configure_bytes(self) -> bytes:
         """The maintenance message the driver sends at start: format, TX rate, scan rate, on."""

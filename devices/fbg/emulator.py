@@ -31,7 +31,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from devices.fbg import codec
-from devices.physics.fiber import K_T_NM_PER_C, CurvatureProfile, Fiber, make_fiber
+from devices.physics.fiber import (
+    K_T_NM_PER_C,
+    CurvatureProfile,
+    Fiber,
+    MultiCoreTolerances,
+    make_fiber,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -69,9 +75,15 @@ class FbgEmulatorConfig:
     start_state: int = codec.STATE_OPERATIONAL
     serial_number: int = 123456
     faults: FbgFaults = field(default_factory=FbgFaults)
+    fiber_tolerances: MultiCoreTolerances = field(default_factory=MultiCoreTolerances)
+    """As-built departures of the multi-core fiber (default: none, the datasheet fiber)."""
+    fiber_seed: int = 0
+    """Which as-built fiber is drawn from ``fiber_tolerances`` (not the run's noise seed)."""
 
     def __post_init__(self) -> None:
         make_fiber(self.fiber)
+        if self.fiber_seed < 0:
+            raise ValueError(f"fiber_seed must be >= 0, got {self.fiber_seed}")
         if self.scan_interval_us < round(1e6 / MAX_SCAN_RATE_HZ):
             raise ValueError(f"scan_interval_us must be >= 200 (5 kHz), got "
                              f"{self.scan_interval_us}")
@@ -135,7 +147,7 @@ class FbgEmulator:
 
     def __init__(self, config: FbgEmulatorConfig) -> None:
         self.config = config
-        self.fiber: Fiber = make_fiber(config.fiber)
+        self.fiber: Fiber = make_fiber(config.fiber, config.fiber_tolerances, config.fiber_seed)
 
     def initial_state(self) -> FbgEmulatorState:
         ch, gr = self.fiber.channels, self.fiber.gratings_per_channel

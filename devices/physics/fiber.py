@@ -37,7 +37,9 @@ the device table; a grating pushed outside the code range reads "no peak", as on
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import zlib
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -345,6 +347,118 @@ class HelicalFiber(Fiber):
 
 
 @dataclass(frozen=True)
+class MultiCoreTolerances:
+    """How far one as-built multi-core fiber, in its catheter, departs from the datasheet.
+
+    Each figure is a spread (1 sigma unless said otherwise); one fiber is drawn from them per
+    seed (`MultiCoreFiber.as_built`). All 0 (the default): the ideal fiber, exactly. The
+    figures of a real installation, and where they come from, are `AS_BUILT`.
+
+    * ``core_radius_std_um``: each outer core's distance from the fiber axis (µm);
+    * ``core_angle_std_deg``: each core's angle from its nominal 120° slot (deg);
+    * ``grating_position_std_mm``: each grating's centre along the fiber (mm); the gratings of
+      the three cores are written in one exposure, so the error is common to the cores;
+    * ``grating_spacing_rel_std``: one scale error of the whole grating pitch (relative);
+    * ``base_roll_range_deg``: roll of the fiber in its channel at the section base, uniform
+      in ±range (deg);
+    * ``twist_std_deg_per_mm``: a constant twist of the fiber along the section (deg/mm);
+    * ``roll_per_bend_std``: roll of the fiber per unit of the catheter's accumulated bend
+      angle at that point (deg of roll per rad of bend);
+    * ``channel_play_mm``: radial play of the fiber in its channel, (channel Ø - fiber Ø) / 2;
+      in a bend the fiber lies against the outer wall (its least-bent path), see `strain`;
+    * ``channel_offset_mm``: distance of the channel's axis from the catheter's neutral axis
+      (mm), in a direction drawn uniformly;
+    * ``axial_bond``: 0 = the fiber slides freely in the channel (no axial strain, its
+      gratings move along the catheter), 1 = bonded (it takes the offset's axial strain);
+    * ``strain_transfer_std``: per-grating strain transfer eta = 1 - std |N(0, 1)| <= 1.
+    """
+
+    core_radius_std_um: float = 0.0
+    core_angle_std_deg: float = 0.0
+    grating_position_std_mm: float = 0.0
+    grating_spacing_rel_std: float = 0.0
+    base_roll_range_deg: float = 0.0
+    twist_std_deg_per_mm: float = 0.0
+    roll_per_bend_std: float = 0.0
+    channel_play_mm: float = 0.0
+    channel_offset_mm: float = 0.0
+    axial_bond: float = 0.0
+    strain_transfer_std: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{f.name} must be a finite number >= 0, got {v!r}")
+        if self.axial_bond > 1:
+            raise ValueError(f"axial_bond must be in [0, 1], got {self.axial_bond}")
+        if self.base_roll_range_deg > 180:
+            raise ValueError(f"base_roll_range_deg must be <= 180, got {self.base_roll_range_deg}")
+        if self.channel_play_mm + self.channel_offset_mm >= 5.0:
+            raise ValueError("channel_play_mm + channel_offset_mm must be < 5 mm (the fiber sits "
+                             "inside a catheter of a few mm)")
+
+    @property
+    def moves_in_channel(self) -> bool:
+        """True when the fiber's path or roll depends on the bend (per-shape work in `strain`)."""
+        return self.channel_play_mm > 0 or self.channel_offset_mm > 0 or \
+            self.roll_per_bend_std > 0
+
+
+#: The catheter's fiber as installed in the thesis (§5.5.1: an FBGS Ø0.2 mm 7-core fiber
+#: through the Ø1 mm water channel of a Thermocool 7.5 Fr catheter, fixed at the channel entrance).
+AS_BUILT = MultiCoreTolerances(
+    # multi-core fiber geometry tolerances (FBGS / Fibercore 7-core datasheets): core pitch
+    # 35 ± 1 µm, so 1 µm is taken as one sigma (~3 %)
+    core_radius_std_um=1.0,
+    # core angular position of stack-and-draw 7-core fibers, ~±1° (same datasheets)
+    core_angle_std_deg=1.0,
+    # draw-tower grating positioning along the fiber, ~±0.1 mm
+    grating_position_std_mm=0.1,
+    # the grating spacing tolerance the shape estimator's covariance already carries (0.5 %)
+    grating_spacing_rel_std=0.005,
+    # the fiber is pushed into the channel by hand, with no key: any roll is possible
+    base_roll_range_deg=180.0,
+    # residual twist of an unspun fiber fed through ~1 m of channel; the thesis saw "no
+    # significant twist" (§5.7.3), so a few degrees over the section: 0.05°/mm = 3° / 63 mm
+    twist_std_deg_per_mm=0.05,
+    # roll dragged by wall friction as the fiber slides while the bend forms (assumption, no
+    # figure in the thesis; kept small for the same reason): ~2° at a 105° bend
+    roll_per_bend_std=1.0,
+    # (Ø1 mm channel - Ø0.2 mm fiber) / 2 (§5.5.1, §5.7.2: "the large gap")
+    channel_play_mm=0.4,
+    # assumption: a Ø1 mm lumen in a Ø2.5 mm (7.5 Fr) shaft that also holds the pull wires,
+    # electrode leads and thermocouple is not centred; a third of the 0.75 mm wall margin
+    channel_offset_mm=0.25,
+    # fixed only at the channel entrance "to prevent sliding" of the whole fiber (§5.5.1):
+    # within the section it is loose in the channel, so it slides instead of stretching
+    axial_bond=0.0,
+    # the cores are inside the glass: the fiber's own bending reaches them fully (no bond
+    # layer, no shear lag); a bonded installation would set a few %
+    strain_transfer_std=0.0,
+)
+
+
+@dataclass(frozen=True, eq=False)
+class AsBuiltFiber:
+    """One fiber drawn from `MultiCoreTolerances` (fixed per seed, like a lab's one fiber)."""
+
+    core_radius_mm: FloatArray
+    """(cores,) distance of each core from the fiber axis."""
+    core_angle_rad: FloatArray
+    """(cores,) angle of each core in the fiber's cross-section."""
+    centers_mm: FloatArray
+    """(per_core,) grating centres along the fiber (common to the cores)."""
+    base_roll_rad: float
+    twist_rad_per_mm: float
+    roll_per_bend: float
+    """Roll (rad) per rad of accumulated bend angle."""
+    channel_offset_dir_rad: float
+    strain_transfer: FloatArray
+    """(cores * per_core,) in physical order."""
+
+
+@dataclass(frozen=True)
 class MultiCoreFiber(Fiber):
     """Multi-core fiber in the catheter (thesis §5.5.1): 3 cores at 120°, 21 FBGs per core.
 
@@ -353,6 +467,9 @@ class MultiCoreFiber(Fiber):
     FBGS-type; an assumption, the thesis does not state it). The 63 gratings are reported in the
     common 4 channels x 16 gratings SmartScan format, core-major: slot k = core*21 + i goes to
     channel k // 16, grating k % 16; the last slot is empty (code 0, "no peak").
+
+    ``tolerances`` and ``seed`` make it one as-built fiber in its channel (`as_built`); the
+    default (all 0) is the datasheet fiber at the neutral axis.
     """
 
     name: str = "multicore_3x21"
@@ -366,30 +483,130 @@ class MultiCoreFiber(Fiber):
     core_offset_mm: float = 0.035
     core_angles_rad: tuple[float, ...] = field(
         default_factory=lambda: (0.0, 2 * np.pi / 3, 4 * np.pi / 3))
+    tolerances: MultiCoreTolerances = field(default_factory=MultiCoreTolerances)
+    seed: int = 0
 
     @property
     def n_gratings(self) -> int:
         return self.cores * self.per_core
 
+    def as_built(self) -> AsBuiltFiber:
+        """The fiber drawn from ``tolerances`` with ``seed`` (cached; the same every call)."""
+        return _draw_as_built(self)
+
     def geometry(self, length_mm: float) -> FiberGeometry:
-        centers = self.first_mm + self.spacing_mm * np.arange(self.per_core)
-        s1 = centers[:, None] + _grating_offsets(self.grating_length_mm)[None, :]
+        """Samples along the FIBER (its own length from the section base) of each grating."""
+        ab = self.as_built()
+        s1 = ab.centers_mm[:, None] + _grating_offsets(self.grating_length_mm)[None, :]
         s = np.tile(s1, (self.cores, 1))
-        psi = np.repeat(np.asarray(self.core_angles_rad, dtype=float), self.per_core)
-        psi = np.broadcast_to(psi[:, None], s.shape).copy()
-        r = np.full_like(s, self.core_offset_mm)
-        return FiberGeometry(s, psi, r, np.ones(self.n_gratings))
+        psi = np.repeat(ab.core_angle_rad + ab.base_roll_rad, self.per_core)[:, None] \
+            + ab.twist_rad_per_mm * s
+        r = np.broadcast_to(np.repeat(ab.core_radius_mm, self.per_core)[:, None], s.shape).copy()
+        return FiberGeometry(s, psi, r, ab.strain_transfer.copy())
+
+    def strain(self, profile: CurvatureProfile) -> FloatArray:
+        """Mean strain over each grating (k,), physical order.
+
+        Fiber at the neutral axis (no play, no offset, no bend-driven roll): the bending strain
+        of each core at its fiber position. Otherwise the fiber's axis lies at ``o`` from the
+        catheter's neutral axis in the cross-section: the channel offset plus the play, towards
+        the outer wall of the bend, ``-play * k / sqrt(|k|^2 + kc^2)`` (k the curvature vector;
+        the fiber touches the outer wall once the bend's sagitta over the section exceeds the
+        play, kc = 8 play / L^2). With e = k.o, the fiber's path has curvature k / (1 - e)
+        (the bending-radius effect) and length ds (1 - e) per catheter ds; a sliding fiber
+        (``axial_bond`` 0), anchored at the section base, keeps its length, so its gratings
+        sit where that path length reaches their fiber position; a bonded one takes the
+        axial strain -e instead (a common mode). The roll adds ``roll_per_bend`` times the
+        catheter's bend angle accumulated up to the grating.
+        """
+        tol = self.tolerances
+        if not tol.moves_in_channel:
+            return super().strain(profile)
+        length = round(profile.length_mm, 9)
+        sigma, cos_psi, sin_psi, r, gain = _cached_geometry(self, length)
+        ab = self.as_built()
+        bond = tol.axial_bond
+        play, off = tol.channel_play_mm, tol.channel_offset_mm
+        ox0 = off * math.cos(ab.channel_offset_dir_rad)
+        oy0 = off * math.sin(ab.channel_offset_dir_rad)
+        kc2 = (8.0 * play / self.section_mm ** 2) ** 2
+
+        def offset_dot(kx: FloatArray, ky: FloatArray) -> FloatArray:
+            den = np.sqrt(kx * kx + ky * ky + kc2) if play > 0 else 1.0
+            return kx * (ox0 - play * kx / den) + ky * (oy0 - play * ky / den)
+
+        # fiber path length and accumulated bend angle on a grid of catheter arc positions
+        lo = min(0.0, float(sigma.min())) - 5.0
+        hi = max(profile.length_mm, float(sigma.max())) + 5.0
+        grid = np.unique(np.concatenate([[lo, 0.0, hi], profile.s_mm]))
+        gx, gy = profile.at(grid)
+        rate = 1.0 - (1.0 - bond) * offset_dot(gx, gy)
+        ds = np.diff(grid)
+        path = np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * ds)])
+        path -= np.interp(0.0, grid, path)
+        s_cat = np.interp(sigma, path, grid)  # where each grating sample sits on the catheter
+        kx, ky = profile.at(s_cat)
+        e = offset_dot(kx, ky)
+        fx, fy = kx / (1.0 - e), ky / (1.0 - e)
+        if ab.roll_per_bend != 0.0:
+            kap = np.hypot(gx, gy)
+            bend = np.concatenate([[0.0], np.cumsum(0.5 * (kap[1:] + kap[:-1]) * ds)])
+            bend -= np.interp(0.0, grid, bend)
+            roll = ab.roll_per_bend * np.interp(s_cat, grid, bend)
+            c, s = np.cos(roll), np.sin(roll)
+            cos_psi, sin_psi = cos_psi * c - sin_psi * s, sin_psi * c + cos_psi * s
+        eps = -r * (fx * cos_psi + fy * sin_psi) - bond * e
+        return gain * eps.mean(axis=1)
+
+    @property
+    def section_mm(self) -> float:
+        """Nominal sensed section: first to last grating centre (63.4 mm)."""
+        return self.spacing_mm * (self.per_core - 1)
 
     def per_core_nm(self, wavelengths_nm: ArrayLike) -> FloatArray:
         """(channels, gratings) -> (cores, gratings per core)."""
         return self.physical(wavelengths_nm).reshape(self.cores, self.per_core)
 
 
+@lru_cache(maxsize=16)
+def _draw_as_built(fiber: MultiCoreFiber) -> AsBuiltFiber:
+    """Draw one fiber: always the same normals in the same order, scaled by the tolerances
+    (so a tolerance at 0 removes its effect exactly and leaves the others' draws unchanged)."""
+    t, n, k = fiber.tolerances, fiber.cores, fiber.per_core
+    rng = np.random.default_rng(np.random.SeedSequence(
+        fiber.seed, spawn_key=(zlib.crc32(fiber.name.encode()),)))
+    z_radius, z_angle = rng.standard_normal(n), rng.standard_normal(n)
+    z_position, z_spacing = rng.standard_normal(k), float(rng.standard_normal())
+    u_roll, z_twist, z_bend = float(rng.uniform(-1.0, 1.0)), float(rng.standard_normal()), \
+        float(rng.standard_normal())
+    u_dir, z_eta = float(rng.uniform(0.0, 2 * np.pi)), rng.standard_normal(n * k)
+    spacing = fiber.spacing_mm * (1.0 + t.grating_spacing_rel_std * z_spacing)
+    return AsBuiltFiber(
+        core_radius_mm=fiber.core_offset_mm + 1e-3 * t.core_radius_std_um * z_radius,
+        core_angle_rad=np.asarray(fiber.core_angles_rad, dtype=float)
+        + math.radians(t.core_angle_std_deg) * z_angle,
+        centers_mm=fiber.first_mm + spacing * np.arange(k) + t.grating_position_std_mm * z_position,
+        base_roll_rad=math.radians(t.base_roll_range_deg) * u_roll,
+        twist_rad_per_mm=math.radians(t.twist_std_deg_per_mm) * z_twist,
+        roll_per_bend=math.radians(t.roll_per_bend_std) * z_bend,
+        channel_offset_dir_rad=u_dir,
+        strain_transfer=1.0 - t.strain_transfer_std * np.abs(z_eta))
+
+
 FIBERS: dict[str, Fiber] = {"helical_16": HelicalFiber(), "multicore_3x21": MultiCoreFiber()}
 
 
-def make_fiber(name: str) -> Fiber:
-    """The fiber named ``helical_16`` or ``multicore_3x21``."""
+def make_fiber(name: str, tolerances: MultiCoreTolerances | None = None, seed: int = 0) -> Fiber:
+    """The fiber named ``helical_16`` or ``multicore_3x21``.
+
+    ``tolerances`` and ``seed`` give the multi-core fiber as built (`MultiCoreTolerances`);
+    the helical fiber has none of its own (its bond factor stands for its installation) and
+    ignores them.
+    """
     if name not in FIBERS:
         raise ValueError(f"unknown fiber {name!r}; known: {', '.join(FIBERS)}")
-    return FIBERS[name]
+    fiber = FIBERS[name]
+    if isinstance(fiber, MultiCoreFiber) and (tolerances is not None or seed):
+        return dataclasses.replace(fiber, tolerances=tolerances or MultiCoreTolerances(),
+                                   seed=seed)
+    return fiber
