@@ -30,6 +30,11 @@ Curvature input is a `CurvatureProfile`, built from backbone points (n, 3) mm as
 analytic curvature/phi arrays. The cross-section frame is parallel-transported from the base
 x/y axes (a torsion-free body; the plants' twist is < 5°).
 
+As built (`MultiCoreTolerances`, `AS_BUILT`): the catheter's multi-core fiber can carry the
+tolerances of a real one, drawn once per ``seed``: core radius and angle, grating positions and
+pitch, its roll and twist in the channel, and its play and offset in the Ø1 mm water channel
+(thesis §5.5.1, §5.7.2), which move it off the neutral axis (`MultiCoreFiber.strain`).
+
 Wavelength range: the SmartScan peak code (devices/fbg/codec.py) can only represent about
 1517.7-1568.6 nm, so the λ0 are spread over 1520-1566 nm rather than the full 1510-1590 nm of
 the device table; a grating pushed outside the code range reads "no peak", as on the device.
