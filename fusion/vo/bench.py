@@ -1,0 +1,138 @@
+"""``hil bench estimators.vo``: time per frame of the monocular VO on rendered 400x400 frames.
+
+Frames are rendered here, not by the emulator (fusion may not import the physics): a
+lego-like texture (grey stud grid, random coloured bricks with dark outlines) on a plane 150
+mm ahead, warped into a 400x400, 90° diagonal FOV pinhole view by the plane's homography,
+with sensor noise and a JPEG round trip as on the camera link. The tip moves on a bending
+robot's circle (position and tilt together). Prints the mean / median / p95 / max CPU ms
+(process time, so other load on a shared machine counts less) per frame of
+``Tracker.process`` (ORB, matching, PnP; a keyframe's local bundle adjustment is counted in
+the frame that makes it); the target is 15 ms on a 2-core 2.0 GHz machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from rich.console import Console
+from rich.table import Table
+
+from fusion.vo.tracker import TRACKING, Tracker, TrackerConfig
+
+F64 = NDArray[np.float64]
+
+#: Nominal intrinsics of the 400x400, 90° diagonal FOV tip camera (datasheet).
+SIZE_PX = 400
+FOCAL_PX = (math.hypot(SIZE_PX, SIZE_PX) / 2) / math.tan(math.radians(45.0))
+K_NOMINAL = np.array([[FOCAL_PX, 0, (SIZE_PX - 1) / 2], [0, FOCAL_PX, (SIZE_PX - 1) / 2],
+                      [0, 0, 1.0]])
+
+
+def lego_like_texture(seed: int = 0, size_px: int = 1600, mm_per_px: float = 0.25,
+                      ) -> NDArray[np.uint8]:
+    """A grey baseplate with an 8 mm stud grid and random coloured bricks (BGR uint8)."""
+    rng = np.random.default_rng(seed)
+    img = np.full((size_px, size_px, 3), 170, np.uint8)
+    pitch = round(8.0 / mm_per_px)
+    for y in range(pitch // 2, size_px, pitch):
+        for x in range(pitch // 2, size_px, pitch):
+            cv2.circle(img, (x, y), pitch // 3, (200, 200, 200), -1, cv2.LINE_AA)
+            cv2.circle(img, (x, y), pitch // 3, (120, 120, 120), 1, cv2.LINE_AA)
+    for _ in range(size_px * size_px // 9000):
+        w, h = rng.integers(1, 5, 2) * pitch
+        x, y = rng.integers(0, size_px - pitch, 2)
+        colour = tuple(int(c) for c in rng.integers(20, 235, 3))
+        cv2.rectangle(img, (int(x), int(y)), (int(x + w), int(y + h)), colour, -1)
+        cv2.rectangle(img, (int(x), int(y)), (int(x + w), int(y + h)), (30, 30, 30), 2)
+    return img
+
+
+def render_plane(texture: NDArray[np.uint8], centre_mm: F64, rotation: F64,
+                 distance_mm: float = 150.0, mm_per_px: float = 0.25) -> NDArray[np.uint8]:
+    """View of the texture on the plane z = distance (centred on the origin) from a camera at
+    ``centre_mm`` with orientation ``rotation`` (camera -> world)."""
+    n = texture.shape[0]
+    # texture pixel (a, b) -> world (x, y, distance)
+    tex_to_world = np.array([[mm_per_px, 0, -n * mm_per_px / 2],
+                             [0, mm_per_px, -n * mm_per_px / 2], [0, 0, 1.0]])
+    r_cw = rotation.T
+    # x_c = R_cw (X - C) with X = (x, y, d): columns x, y and the constant part
+    m = np.column_stack([r_cw[:, 0], r_cw[:, 1], r_cw @ (np.array([0, 0, distance_mm])
+                                                          - centre_mm)])
+    h = K_NOMINAL @ m @ tex_to_world
+    return cv2.warpPerspective(texture, h, (SIZE_PX, SIZE_PX), flags=cv2.INTER_LINEAR,
+                               borderValue=(0, 0, 0))
+
+
+def circle_pose(t_s: float, radius_mm: float = 10.0, period_s: float = 10.0,
+                length_mm: float = 90.0) -> tuple[F64, F64]:
+    """A bending robot's tip on a circle: lateral position with the matching tilt (2 x / L)."""
+    a = 2 * math.pi * t_s / period_s
+    r = min(t_s / 2.0, 1.0) * radius_mm
+    p = np.array([r * math.cos(a), r * math.sin(a), -0.02 * r * r])
+    rx, ry = -2 * p[1] / length_mm, 2 * p[0] / length_mm
+    rot = cv2.Rodrigues(np.array([rx, ry, 0.0]))[0]
+    return p, rot
+
+
+def frames(n: int, seed: int = 0, noise_std_dn: float = 2.0, rate_hz: float = 30.0,
+           ) -> list[tuple[F64, F64, NDArray[np.uint8]]]:
+    """``n`` (position, rotation, JPEG-decoded frame) along `circle_pose`."""
+    rng = np.random.default_rng(seed)
+    tex = lego_like_texture(seed)
+    out = []
+    for k in range(n):
+        p, rot = circle_pose(k / rate_hz)
+        img = render_plane(tex, p, rot).astype(np.float32)
+        img += rng.normal(0.0, noise_std_dn, img.shape).astype(np.float32)
+        img8 = np.clip(img, 0, 255).astype(np.uint8)
+        jpg = cv2.imencode(".jpg", img8, [cv2.IMWRITE_JPEG_QUALITY, 85])[1]
+        out.append((p, rot, cv2.imdecode(jpg, cv2.IMREAD_COLOR)))
+    return out
+
+
+def main(argv: list[str]) -> int:
+    """Print the per-frame time of the VO; returns 0."""
+    ap = argparse.ArgumentParser(prog="hil bench estimators.vo", description=__doc__)
+    ap.add_argument("--frames", type=int, default=300, help="frames to run (30 Hz)")
+    ap.add_argument("--repeat", type=int, default=2, help="runs; the best mean is reported")
+    ap.add_argument("--features", type=int, default=TrackerConfig.n_features,
+                    help="ORB features per frame")
+    ap.add_argument("--levels", type=int, default=TrackerConfig.n_levels,
+                    help="ORB pyramid levels")
+    args = ap.parse_args(argv)
+    config = TrackerConfig(n_features=args.features, n_levels=args.levels)
+    data = frames(args.frames)
+    best: tuple[float, NDArray[np.float64], int, int] | None = None
+    for _ in range(args.repeat):
+        tracker = Tracker(K_NOMINAL, SIZE_PX, SIZE_PX, config)
+        times, tracked, keyframes = [], 0, 0
+        for _, _, img in data:
+            t0 = time.process_time()
+            res = tracker.process(img)
+            times.append(time.process_time() - t0)
+            tracked += res.state == TRACKING
+            keyframes += res.keyframe
+        ms = np.array(times) * 1e3
+        if best is None or ms.mean() < best[1].mean():
+            best = (0.0, ms, tracked, keyframes)
+    assert best is not None
+    _, ms, tracked, keyframes = best
+    table = Table(title=f"mono_slam VO, {SIZE_PX}x{SIZE_PX} frames, {args.features} ORB "
+                        f"features on {args.levels} levels, best of {args.repeat} runs")
+    for col in ("frames", "tracked", "keyframes", "mean ms", "median ms", "p95 ms", "max ms"):
+        table.add_column(col, justify="right")
+    table.add_row(str(len(ms)), str(tracked), str(keyframes), f"{ms.mean():.2f}",
+                  f"{np.median(ms):.2f}", f"{np.percentile(ms, 95):.2f}", f"{ms.max():.2f}")
+    Console(width=max(Console().width, 110)).print(table)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))

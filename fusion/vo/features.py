@@ -1,0 +1,73 @@
+"""ORB features of a frame and descriptor matching (Hamming, Lowe ratio test).
+
+Each frame gives keypoint positions (N, 2) px and their 32-byte rBRIEF descriptors (N, 32)
+uint8. Matching is brute force in Hamming distance with the ratio test (best / second best <
+``ratio``) and an absolute distance cap: the lego scene repeats its stud grid, so an ambiguous
+match is dropped rather than guessed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+#: Hamming distance above which two ORB descriptors (256 bits) are not the same point.
+MAX_HAMMING = 64
+
+
+@dataclass(frozen=True, eq=False)
+class Features:
+    """Keypoints (N, 2) px (float32) and descriptors (N, 32) uint8 of one frame."""
+
+    uv_px: NDArray[np.float32]
+    descriptors: NDArray[np.uint8]
+
+    def __len__(self) -> int:
+        return len(self.uv_px)
+
+
+class OrbExtractor:
+    """``cv2.ORB`` on the grey image: ``n_features`` over ``n_levels`` pyramid levels."""
+
+    def __init__(self, n_features: int = 500, n_levels: int = 3, fast_threshold: int = 20) -> None:
+        self.orb = cv2.ORB_create(nfeatures=n_features, scaleFactor=1.2, nlevels=n_levels,
+                                  edgeThreshold=19, patchSize=19, fastThreshold=fast_threshold)
+
+    def __call__(self, image: NDArray[np.uint8]) -> Features:
+        grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+        keypoints, descriptors = self.orb.detectAndCompute(grey, None)
+        if descriptors is None or not keypoints:
+            return Features(np.zeros((0, 2), np.float32), np.zeros((0, 32), np.uint8))
+        uv = np.array([k.pt for k in keypoints], np.float32)
+        return Features(uv, descriptors)
+
+
+_MATCHER = cv2.BFMatcher(cv2.NORM_HAMMING)
+
+
+def match(query: NDArray[np.uint8], train: NDArray[np.uint8],
+          ratio: float = 0.8) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Indices (qi, ti) of query descriptors matched to train descriptors (ratio test).
+
+    A train descriptor claimed by several queries keeps only its best one.
+    """
+    if len(query) == 0 or len(train) < 2:
+        return np.zeros(0, np.intp), np.zeros(0, np.intp)
+    pairs = _MATCHER.knnMatch(query, train, k=2)
+    qi, ti, dist = [], [], []
+    for p in pairs:
+        if len(p) == 2 and p[0].distance < ratio * p[1].distance and p[0].distance < MAX_HAMMING:
+            qi.append(p[0].queryIdx)
+            ti.append(p[0].trainIdx)
+            dist.append(p[0].distance)
+    q, t, d = np.array(qi, np.intp), np.array(ti, np.intp), np.array(dist)
+    if len(t) == 0:
+        return q, t
+    order = np.lexsort((d, t))  # by train index, best distance first
+    first = np.ones(len(order), bool)
+    first[1:] = t[order][1:] != t[order][:-1]
+    keep = order[first]
+    return q[keep], t[keep]

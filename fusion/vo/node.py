@@ -1,0 +1,252 @@
+"""``mono_slam``: monocular VO/SLAM on the tip camera, output in the robot base frame.
+
+Tip-camera frames go through the `tracker` (ORB, PnP against a bounded local map, keyframes
+with a GTSAM local bundle adjustment, loss of track and relocalisation). The SLAM frame has no
+metric scale and an arbitrary origin; during the first ``align_duration_s`` of tracking the
+camera centres are paired with a reference pose stream (``reference``, the EM tip estimate by
+default) interpolated at the frame sample times, and the similarity transform of Eq. 6.44 is
+fitted (Umeyama). Only then are poses output; the reference is not used again (unless the map
+is lost for good and started anew, which needs a new alignment).
+
+Intrinsics are the nominal datasheet ones (400 x 400 px, 90° diagonal FOV: f = 282.8 px,
+principal point at the centre), not the emulator's: ``focal_px`` with its stated error
+``focal_error_px`` (a focal error scales the map, which the Sim(3) absorbs, and bends it
+slightly, which shows in the errors). The camera frame is taken as the tip frame (camera on
+the tip axis, looking along it), so the camera centre is the tip position.
+
+Covariance of a pose: the PnP one of the camera centre (``σ² (JᵀJ)⁻¹`` from the inlier
+reprojection residuals, `tracker`) mapped through the Sim(3) (``s² R Σ Rᵀ``), plus the map's
+own error, isotropic: the variance of the alignment residual less its white part (reference
+and PnP noise, estimated from the differences of consecutive residuals).
+Lost frames give no pose, only a `SlamStatus`.
+Both outputs leave ``latency_s`` after the frame arrived (the declared processing time), with
+``t_sample_s`` the frame's sample time.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from devices.camera.messages import CameraFrame
+from fusion.vo.align import Alignment, fit_alignment
+from fusion.vo.tracker import LOST, STATE_CODES, TRACKING, FrameResult, Tracker, TrackerConfig
+from hil.components import AssemblyContext, Estimator
+from hil.messages import Message, PoseEstimate, frozen_array
+from hil.node import Context, Node
+
+#: Datasheet tip camera: 400 x 400 px, 90° diagonal field of view.
+NOMINAL_FOCAL_PX = (math.hypot(400, 400) / 2) / math.tan(math.radians(45.0))
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class SlamStatus(Message):
+    """Per-frame state of the SLAM: tracking state, inliers, reprojection RMS (px), map size."""
+
+    state: str
+    state_code: int
+    """0 initialising, 1 tracking, 2 lost."""
+    aligned: bool
+    n_features: int
+    inliers: int
+    reprojection_rms_px: float
+    keyframes: int
+    map_points: int
+    relocalisations: int
+    keyframe: bool
+
+
+@dataclass(frozen=True)
+class MonoSlamParams:
+    """Inputs, nominal intrinsics, alignment and tracker figures of ``mono_slam``."""
+
+    frames: str = "camera.frames"
+    """The tip camera output by scenario name (``<device>.frames``)."""
+    reference: str = "em_tip.pose"
+    """Pose stream (robot base frame) the Sim(3) is fitted against at the start."""
+    focal_px: float = NOMINAL_FOCAL_PX
+    """Nominal focal length (px): 400 x 400 px, 90° diagonal FOV -> 282.8 px (datasheet)."""
+    focal_error_px: float = 8.5
+    """Stated 1-sigma error of that nominal focal length (px, ~3 %)."""
+    width_px: int = 400
+    height_px: int = 400
+    latency_s: float = 0.03
+    """Declared processing time of a frame (s): outputs leave this long after the frame."""
+    align_duration_s: float = 8.0
+    """Seconds of tracking whose poses are paired with the reference for the Sim(3)."""
+    align_min_spread_mm: float = 3.0
+    """Least RMS spread (mm) of the reference positions along their 2nd principal axis: a
+    motion along a line leaves the rotation about it undefined, so wait for more."""
+    reinit_after_s: float = 5.0
+    """Lost this long without relocalising: drop the map, start (and align) anew."""
+    init_min_baseline: float = 0.05
+    """Least camera motion between the two views that start the map, as a fraction of the
+    scene distance (the homography's |t|/d): a short baseline gives a tilted plane."""
+    n_features: int = 800
+    n_levels: int = 2
+    min_inliers: int = 30
+    max_rms_px: float = 2.0
+    max_keyframes: int = 10
+
+    def __post_init__(self) -> None:
+        for name in ("focal_px", "init_min_baseline", "align_duration_s",
+                     "align_min_spread_mm", "reinit_after_s", "max_rms_px"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v}")
+        if not (math.isfinite(self.latency_s) and self.latency_s >= 0):
+            raise ValueError(f"latency_s must be finite and >= 0, got {self.latency_s}")
+        for name in ("n_features", "n_levels", "min_inliers", "max_keyframes"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+    def camera_matrix(self) -> np.ndarray:
+        cx, cy = (self.width_px - 1) / 2, (self.height_px - 1) / 2
+        f = self.focal_px
+        return np.array([[f, 0, cx], [0, f, cy], [0, 0, 1.0]])
+
+    def tracker_config(self) -> TrackerConfig:
+        return TrackerConfig(n_features=self.n_features, n_levels=self.n_levels,
+                             init_min_baseline=self.init_min_baseline,
+                             min_inliers=self.min_inliers, max_rms_px=self.max_rms_px,
+                             max_keyframes=self.max_keyframes)
+
+
+@dataclass
+class _State:
+    tracker: Tracker
+    slam_t_s: list[float] = field(default_factory=list)
+    slam_centre: list[np.ndarray] = field(default_factory=list)
+    ref_t_s: list[float] = field(default_factory=list)
+    ref_position_mm: list[np.ndarray] = field(default_factory=list)
+    alignment: Alignment | None = None
+    map_var_mm2: float = 0.0
+    lost_since_s: float | None = None
+    restarts: int = 0
+
+
+class MonoSlamNode(Node):
+    """CameraFrame in (+ reference poses for the alignment); PoseEstimate and SlamStatus out."""
+
+    def __init__(self, name: str, params: MonoSlamParams) -> None:
+        super().__init__(name)
+        self.params = params
+        self.declare_input("frames", CameraFrame, on_message=self._on_frame)
+        self.declare_input("reference", PoseEstimate, on_message=self._on_reference)
+        self.declare_output("pose", PoseEstimate)
+        self.declare_output("status", SlamStatus)
+
+    def _new_tracker(self) -> Tracker:
+        p = self.params
+        return Tracker(p.camera_matrix(), p.width_px, p.height_px, p.tracker_config())
+
+    def initial_state(self, rng: np.random.Generator) -> _State:
+        return _State(self._new_tracker())
+
+    def _on_reference(self, ctx: Context, msg: Message) -> None:
+        assert isinstance(msg, PoseEstimate)
+        st: _State = ctx.state
+        if st.alignment is not None:
+            return
+        st.ref_t_s.append(msg.t_sample_s)
+        st.ref_position_mm.append(np.asarray(msg.position_mm))
+
+    def _on_frame(self, ctx: Context, msg: Message) -> None:
+        assert isinstance(msg, CameraFrame)
+        st: _State = ctx.state
+        res = st.tracker.process(msg.image)
+        t = msg.t_sample_s
+        self._watch_loss(st, res, t)
+        pose: PoseEstimate | None = None
+        if res.state == TRACKING and res.centre is not None:
+            if st.alignment is None:
+                st.slam_t_s.append(t)
+                st.slam_centre.append(res.centre)
+                if t - st.slam_t_s[0] >= self.params.align_duration_s:
+                    self._try_align(st)
+            if st.alignment is not None:
+                pose = self._robot_pose(st, res, t)
+        tr = st.tracker
+        status = SlamStatus(
+            t_sample_s=t, state=res.state, state_code=STATE_CODES[res.state],
+            aligned=st.alignment is not None, n_features=res.n_features, inliers=res.inliers,
+            reprojection_rms_px=res.reprojection_rms_px, keyframes=tr.keyframes,
+            map_points=len(tr.map), relocalisations=tr.relocalisations + st.restarts,
+            keyframe=res.keyframe)
+
+        def emit(c: Context) -> None:
+            if pose is not None:
+                c.emit("pose", pose)
+            c.emit("status", status)
+
+        ctx.schedule(self.params.latency_s, emit)
+
+    def _watch_loss(self, st: _State, res: FrameResult, t: float) -> None:
+        """Start anew (map and alignment) after ``reinit_after_s`` lost."""
+        if res.state != LOST:
+            st.lost_since_s = None
+            return
+        if st.lost_since_s is None:
+            st.lost_since_s = t
+        elif t - st.lost_since_s >= self.params.reinit_after_s:
+            st.tracker = self._new_tracker()
+            st.alignment, st.lost_since_s = None, None
+            st.slam_t_s.clear()
+            st.slam_centre.clear()
+            st.restarts += 1
+
+    def _try_align(self, st: _State) -> None:
+        """Fit the Sim(3) on the collected pairs if the reference covers them and spreads."""
+        if len(st.ref_t_s) < 2:
+            return
+        rt, rp = np.array(st.ref_t_s), np.array(st.ref_position_mm)
+        order = np.argsort(rt, kind="stable")
+        rt, rp = rt[order], rp[order]
+        t = np.array(st.slam_t_s)
+        inside = (t >= rt[0]) & (t <= rt[-1])
+        if inside.sum() < 20:
+            return
+        target = np.column_stack([np.interp(t[inside], rt, rp[:, k]) for k in range(3)])
+        spread = np.linalg.svd(target - target.mean(axis=0), compute_uv=False)
+        if spread[1] / math.sqrt(len(target)) < self.params.align_min_spread_mm:
+            return
+        source = np.array(st.slam_centre)[inside]
+        st.alignment = fit_alignment(source, target)
+        # Residual = map/alignment error (smooth in time) + white noise of the reference and
+        # of the per-frame PnP; differences of consecutive residuals keep only the white part
+        # (twice its variance), so the smooth part's variance is what is left.
+        res = st.alignment.transform.apply(source) - target
+        white_var = float(np.mean(np.diff(res, axis=0) ** 2)) / 2.0
+        st.map_var_mm2 = max(float(np.mean(res ** 2)) - white_var, 0.0)
+        st.ref_t_s.clear()
+        st.ref_position_mm.clear()
+
+    def _robot_pose(self, st: _State, res: FrameResult, t: float) -> PoseEstimate:
+        assert st.alignment is not None and res.centre is not None
+        assert res.rotation_cw is not None and res.centre_cov is not None
+        sim = st.alignment.transform
+        position = sim.apply(res.centre)
+        rotation = sim.rotation @ res.rotation_cw.T
+        cov = sim.scale ** 2 * sim.rotation @ res.centre_cov @ sim.rotation.T
+        cov = cov + np.eye(3) * st.map_var_mm2
+        return PoseEstimate(t_sample_s=t, position_mm=frozen_array(position),
+                            rotation=frozen_array(rotation),
+                            position_cov_mm2=frozen_array(0.5 * (cov + cov.T)))
+
+
+class MonoSlam(Estimator):
+    """Monocular VO/SLAM on the tip camera, Sim(3)-aligned to the robot (``mono_slam``)."""
+
+    Params: ClassVar[type] = MonoSlamParams
+
+    @classmethod
+    def add(cls, name: str, params: Any, ctx: AssemblyContext) -> dict[str, str]:
+        ctx.builder.add(MonoSlamNode(name, params))
+        ctx.builder.connect(ctx.output(params.frames, f"estimators.{name}.frames"),
+                            f"{name}.frames")
+        ctx.builder.connect(ctx.output(params.reference, f"estimators.{name}.reference"),
+                            f"{name}.reference")
+        return {"pose": f"{name}.pose", "status": f"{name}.status"}
