@@ -14,6 +14,10 @@ principal point at the centre), not the emulator's: ``focal_px`` with its stated
 slightly, which shows in the errors). The camera frame is taken as the tip frame (camera on
 the tip axis, looking along it), so the camera centre is the tip position.
 
+``metrics`` adds to the default scores (vs truth at the sample time): the fraction of frames
+tracked and with a pose, relocalisations, keyframes, mean inliers and reprojection RMS, and
+``vs_ref_*``, the same APE/RPE against the reference stream (the thesis's 0.998 mm is vs EM).
+
 Covariance of a pose: the PnP one of the camera centre (``σ² (JᵀJ)⁻¹`` from the inlier
 reprojection residuals, `tracker`) mapped through the Sim(3) (``s² R Σ Rᵀ``), plus the map's
 own error, isotropic: the variance of the alignment residual less its white part (reference
@@ -30,11 +34,13 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
 
 from devices.camera.messages import CameraFrame
 from fusion.vo.align import Alignment, fit_alignment
 from fusion.vo.tracker import LOST, STATE_CODES, TRACKING, FrameResult, Tracker, TrackerConfig
 from hil.components import AssemblyContext, Estimator
+from hil.estimates import EstimateRun, trajectory_metrics
 from hil.messages import Message, PoseEstimate, frozen_array
 from hil.node import Context, Node
 
@@ -250,3 +256,55 @@ class MonoSlam(Estimator):
         ctx.builder.connect(ctx.output(params.reference, f"estimators.{name}.reference"),
                             f"{name}.reference")
         return {"pose": f"{name}.pose", "status": f"{name}.status"}
+
+    @classmethod
+    def metrics(cls, name: str, params: Any, run: EstimateRun) -> dict[str, Any]:
+        """The default scores vs truth, plus tracking figures and the APE against the
+        reference (the thesis compares with the EM tracker): ``vs_ref_*``."""
+        out = super().metrics(name, params, run)
+        status = [m for m in run.messages(f"{name}.status")
+                  if isinstance(m, SlamStatus) and m.t_sample_s >= run.start_s]
+        poses = [m for m in run.messages(f"{name}.pose")
+                 if isinstance(m, PoseEstimate) and m.t_sample_s >= run.start_s]
+        if not status:
+            return out
+        tracked = [s for s in status if s.state == TRACKING]
+        out |= {"frames": len(status),
+                "frames_tracked_fraction": len(tracked) / len(status),
+                "frames_with_pose_fraction": len(poses) / len(status),
+                "relocalisations": status[-1].relocalisations,
+                "keyframes_made": sum(s.keyframe for s in status)}
+        if tracked:
+            out["inliers_mean"] = float(np.mean([s.inliers for s in tracked]))
+            out["reprojection_rms_px_mean"] = float(np.mean(
+                [s.reprojection_rms_px for s in tracked]))
+        out |= _versus_reference(poses, run, params.reference)
+        return out
+
+
+def _versus_reference(poses: list[PoseEstimate], run: EstimateRun,
+                      reference: str) -> dict[str, float]:
+    """Position RMSE and evo APE/RPE of the poses against the reference stream, interpolated
+    at the poses' sample times (only inside its span)."""
+    try:
+        refs = [m for m in run.messages(reference) if isinstance(m, PoseEstimate)]
+    except KeyError:
+        return {}
+    if len(refs) < 2 or len(poses) < 3:
+        return {}
+    refs.sort(key=lambda m: m.t_sample_s)
+    rt = np.array([m.t_sample_s for m in refs])
+    t = np.array([m.t_sample_s for m in poses])
+    inside = (t >= rt[0]) & (t <= rt[-1])
+    if inside.sum() < 3:
+        return {}
+    t = t[inside]
+    pos = np.stack([m.position_mm for m in poses])[inside]
+    rot = np.stack([m.rotation for m in poses])[inside]
+    rp = np.stack([m.position_mm for m in refs])
+    ref_pos = np.column_stack([np.interp(t, rt, rp[:, k]) for k in range(3)])
+    ref_rot = Slerp(rt, Rotation.from_matrix(np.stack([m.rotation for m in refs])))(t)
+    err = np.linalg.norm(pos - ref_pos, axis=1)
+    out = {"vs_ref_position_rmse_mm": float(np.sqrt(np.mean(err ** 2)))}
+    out |= trajectory_metrics(t, pos, rot, ref_pos, ref_rot.as_matrix(), prefix="vs_ref_")
+    return out
