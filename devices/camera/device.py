@@ -19,7 +19,13 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 from devices.camera import codec
-from devices.camera.emulator import CameraConfig, CameraEmulator, CameraFaults, parse_disturbances
+from devices.camera.emulator import (
+    DISTURBANCE_KINDS,
+    CameraConfig,
+    CameraEmulator,
+    CameraFaults,
+    parse_disturbances,
+)
 from devices.camera.nodes import CameraDriverNode, CameraEmulatorNode
 from hil.device import AssemblyContext, Device, DeviceParams
 
@@ -79,6 +85,7 @@ class TipCamera(Device):
     """Tip camera (400×400, 90° diagonal FOV) streaming MJPEG over HTTP."""
 
     Params = TipCameraParams
+    disturbance_kinds = DISTURBANCE_KINDS
 
     @classmethod
     def add(cls, name: str, params: TipCameraParams, ctx: AssemblyContext) -> dict[str, str]:

@@ -67,3 +67,17 @@ def fit_alignment(source: ArrayLike, target: ArrayLike) -> Alignment:
     sim = umeyama(source, target)
     res = sim.apply(source) - np.asarray(target, float)
     return Alignment(sim, float(np.sqrt(np.mean(np.sum(res * res, axis=1)))), len(res))
+
+
+def smooth_variance(residuals: ArrayLike) -> float:
+    """Per-axis variance of the smooth part of time-ordered residuals (N, 3).
+
+    An alignment residual is the map's error (smooth in time) plus white noise (the
+    reference's and the per-frame PnP's). Differences of consecutive residuals keep only the
+    white part, with twice its variance; what is left of the total is the smooth part's.
+    """
+    r = np.asarray(residuals, float)
+    if len(r) < 2:
+        return 0.0
+    white = float(np.mean(np.diff(r, axis=0) ** 2)) / 2.0
+    return max(float(np.mean(r ** 2)) - white, 0.0)

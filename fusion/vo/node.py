@@ -37,7 +37,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from devices.camera.messages import CameraFrame
-from fusion.vo.align import Alignment, fit_alignment
+from fusion.vo.align import Alignment, fit_alignment, smooth_variance
 from fusion.vo.tracker import LOST, STATE_CODES, TRACKING, FrameResult, Tracker, TrackerConfig
 from hil.components import AssemblyContext, Estimator
 from hil.estimates import EstimateRun, trajectory_metrics
@@ -221,12 +221,7 @@ class MonoSlamNode(Node):
             return
         source = np.array(st.slam_centre)[inside]
         st.alignment = fit_alignment(source, target)
-        # Residual = map/alignment error (smooth in time) + white noise of the reference and
-        # of the per-frame PnP; differences of consecutive residuals keep only the white part
-        # (twice its variance), so the smooth part's variance is what is left.
-        res = st.alignment.transform.apply(source) - target
-        white_var = float(np.mean(np.diff(res, axis=0) ** 2)) / 2.0
-        st.map_var_mm2 = max(float(np.mean(res ** 2)) - white_var, 0.0)
+        st.map_var_mm2 = smooth_variance(st.alignment.transform.apply(source) - target)
         st.ref_t_s.clear()
         st.ref_position_mm.clear()
 
