@@ -6,7 +6,9 @@
 * tracking: the local map points that project into the predicted view (constant velocity) are
   matched to the frame's ORB features (ratio test, and a pixel gate around the prediction, as
   the stud grid repeats), then ``cv2.solvePnPRansac`` + ``solvePnPRefineLM``. A frame with too
-  few features, inliers, or a reprojection RMS above ``max_rms_px`` loses track: no pose.
+  few features, inliers, or a reprojection RMS above ``max_rms_px`` loses track: no pose. A
+  solution that jumps from the prediction (``max_jump`` map units, ``max_jump_deg``) gives
+  no pose either; more than ``max_skips`` such frames in a row lose track.
   A keyframe is made when the inlier count falls below ``kf_inlier_fraction`` of the last
   keyframe's; its unmatched features become new points on the map's dominant plane (the scene
   is a plane; the local bundle adjustment then refines them, held near that plane).
@@ -51,6 +53,9 @@ class TrackerConfig:
     max_rms_px: float = 2.0
     ratio: float = 0.8
     gate_px: float = 60.0
+    max_jump: float = 0.04
+    max_jump_deg: float = 3.0
+    max_skips: int = 3
     max_keyframes: int = 10
     ba_window: int = 5
     kf_inlier_fraction: float = 0.8
@@ -95,6 +100,7 @@ class Tracker:
         self._prev: tuple[F64, F64] | None = None
         self._since_kf = 0
         self._kf_inliers = 0
+        self._skips = 0
         self.relocalisations = 0
 
     # -- public ------------------------------------------------------------------------------
@@ -164,10 +170,16 @@ class Tracker:
         rows = visible[ti]
         near = np.linalg.norm(feats.uv_px[qi] - proj[rows], axis=1) < cfg.gate_px
         qi, rows = qi[near], rows[near]
-        solved = self._solve(self.map.xyz[rows], feats.uv_px[qi], (rvec, tvec), cfg.min_inliers)
+        predicted = (rvec, tvec)
+        solved = self._solve(self.map.xyz[rows], feats.uv_px[qi], predicted, cfg.min_inliers)
         if solved is None:
             return self._lose(feats)
         rvec, tvec, inl = solved
+        if self._jumped((rvec, tvec), predicted):  # no pose for this frame, keep the track
+            self._skips += 1
+            return self._lose(feats) if self._skips > cfg.max_skips else FrameResult(
+                LOST, len(feats))
+        self._skips = 0
         self._prev, self._pose = self._pose, (rvec, tvec)
         self._since_kf += 1
         keyframe = (self._since_kf >= cfg.kf_min_gap
@@ -188,12 +200,22 @@ class Tracker:
         rvec, tvec, inl = solved
         self._pose = self._prev = (rvec, tvec)
         self.state = TRACKING
+        self._skips = 0
         self.relocalisations += 1
         self._since_kf, self._kf_inliers = 0, len(inl)
         return self._result(self.map.xyz[rows[inl]], feats.uv_px[qi[inl]], rvec, tvec,
                             len(feats), relocalised=True)
 
     # -- pieces ------------------------------------------------------------------------------
+    def _jumped(self, pose: tuple[F64, F64], predicted: tuple[F64, F64]) -> bool:
+        """A solution far from the constant-velocity prediction (the stud grid can lure PnP
+        onto a copy of the view shifted by whole studs): not a pose to report."""
+        r_new, r_pred = cv2.Rodrigues(pose[0])[0], cv2.Rodrigues(predicted[0])[0]
+        c_new, c_pred = -r_new.T @ pose[1], -r_pred.T @ predicted[1]
+        angle = np.degrees(np.linalg.norm(cv2.Rodrigues(r_new @ r_pred.T)[0]))
+        return bool(np.linalg.norm(c_new - c_pred) > self.cfg.max_jump
+                    or angle > self.cfg.max_jump_deg)
+
     def _predict(self) -> tuple[F64, F64]:
         """Constant-velocity prediction of (rvec, tvec) from the last two poses."""
         assert self._pose is not None and self._prev is not None
