@@ -29,7 +29,8 @@ class TipCameraParams(DeviceParams):
     """Tip camera figures (REFERENCE.md, thesis §6.3.2): OV6930-class endoscopic camera,
     400 × 400 px, 90° diagonal FOV (0.16°/px), 20–30 Hz.
 
-    ``scene``: ``lego`` (feature-rich, 150 mm away) or ``liver`` (feature-poor, 30 mm away);
+    ``scene``: ``lego`` (feature-rich, 150 mm away), ``liver`` (feature-poor, 30 mm away) or
+    ``pattern`` (a random-speckle calibration card, feature-rich at any distance; 30 mm);
     ``scene_distance_mm`` = 0 keeps those thesis distances for a straight robot of
     ``robot_length_mm``. ``noise_std_dn``: sensor noise in 8-bit digital numbers (a typical
     small CMOS figure; the thesis gives none). ``exposure_s``: shutter time (motion blur).
@@ -41,7 +42,7 @@ class TipCameraParams(DeviceParams):
 
     rate_hz: float = 30.0
     latency_s: float = 1e-3  # loopback HTTP delivery of one ~30 kB part
-    scene: Literal["lego", "liver"] = "lego"
+    scene: Literal["lego", "liver", "pattern"] = "lego"
     width_px: int = 400
     height_px: int = 400
     fov_diag_deg: float = 90.0

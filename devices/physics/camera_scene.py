@@ -61,8 +61,12 @@ from devices.physics.textures import SCENES, Texture, scene_texture
 F32 = NDArray[np.float32]
 Image = NDArray[np.uint8]
 
-#: Camera-to-scene distance (mm) per scene, thesis §6.3.2.
-SCENE_DISTANCE_MM: dict[str, float] = {"lego": 150.0, "liver": 30.0}
+#: Camera-to-scene distance (mm) per scene, thesis §6.3.2; the ``pattern`` card is placed at
+#: the liver's working distance (where the FBG motion network is trained) and lit for it.
+SCENE_DISTANCE_MM: dict[str, float] = {"lego": 150.0, "liver": 30.0, "pattern": 30.0}
+#: Scenes whose lighting / exposure is set for wherever they are placed (a calibration card:
+#: the lab adjusts the exposure to the card), instead of for their SCENE_DISTANCE_MM.
+EXPOSED_WHERE_PLACED = frozenset({"pattern"})
 #: Skin tone (BGR reflectance) of the occluding hand.
 SKIN_BGR = np.array((0.55, 0.68, 0.88), np.float32)
 #: Colour (BGR) of the external LED: white-blue.
@@ -266,7 +270,7 @@ class _HandLayers:
 
 
 class CameraScene:
-    """Render a named scene (``lego`` / ``liver``) from a tip pose.
+    """Render a named scene (``lego`` / ``liver`` / ``pattern``) from a tip pose.
 
     ``plane_z_mm``: height of the scene plane in the base frame; default is
     ``robot_length_mm + SCENE_DISTANCE_MM[scene]`` (camera looking down a straight robot).
@@ -282,6 +286,8 @@ class CameraScene:
         self.nominal_distance_mm = SCENE_DISTANCE_MM[scene]
         self.plane_z_mm = (robot_length_mm + self.nominal_distance_mm if plane_z_mm is None
                            else float(plane_z_mm))
+        if scene in EXPOSED_WHERE_PLACED and self.plane_z_mm > robot_length_mm:
+            self.nominal_distance_mm = self.plane_z_mm - robot_length_mm
         self.texture: Texture = scene_texture(scene, texture_seed)
         #: Render-grid step (px): smooth textures are shaded on a 2x coarser grid.
         self.render_step = 2 if self.texture.feature_texels >= 8 else 1

@@ -9,6 +9,11 @@ texel is ``mm_per_px`` wide; rows go along +y, columns along +x.
   studs with highlights and shadows): many corners, ORB finds hundreds of features.
 * ``liver``: dark reddish-brown, smooth multi-scale mottling and a gently bumpy height map whose
   highlights under the tip LED give the wet look: few stable corners.
+* ``pattern``: a printed calibration card, matte grey high-contrast random blobs at every scale
+  from 0.1 mm to ~20 mm (a speckle card as used for image correlation): feature-rich at any
+  distance from ~20 mm to a few hundred mm, and aperiodic within its 102.4 mm period, so block
+  matching has one clear peak. The target on which a lab trains the FBG motion network at the
+  working distance (thesis §6.2.2.1).
 """
 
 from __future__ import annotations
@@ -152,7 +157,46 @@ def liver_texture(seed: int = 0, extent_mm: float = 200.0, mm_per_px: float = 0.
                    specular=0.5, shininess=50.0, feature_texels=12.0)
 
 
-SCENES = ("lego", "liver")
+#: Finest and coarsest scale (wavelength, mm) of the ``pattern`` card's blobs.
+PATTERN_SCALES_MM = (0.1, 20.0)
+
+
+def _periodic_pink_noise(rng: np.random.Generator, n: int, fine_px: float,
+                         coarse_px: float) -> F32:
+    """Zero-mean, unit-std noise (n, n) with equal power per octave between wavelengths
+    ``fine_px`` and ``coarse_px`` texels (FFT-shaped white noise, so it tiles seamlessly)."""
+    white = rng.standard_normal((n, n))
+    f = np.hypot(*np.meshgrid(np.fft.fftfreq(n), np.fft.rfftfreq(n), indexing="ij"))
+    f_lo, f_hi = 1.0 / coarse_px, 1.0 / fine_px
+    with np.errstate(divide="ignore"):
+        amplitude = np.where(f > 0, 1.0 / f, 0.0)  # P(f) ~ 1/f^2: equal power per octave
+    # smooth band edges (Gaussian roll-off in log-frequency, half an octave wide)
+    log_f = np.log2(np.maximum(f, 1e-12))
+    amplitude *= np.exp(-0.5 * (np.maximum(np.log2(f_lo) - log_f, 0) / 0.5) ** 2)
+    amplitude *= np.exp(-0.5 * (np.maximum(log_f - np.log2(f_hi), 0) / 0.5) ** 2)
+    field = np.fft.irfft2(np.fft.rfft2(white) * amplitude, s=(n, n))
+    field -= field.mean()
+    return (field / max(float(field.std()), 1e-12)).astype(np.float32)
+
+
+def pattern_texture(seed: int = 0, n_px: int = 2048, mm_per_px: float = 0.05) -> Texture:
+    """A printed random-speckle card: grey blobs of every scale in ``PATTERN_SCALES_MM``.
+
+    The pink noise is pushed through a steep ``tanh`` (ink or paper, soft edges ~1 texel), so
+    every scale has strong edges and corners; matte (no relief, a faint gloss). The paper's
+    albedo (0.61) stays just below the camera's full scale at the card's distance.
+    """
+    rng = np.random.default_rng(seed + 2000)
+    fine_mm, coarse_mm = PATTERN_SCALES_MM
+    field = _periodic_pink_noise(rng, n_px, fine_mm / mm_per_px, coarse_mm / mm_per_px)
+    grey = (0.33 + 0.28 * np.tanh(2.5 * field)).astype(np.float32)  # 0.05 ink .. 0.61 paper
+    albedo = np.repeat(grey[..., None], 3, axis=-1)
+    extent_mm = n_px * mm_per_px
+    return Texture("pattern", albedo, np.zeros((n_px, n_px, 2), np.float32),
+                   (-extent_mm / 2, -extent_mm / 2), mm_per_px, specular=0.02, shininess=10.0)
+
+
+SCENES = ("lego", "liver", "pattern")
 
 
 @cache
@@ -162,4 +206,6 @@ def scene_texture(scene: str, seed: int = 0) -> Texture:
         return lego_texture(seed)
     if scene == "liver":
         return liver_texture(seed)
+    if scene == "pattern":
+        return pattern_texture(seed)
     raise ValueError(f"unknown camera scene {scene!r}; known: {', '.join(SCENES)}")

@@ -247,3 +247,50 @@ def test_looking_away_from_the_plane_is_black(lego: CameraScene) -> None:
 def test_unknown_scene_is_a_clear_error() -> None:
     with pytest.raises(ValueError, match="unknown camera scene 'forest'"):
         CameraScene("forest")
+
+
+# -- the pattern card (training target of the FBG motion network) ---------------------------
+@pytest.fixture(scope="module")
+def pattern() -> CameraScene:
+    return CameraScene("pattern")
+
+
+def test_pattern_has_far_more_features_than_liver_at_30_mm(pattern: CameraScene,
+                                                           liver: CameraScene) -> None:
+    assert pattern.nominal_distance_mm == liver.nominal_distance_mm == 30.0
+    n_pattern = orb_feature_count(pattern.render(*_bent(8.0), Conditions()))
+    n_liver = orb_feature_count(liver.render(*_bent(8.0), Conditions()))
+    assert n_pattern > 2000
+    assert n_pattern > 20 * max(n_liver, 1)
+
+
+@pytest.mark.parametrize("distance_mm", [60.0, 150.0])
+def test_pattern_is_feature_rich_and_exposed_where_it_is_placed(distance_mm: float) -> None:
+    scene = CameraScene("pattern", plane_z_mm=90.0 + distance_mm)
+    img = scene.render(*STRAIGHT, Conditions())
+    assert orb_feature_count(img) > 2000
+    assert 40 < img.mean() < 160  # the card is lit for its distance: neither dark nor burnt
+
+
+def test_pattern_texture_is_deterministic_and_seeded() -> None:
+    from devices.physics.textures import pattern_texture
+
+    a, b = pattern_texture(0, n_px=256), pattern_texture(0, n_px=256)
+    assert np.array_equal(a.albedo, b.albedo)
+    assert not np.array_equal(a.albedo, pattern_texture(1, n_px=256).albedo)
+    assert a.albedo.min() < 0.1 and a.albedo.max() > 0.55  # ink and paper: high contrast
+    assert not a.has_relief
+
+
+def test_pattern_block_matches_in_one_place_only(pattern: CameraScene) -> None:
+    """No periodicity: a 100 px block's TM_CCORR_NORMED response (the template matcher's, on
+    a zero-mean copy so the peak is sharp) has no second peak near the true one."""
+    grey = cv2.cvtColor(pattern.render(*_bent(5.0), Conditions()), cv2.COLOR_BGR2GRAY)
+    grey = grey.astype(np.float32)
+    block = grey[150:250, 150:250]
+    response = cv2.matchTemplate(grey - grey.mean(), block - block.mean(), cv2.TM_CCOEFF_NORMED)
+    _, best, _, loc = cv2.minMaxLoc(response)
+    assert loc == (150, 150) and best > 0.99
+    yy, xx = np.mgrid[0:response.shape[0], 0:response.shape[1]]
+    far = np.hypot(xx - 150, yy - 150) > 10
+    assert response[far].max() < 0.6
