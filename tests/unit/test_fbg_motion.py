@@ -67,3 +67,37 @@ def test_fbg_history_interpolates_shifts_from_the_first_scan() -> None:
     nan = np.full((1, 16), np.nan)
     h.add(FbgPeaks(t_sample_s=0.05, wavelength_nm=nan, frame_counter=5))
     assert h.latest_s == pytest.approx(0.04)  # a scan with a missing peak is skipped
+
+
+def test_training_pairs_drop_the_approach_and_clipped_matches() -> None:
+    from fusion.fbg_motion import FbgMotionPair
+    from fusion.fbg_motion_train import usable
+
+    z = np.zeros(16)
+
+    def pair(t0: float, dz: tuple[float, float]) -> FbgMotionPair:
+        return FbgMotionPair(t_sample_s=t0 + 0.6, t_previous_s=t0, lambda_pm=z,
+                             previous_lambda_pm=z, dz_px=np.array(dz), beta=0.99)
+
+    pairs = [pair(1.0, (3, 4)), pair(6.0, (3, 4)), pair(7.0, (-40, 2)), pair(8.0, (39, -39))]
+    assert usable(pairs, settle_s=6.0, search_px=40) == [False, True, False, True]
+
+
+def test_short_training_sweep_writes_a_loadable_model(tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    """The calibration through the devices (pattern card at 30 mm), on a short small sweep."""
+    from fusion.fbg_motion_train import main
+
+    out = tmp_path / "fbg-motion.json"
+    assert main(["--out", str(out), "--duration-s", "24", "--amplitude-mm", "2"]) == 0
+    assert "pattern at 30 mm" in capsys.readouterr().out
+    model = load_model(out.name, str(tmp_path), "estimators.x")
+    assert model.gratings == 16 and model.step_s == pytest.approx(0.598)
+    info = model.info
+    assert info["scene"] == "pattern" and info["scene_distance_mm"] == 30.0
+    assert info["steps_fit"] + info["steps_validation"] >= 20
+    assert np.all(np.isfinite(model.residual_px)) and np.all(model.residual_px > 0)
+    label = np.array(info["label_error_px"])
+    assert np.all(label < np.array(info["label_step_rms_px"]))  # labels follow the motion
+    assert model.predict(np.zeros(16), np.zeros(16)).shape == (1, 2)
+    assert main(["--out", str(out), "--scene-distance-mm", "0"]) == 2
