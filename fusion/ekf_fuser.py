@@ -63,10 +63,12 @@ class EkfNode(FuserNode):
         kf.H = np.eye(3)
         return EkfState(kf, self.inputs_state(), gate=InnovationGate(self.params.gate_probability))
 
-    def _update(self, st: EkfState, z: np.ndarray, r: np.ndarray, source: str) -> bool:
+    def _update(self, st: EkfState, z: np.ndarray, r: np.ndarray, source: str,
+                gate_r: np.ndarray | None = None) -> bool:
         kf = st.kf
         innov = z - kf.x
-        if st.gate.rejects(float(innov @ np.linalg.solve(kf.P + r, innov)), source):
+        g_r = r if gate_r is None else gate_r
+        if st.gate.rejects(float(innov @ np.linalg.solve(kf.P + g_r, innov)), source):
             return False
         kf.update(z, R=r)
         st.accepted[source] = st.accepted.get(source, 0) + 1
@@ -92,7 +94,8 @@ class EkfNode(FuserNode):
             m = p.msg
             if p.kind == "abs":
                 if self._update(st, np.asarray(m.position_mm, float),
-                                np.asarray(m.position_cov_mm2, float), p.source):
+                                self.absolute_cov(ins, p.source, m), p.source,
+                                gate_r=np.asarray(m.position_cov_mm2, float)):
                     ins.rotation = np.asarray(m.rotation)
                     st.last_absolute_s = max(st.last_absolute_s, m.t_sample_s)
             else:

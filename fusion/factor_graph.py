@@ -170,15 +170,19 @@ class FixedLagGraph:
         return gtsam.noiseModel.Robust.Create(m, base)
 
     def add_position(self, t_sample_s: float, position_mm: FloatArray, cov_mm2: FloatArray,
-                     source: str) -> bool:
-        """An absolute tip position; False when rejected (gate) or dropped (too old)."""
+                     source: str, gate_cov_mm2: FloatArray | None = None) -> bool:
+        """An absolute tip position; False when rejected (gate) or dropped (too old).
+
+        ``gate_cov_mm2``: the measurement's own error covariance for the innovation gate, when
+        the factor's ``cov_mm2`` is larger for being correlated with its neighbours."""
         k = self._where(t_sample_s, source)
         if k is None:
             return False
         z = np.asarray(position_mm, dtype=float)
         cov = np.asarray(cov_mm2, dtype=float)
         innov = z - self.estimate
-        if self.gate.rejects(float(innov @ np.linalg.solve(cov + self.cov, innov)), source):
+        g_cov = cov if gate_cov_mm2 is None else np.asarray(gate_cov_mm2, dtype=float)
+        if self.gate.rejects(float(innov @ np.linalg.solve(g_cov + self.cov, innov)), source):
             return False
         noise = self._robust(gtsam.noiseModel.Gaussian.Covariance(cov))
         self._add(gtsam.PriorFactorPoint3(X(k), z, noise), (k,))

@@ -11,8 +11,19 @@ Inputs by scenario name (any subset works):
   drives' measured ``actuator_state`` (``inputs = {actuator_state = "drives.state"}``), with a
   nominal ``kinematics`` model: the model's predicted motion between fusion steps, with a
   1-sigma error of ``motion_floor_mm + motion_error_fraction · |motion|`` (the model's known
-  error). Commands lead the actuators by their lag, which that error must cover; position
-  actual does not. Without either the position follows a random walk.
+  error). Commands lead the actuators: with ``actuator_speed_steps_s`` the predicted actuator
+  slews towards the command at that nominal speed, and with ``actuator_lag_s`` it follows it
+  through a first-order lag (a pneumatic robot's tubing); position actual needs only the lag.
+  Without either input the position follows a random walk.
+
+A stream given both as ``absolute`` and ``relative`` is refused: its errors would be counted
+twice (an aligned SLAM's absolute pose already carries its motion). Estimator errors that are
+correlated in time (a SLAM map error, a learned model's error, steady over a stretch of the
+path) are not white: ``absolute_correlation_s`` gives each absolute stream's error correlation
+time tau, and a measurement ``dt`` after that stream's previous one is used with its covariance
+times ``max(1, tau / dt)``, one independent measurement's worth of information per tau (the
+usual treatment of time-correlated measurement noise without a bias state), so that 30
+SLAM poses a second with the same map error are not averaged as if independent.
 
 Measurements are queued as they arrive and handed to the fuser at its next step, in sample-time
 order. A measurement without a finite position and positive-definite covariance is counted as
@@ -41,6 +52,8 @@ class FuserInputParams:
     """PoseEstimate outputs used as absolute positions (``"em_tip.pose"``)."""
     relative: tuple[str, ...] = ()
     """PoseEstimate outputs used for their motion between consecutive estimates."""
+    absolute_correlation_s: tuple[float, ...] = ()
+    """Error correlation time (s) of each ``absolute`` stream, in its order; () = all white."""
     relative_max_gap_s: float = 0.5
     """No relative motion across a longer gap (a relocalised SLAM restarts its chain)."""
     kinematics: NominalModelParams | None = None
@@ -49,6 +62,11 @@ class FuserInputParams:
     """1-sigma error of the predicted motion, as a fraction of its size (model error)."""
     motion_floor_mm: float = 0.02
     """1-sigma error of the predicted motion per fusion step even when still (mm)."""
+    actuator_speed_steps_s: tuple[float, float, float] | None = None
+    """Nominal actuator slew speed (steps/s) the predicted actuator follows the command at;
+    None = it is at the command at once."""
+    actuator_lag_s: float = 0.0
+    """Nominal first-order lag (s) between the actuator and the motion (0 = none)."""
     random_walk_mm_per_sqrt_s: float = 20.0
     """Position random walk when no motion is predicted (mm/√s)."""
     rate_hz: float = 50.0
@@ -68,8 +86,24 @@ class FuserInputParams:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {v}")
-        if not (math.isfinite(self.latency_s) and self.latency_s >= 0):
-            raise ValueError(f"latency_s must be >= 0, got {self.latency_s}")
+        for name in ("latency_s", "actuator_lag_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be >= 0, got {v}")
+        if self.actuator_speed_steps_s is not None and (
+                len(self.actuator_speed_steps_s) != 3
+                or not all(v > 0 for v in self.actuator_speed_steps_s)):
+            raise ValueError("actuator_speed_steps_s: expected 3 speeds > 0 (steps/s), got "
+                             f"{self.actuator_speed_steps_s}")
+        both = sorted(set(self.absolute) & set(self.relative))
+        if both:
+            raise ValueError(f"absolute and relative both name {', '.join(both)}: its errors "
+                             "would be counted twice; give it as one of them")
+        if self.absolute_correlation_s and (
+                len(self.absolute_correlation_s) != len(self.absolute)
+                or not all(math.isfinite(v) and v >= 0 for v in self.absolute_correlation_s)):
+            raise ValueError(f"absolute_correlation_s: expected {len(self.absolute)} times >= 0 "
+                             f"(s), one per absolute stream, got {self.absolute_correlation_s}")
         if not 0.5 < self.gate_probability < 1.0:
             raise ValueError(f"gate_probability must be in (0.5, 1), got {self.gate_probability}")
         if not (self.absolute or self.relative):
@@ -95,6 +129,11 @@ class InputState:
     previous: dict[str, PoseEstimate] = field(default_factory=dict)
     command: np.ndarray | None = None
     """Actuator positions the model predicts from: the command, or the measured positions."""
+    actuator: np.ndarray | None = None
+    """The predicted actuator: the command through the nominal slew and lag."""
+    slewed: np.ndarray | None = None
+    last_absolute: dict[str, float] = field(default_factory=dict)
+    """Sample time of each absolute stream's previous measurement (s)."""
     measured: bool = False
     model_mm: np.ndarray | None = None
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
@@ -143,14 +182,45 @@ class FuserNode(Node):
         st = InputState()
         if self.model is not None and self.u0 is not None:
             st.command = self.u0.copy()
+            st.actuator, st.slewed = self.u0.copy(), self.u0.copy()
             st.model_mm = self.model_mm(self.u0)
         return st
+
+    def _actuator(self, st: InputState) -> np.ndarray:
+        """Advance the predicted actuator by one fusion step towards the command."""
+        assert st.command is not None
+        p, dt = self.params, 1.0 / self.params.rate_hz
+        slewed = st.command if st.slewed is None else st.slewed
+        if p.actuator_speed_steps_s is not None and not st.measured:
+            step = np.asarray(p.actuator_speed_steps_s) * dt
+            slewed = slewed + np.clip(st.command - slewed, -step, step)
+        else:
+            slewed = st.command
+        st.slewed = slewed
+        if p.actuator_lag_s <= 0 or st.actuator is None:
+            st.actuator = slewed.copy()
+        else:
+            st.actuator = slewed + (st.actuator - slewed) * math.exp(-dt / p.actuator_lag_s)
+        return st.actuator
+
+    def absolute_cov(self, st: InputState, source: str, msg: PoseEstimate) -> np.ndarray:
+        """The covariance an absolute measurement is used with: its own, times
+        ``max(1, tau / dt)`` for a stream with error correlation time tau (module doc)."""
+        cov = np.asarray(msg.position_cov_mm2, dtype=float)
+        taus = self.params.absolute_correlation_s
+        if not taus:
+            return cov
+        tau = taus[self.params.absolute.index(source)]
+        prev = st.last_absolute.get(source)
+        st.last_absolute[source] = msg.t_sample_s
+        dt = tau if prev is None else msg.t_sample_s - prev
+        return cov * max(1.0, tau / max(dt, 1e-6))
 
     def predicted_motion(self, st: InputState) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The model's motion since the last call (mm) and its covariance, or (None, None)."""
         if self.model is None or st.command is None:
             return None, None
-        now = self.model_mm(st.command)
+        now = self.model_mm(self._actuator(st))
         before = now if st.model_mm is None else st.model_mm
         st.model_mm = now
         d = now - before

@@ -43,6 +43,8 @@ class GtsamFuserParams(FuserInputParams):
     """Robust kernel threshold on the whitened error (sigmas)."""
     batch_reference: bool = True
     """Also solve every factor of the run offline (LM) and report it beside the online result."""
+    thesis: Literal["", "occlusion", "lighting"] = ""
+    """Print the thesis's SLAM -> Eq. 6.38 figures of §6.6.2.1 / §6.6.2.2 beside ours."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -55,6 +57,16 @@ class GtsamFuserParams(FuserInputParams):
             gate_probability=self.gate_probability,
             random_walk_mm_per_sqrt_s=self.random_walk_mm_per_sqrt_s,
             initial_sigma_mm=self.initial_sigma_mm)
+
+
+#: The thesis's own results, SLAM alone -> its Eq. 6.38 fusion (mm), §6.6.2.1 and §6.6.2.2.
+THESIS_FIGURES: dict[str, dict[str, float]] = {
+    "occlusion": {"thesis_full_occlusion_slam_max_mm": 38.483,
+                  "thesis_full_occlusion_fusion_max_mm": 4.747,
+                  "thesis_partial_occlusion_slam_mean_mm": 1.694,
+                  "thesis_partial_occlusion_fusion_mean_mm": 1.132},
+    "lighting": {"thesis_slam_rmse_mm": 3.116, "thesis_fusion_rmse_mm": 1.324},
+}
 
 
 @dataclass
@@ -84,7 +96,9 @@ class GtsamFuserNode(FuserNode):
         for p in self.take_pending(ins):
             m = p.msg
             if p.kind == "abs":
-                if g.add_position(m.t_sample_s, m.position_mm, m.position_cov_mm2, p.source):
+                cov = self.absolute_cov(ins, p.source, m)
+                if g.add_position(m.t_sample_s, m.position_mm, cov, p.source,
+                                  gate_cov_mm2=m.position_cov_mm2):
                     ins.rotation = np.asarray(m.rotation)
             else:
                 assert p.previous is not None
@@ -123,6 +137,7 @@ class GtsamFixedLag(Estimator):
                                 "relocked": st.graph.gate.relocked,
                                 "invalid": st.inputs.invalid})
         out |= dead_reckoning_figures(run.messages(f"{name}.pose"))
+        out |= THESIS_FIGURES.get(params.thesis, {})
         if params.batch_reference and st.filtered:
             out |= _batch_figures(st, run)
         return out

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 
+from fusion.fuser_inputs import FuserInputParams, FuserNode
+from hil.cc_models import NominalModelParams
+from hil.messages import PoseEstimate, frozen_array
 from hil.run import run_scenario
 from hil.scenario.loader import load
 
@@ -72,3 +77,46 @@ def test_an_em_outage_is_bridged_by_the_kinematics(tmp_path: Path) -> None:
     assert fused["estimates"] == 16 * 50 - 2 * 50 + 1
     assert fused["position_max_mm"] < 5.0
     assert np.isfinite(fused["position_rmse_mm"])
+
+
+def test_a_stream_both_absolute_and_relative_is_refused() -> None:
+    with pytest.raises(ValueError, match="counted twice"):
+        FuserInputParams(absolute=("slam.pose",), relative=("slam.pose",))
+    with pytest.raises(ValueError, match="absolute_correlation_s"):
+        FuserInputParams(absolute=("slam.pose", "fbg_elm.pose"), absolute_correlation_s=(1.0,))
+
+
+def test_a_correlated_stream_counts_once_per_correlation_time() -> None:
+    """30 Hz poses with a 1 s error correlation: each is worth 1/30 of an independent one."""
+    params = FuserInputParams(absolute=("slam.pose", "em_tip.pose"),
+                              absolute_correlation_s=(1.0, 0.0))
+    node = FuserNode("f", params, None)
+    st = node.inputs_state()
+    cov = np.eye(3) * 0.25
+
+    def pose(t: float) -> PoseEstimate:
+        return PoseEstimate(t_sample_s=t, position_mm=frozen_array(np.zeros(3)),
+                            rotation=frozen_array(np.eye(3)), position_cov_mm2=frozen_array(cov))
+
+    assert np.allclose(node.absolute_cov(st, "slam.pose", pose(0.0)), cov)  # the first: 1 tau
+    assert np.allclose(node.absolute_cov(st, "slam.pose", pose(1 / 30)), 30 * cov)
+    assert np.allclose(node.absolute_cov(st, "slam.pose", pose(3.0)), cov)  # after a gap
+    assert np.allclose(node.absolute_cov(st, "em_tip.pose", pose(0.1)), cov)  # white
+
+
+def test_the_predicted_actuator_slews_and_lags_behind_the_command() -> None:
+    kin = NominalModelParams(model="pneumatic_3ch", length_mm=95.0, chamber_offset_mm=6.0)
+    params = FuserInputParams(absolute=("slam.pose",), kinematics=kin, rate_hz=50.0,
+                              actuator_speed_steps_s=(1000.0, 1000.0, 1000.0))
+    node = FuserNode("f", params, np.zeros(3))
+    st = node.inputs_state()
+    st.command = np.array([100.0, 0.0, 0.0])  # 100 steps: 0.1 s at 1000 steps/s
+    moved = [node.predicted_motion(st)[0] for _ in range(8)]
+    assert np.linalg.norm(moved[0]) > 0 and np.linalg.norm(moved[6]) == 0  # 5 steps of 20
+    assert np.allclose(st.actuator, [100.0, 0.0, 0.0])
+    lagged = FuserNode("g", replace(params, actuator_lag_s=0.1), np.zeros(3))
+    st = lagged.inputs_state()
+    st.command = np.array([100.0, 0.0, 0.0])
+    for _ in range(5):
+        lagged.predicted_motion(st)
+    assert 10.0 < st.actuator[0] < 90.0  # still on its way after the slew is done
