@@ -1,8 +1,9 @@
 """Time per fusion update of the GTSAM fixed-lag smoother, with every sensor at its rate.
 
-Synthetic streams on a smooth 3-D tip trajectory: EM 40 Hz and FBG-ELM 100 Hz absolute
-positions, SLAM 30 Hz absolute + relative, 20-30 ms late, and the model's motion at each
-50 Hz step. Prints the mean / p99 / max time per update (add the state, attach the
+Synthetic streams on a smooth 3-D tip trajectory: EM 40 Hz, FBG-ELM 50 Hz (in bursts of
+one 50 ms FBG datagram) and SLAM 30 Hz absolute positions, 6-50 ms late, and the model's
+motion at each 50 Hz step (SLAM only as absolute: as relative too it would count twice).
+Prints the mean / p99 / max time per update (add the state, attach the
 measurements, iSAM2 update, newest estimate and marginal). Target (issue 10): mean ≤ 2 ms and
 p99 ≤ 10 ms on a 2-core 2.0 GHz machine.
 """
@@ -19,7 +20,7 @@ from rich.table import Table
 from fusion.factor_graph import FactorGraphConfig, FixedLagGraph
 
 #: (name, rate Hz, latency s, 1-sigma mm)
-STREAMS = (("em", 40.0, 0.006, 0.4), ("elm", 100.0, 0.01, 0.8), ("slam", 30.0, 0.03, 0.5))
+STREAMS = (("em", 40.0, 0.006, 0.4), ("elm", 50.0, 0.05, 0.8), ("slam", 30.0, 0.03, 0.5))
 
 
 def _truth(t: float) -> np.ndarray:
@@ -32,7 +33,6 @@ def run(duration_s: float, lag_s: float, seed: int = 1) -> np.ndarray:
     rate = 50.0
     g = FixedLagGraph(FactorGraphConfig(rate_hz=rate, lag_s=lag_s), _truth(0.0))
     due = {name: 0.0 for name, *_ in STREAMS}
-    prev_slam: tuple[float, np.ndarray] | None = None
     times = []
     for k in range(int(duration_s * rate)):
         t = k / rate
@@ -47,11 +47,6 @@ def run(duration_s: float, lag_s: float, seed: int = 1) -> np.ndarray:
         g.add_state(k, motion, np.eye(3) * 0.03 ** 2 if k else None)
         for name, ts, z, sigma in arrived:
             g.add_position(ts, z, np.eye(3) * sigma ** 2, name)
-            if name == "slam":
-                if prev_slam is not None:
-                    g.add_relative(prev_slam[0], ts, z - prev_slam[1], np.eye(3) * 2 * sigma ** 2,
-                                   "slam_rel")
-                prev_slam = (ts, z)
         g.update()
         times.append(time.perf_counter() - t0)
     return np.array(times)
@@ -64,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     dt = run(args.duration, args.lag) * 1e3
     table = Table(title=f"gtsam_fixed_lag: {len(dt)} updates at 50 Hz, lag {args.lag:g} s, "
-                  "EM 40 Hz + ELM 100 Hz + SLAM 30 Hz (abs + rel)")
+                  "EM 40 Hz + ELM 50 Hz + SLAM 30 Hz")
     for col in ("mean ms", "p50 ms", "p99 ms", "max ms", "target (2.0 GHz)"):
         table.add_column(col, justify="right")
     table.add_row(f"{dt.mean():.3f}", f"{np.percentile(dt, 50):.3f}",
