@@ -76,6 +76,8 @@ class FuserState:
     graph: FixedLagGraph
     inputs: InputState
     filtered: dict[int, np.ndarray] = field(default_factory=dict)
+    smoothed: dict[int, np.ndarray] = field(default_factory=dict)
+    """Each state's estimate when it is about to leave the window (fixed-lag smoothed)."""
 
 
 class GtsamFuserNode(FuserNode):
@@ -110,6 +112,9 @@ class GtsamFuserNode(FuserNode):
                 self.report(ctx, kind, p.source, table.get(p.source, 0))
         g.update()
         st.filtered[k] = g.estimate.copy()
+        oldest = g.oldest_alive()
+        if oldest not in st.smoothed and oldest < k:
+            st.smoothed[oldest] = np.asarray(g.smoother.calculateEstimatePoint3(X(oldest)))
         self.emit_pose(ctx, FusedPose(
             t_sample_s=k * g.dt_s, position_mm=frozen_array(g.estimate),
             rotation=frozen_array(ins.rotation), position_cov_mm2=frozen_array(g.cov),
@@ -144,7 +149,9 @@ class GtsamFixedLag(Estimator):
 
 
 def _batch_figures(st: FuserState, run: EstimateRun) -> dict[str, float]:
-    """Offline LM over every factor, scored like the online output at the same grid times."""
+    """Offline LM over every factor, scored at the same grid times as the online output (the
+    newest state at each step, what the controller gets) and as the fixed-lag smoothed one (each
+    state when it leaves the window)."""
     values = batch_solve(st.graph.log, st.filtered)
     ks = np.array(sorted(st.filtered))
     t = ks * st.graph.dt_s
@@ -155,6 +162,17 @@ def _batch_figures(st: FuserState, run: EstimateRun) -> dict[str, float]:
     truth, _ = run.truth_pose_at(t)
     batch = np.stack([values.atPoint3(X(int(k))) for k in ks])
     online = np.stack([st.filtered[int(k)] for k in ks])
-    rmse_b = float(np.sqrt(np.mean(np.sum((batch - truth) ** 2, axis=1))))
-    rmse_o = float(np.sqrt(np.mean(np.sum((online - truth) ** 2, axis=1))))
-    return {"batch_rmse_mm": rmse_b, "online_vs_batch_rmse_ratio": rmse_o / max(rmse_b, 1e-12)}
+    rmse_b = _rmse(batch, truth)
+    out = {"batch_rmse_mm": rmse_b,
+           "online_vs_batch_rmse_ratio": _rmse(online, truth) / max(rmse_b, 1e-12)}
+    lagged = [int(k) for k in ks if int(k) in st.smoothed]
+    if lagged:  # the window's own smoothing: the estimate as each state leaves it
+        sm = np.stack([st.smoothed[k] for k in lagged])
+        tr, _ = run.truth_pose_at(np.array(lagged) * st.graph.dt_s)
+        out |= {"fixed_lag_rmse_mm": _rmse(sm, tr),
+                "fixed_lag_vs_batch_rmse_ratio": _rmse(sm, tr) / max(rmse_b, 1e-12)}
+    return out
+
+
+def _rmse(est: np.ndarray, truth: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.sum((est - truth) ** 2, axis=1))))
