@@ -1,21 +1,22 @@
-"""ch6-liver, short: template-only and FBG-enhanced image motion through the devices."""
+"""ch6-liver estimation half, short: template-only and FBG-enhanced image motion through the
+devices, the robot driven by the CC model on ground truth (variant ``estimation_half``)."""
 
 from __future__ import annotations
 
-import json
+import dataclasses
 from pathlib import Path
 
-from hil.cli import main
+from hil.run import run_scenario
+from hil.scenario.loader import load
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def test_ch6_liver_short_run_scores_both_estimates(tmp_path: Path) -> None:
-    out = tmp_path / "m.json"
+def test_ch6_liver_short_run_scores_both_estimates() -> None:
+    sc = load(str(ROOT / "scenarios" / "ch6-liver.toml")).variants["estimation_half"]
     # 20 s simulated: the approach plus ~14 s of cycle 1 (about 23 template steps)
-    assert main(["run", str(ROOT / "scenarios" / "ch6-liver.toml"), "--set", "duration_s=20",
-                 "--json", str(out)]) == 0
-    est = json.loads(out.read_text())["estimators"]
+    result = run_scenario(dataclasses.replace(sc, duration_s=20.0))
+    est = result.estimators
     tm, enh = est["template"], est["enhanced"]
     assert tm["steps"] >= 15 and enh["steps"] >= 15
     assert 0.9 < tm["beta_mean"] <= 1.0

@@ -1,0 +1,158 @@
+"""``image_path`` task: a pixel path walked point by point, for visual servoing (§6.3.3).
+
+The target is the pixel where the tracked scene point should appear: the path's points
+(a CSV of ``u,v`` px, shifted by ``origin_px``) one per ``step_s``, for ``cycles`` cycles,
+after a lead-in (``start_s``) on the first point, in which the controller initialises and
+reaches the path. The thesis's Batman path (127 points, 7.91 px apart) at ~0.6 s per point is
+76 s per cycle.
+
+Metrics (from the trace, the truth for scoring only, like `hil.tasks.ImageTargetTask`): the
+true image position of ``feature_mm`` (projected through the true tip pose with the true
+camera) against the current path point, RMSE / mean / max per cycle (thesis Fig. 6.8), and,
+when the feedback is a relative image motion (``est.feedback.z_px``), the error the controller
+sees (``origin_px + z`` against the path, Fig. 6.6a / 6.7a).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from hil import paths
+from hil.components import AssemblyContext
+from hil.messages import Message, frozen_array
+from hil.metrics import Table, xyz
+from hil.node import Context, Node
+from hil.scenario.model import MetricsSpec
+from hil.tasks import FloatArray, ImageTarget, ImageTargetParams, Task
+
+
+@dataclass(frozen=True)
+class ImagePathParams:
+    """A pixel path for the tracked feature, walked point by point (§6.3.3)."""
+
+    path: str = ""
+    """CSV of the path in pixels (columns ``u,v``), relative to the scenario's folder; a
+    repeated last point (closed path) is dropped."""
+    origin_px: tuple[float, float] = (200.0, 200.0)
+    """Added to the file's points (px): the image centre, where the template starts."""
+    scale: float = 1.0
+    """Multiplies the file's points before the origin is added."""
+    step_s: float = 0.598
+    """Time on each path point (s): 76 s / 127 points."""
+    cycles: int = 3
+    """How many times the path is walked."""
+    start_s: float = 12.0
+    """Lead-in on the first point (s): initialisation and reaching the path, not scored."""
+    rate_hz: float = 20.0
+    """How often the target is published (Hz): the controller's step rate."""
+    feature_mm: tuple[float, float, float] = (0.0, 0.0, 120.0)
+    """Scoring only: the tracked scene point in the base frame (mm): the centre-ray point of
+    the first frame (robot straight, tip at 90 mm, liver plane at 120 mm)."""
+    width_px: int = 400
+    height_px: int = 400
+    fov_diag_deg: float = 90.0
+    """Scoring only: pinhole model of the true tip camera (400 x 400, 90° diagonal)."""
+
+    def __post_init__(self) -> None:
+        if not self.path:
+            raise ValueError("path: a CSV file of u,v pixels is required")
+        for name in ("step_s", "rate_hz", "scale"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v}")
+        if not (math.isfinite(self.start_s) and self.start_s >= 0):
+            raise ValueError(f"start_s must be finite and >= 0, got {self.start_s}")
+        if self.cycles < 1:
+            raise ValueError(f"cycles must be >= 1, got {self.cycles}")
+
+    def camera(self) -> ImageTargetParams:
+        return ImageTargetParams(feature_mm=self.feature_mm, width_px=self.width_px,
+                                 height_px=self.height_px, fov_diag_deg=self.fov_diag_deg)
+
+
+def load_pixel_path(params: ImagePathParams, scenario_dir: str) -> FloatArray:
+    """The path's points (n, 2) px, origin added, closing repeat dropped."""
+    pts = paths.csv_path(Path(scenario_dir) / params.path, params.scale, (0.0, 0.0, 0.0),
+                         plane="xy")[:, :2]
+    if len(pts) > 1 and np.allclose(pts[0], pts[-1]):
+        pts = pts[:-1]
+    return pts + np.asarray(params.origin_px, dtype=float)
+
+
+def path_index(params: ImagePathParams, n: int, t_s: float) -> tuple[int, int]:
+    """(point index, cycle) at ``t_s``; cycle -1 in the lead-in, ``cycles`` after the end."""
+    if t_s < params.start_s:
+        return 0, -1
+    k = int(math.floor((t_s - params.start_s) / params.step_s + 1e-9))
+    cycle = k // n
+    return (k % n, cycle) if cycle < params.cycles else (0, params.cycles)
+
+
+class ImagePathNode(Node):
+    """Publishes the current path point in pixels."""
+
+    def __init__(self, name: str, params: ImagePathParams, points_px: FloatArray) -> None:
+        super().__init__(name)
+        self.params, self.points = params, points_px
+        self.declare_output("target", ImageTarget)
+        self.declare_periodic(1.0 / params.rate_hz, self._tick)
+
+    def _tick(self, ctx: Context) -> None:
+        k, cycle = path_index(self.params, len(self.points), ctx.time_s)
+        ctx.emit("target", ImageTarget(t_sample_s=ctx.time_s,
+                                       pixel_uv=frozen_array(self.points[k]), index=k,
+                                       cycle=cycle))
+
+
+def _error_stats(prefix: str, err: FloatArray, cycle: FloatArray,
+                 cycles: int) -> dict[str, float]:
+    """RMSE overall and per cycle (``<prefix>rmse_px_cycleN``, shown in the run's table),
+    mean and max per cycle (``cycleN.<prefix>mean_px`` / ``max_px``, in the JSON)."""
+    out: dict[str, float] = {}
+    ok = np.isfinite(err)
+    if np.any(ok):
+        out[f"{prefix}rmse_px"] = float(np.sqrt(np.mean(err[ok] ** 2)))
+    for c in range(cycles):
+        e = err[(cycle == c) & ok]
+        if len(e):
+            out[f"{prefix}rmse_px_cycle{c + 1}"] = float(np.sqrt(np.mean(e**2)))
+            out[f"cycle{c + 1}.{prefix}mean_px"] = float(np.mean(e))
+            out[f"cycle{c + 1}.{prefix}max_px"] = float(np.max(e))
+    return out
+
+
+class ImagePathTask(Task):
+    """A pixel path for visual servoing; metric: true image position of the feature vs path."""
+
+    Params: ClassVar[type] = ImagePathParams
+    target_type: ClassVar[type[Message]] = ImageTarget
+
+    @classmethod
+    def add(cls, name: str, params: Any, ctx: AssemblyContext) -> dict[str, str]:
+        ctx.builder.add(ImagePathNode(name, params, load_pixel_path(params, ctx.scenario_dir)))
+        return {"target": f"{name}.target"}
+
+    @classmethod
+    def metrics(cls, table: Table, params: Any, spec: MetricsSpec, path_mm: FloatArray,
+                closed: bool) -> dict[str, float]:
+        cycle = table["target.cycle"]
+        keep = (table["t_s"] >= spec.start_s) & (cycle >= 0) & (cycle < params.cycles)
+        tip = xyz(table, "gt.tip_position_mm")[keep]
+        rot = np.stack([table[f"gt.tip_rotation[{i}]"] for i in range(9)], axis=1)[keep]
+        seen = params.camera().project(tip, rot.reshape(-1, 3, 3))
+        goal = np.column_stack([table["target.pixel_uv[0]"], table["target.pixel_uv[1]"]])[keep]
+        err = np.linalg.norm(seen - goal, axis=1)
+        out = {"control_steps": float(np.count_nonzero(keep)),
+               "feature_visible_fraction": float(np.mean(np.isfinite(err))) if len(err) else 0.0}
+        out |= _error_stats("pixel_error_", err, cycle[keep], params.cycles)
+        if "est.feedback.z_px[0]" in table:  # what the controller believed (relative motion)
+            z = np.column_stack([table["est.feedback.z_px[0]"], table["est.feedback.z_px[1]"]])
+            believed = z[keep] + np.asarray(params.origin_px, dtype=float)
+            out |= _error_stats("measured_error_", np.linalg.norm(believed - goal, axis=1),
+                                cycle[keep], params.cycles)
+        return out
