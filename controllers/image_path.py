@@ -147,8 +147,11 @@ class ImagePathTask(Task):
         seen = params.camera().project(tip, rot.reshape(-1, 3, 3))
         goal = np.column_stack([table["target.pixel_uv[0]"], table["target.pixel_uv[1]"]])[keep]
         err = np.linalg.norm(seen - goal, axis=1)
+        cam = params.camera()
+        in_image = np.isfinite(err) & (seen[:, 0] >= 0) & (seen[:, 0] < cam.width_px) \
+            & (seen[:, 1] >= 0) & (seen[:, 1] < cam.height_px)
         out = {"control_steps": float(np.count_nonzero(keep)),
-               "feature_visible_fraction": float(np.mean(np.isfinite(err))) if len(err) else 0.0}
+               "feature_visible_fraction": float(np.mean(in_image)) if len(err) else 0.0}
         out |= _error_stats("pixel_error_", err, cycle[keep], params.cycles)
         if "est.feedback.z_px[0]" in table:  # what the controller believed (relative motion)
             z = np.column_stack([table["est.feedback.z_px[0]"], table["est.feedback.z_px[1]"]])

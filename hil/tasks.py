@@ -418,9 +418,11 @@ class ImageTargetTask(Task):
         seen = params.project(tip, rot.reshape(-1, 3, 3))
         goal = np.column_stack([table["target.pixel_uv[0]"], table["target.pixel_uv[1]"]])[keep]
         err = np.linalg.norm(seen - goal, axis=1)
-        visible = np.isfinite(err)
+        visible = np.isfinite(err)  # in front of the camera: the error is defined
+        in_image = visible & (seen[:, 0] >= 0) & (seen[:, 0] < params.width_px) \
+            & (seen[:, 1] >= 0) & (seen[:, 1] < params.height_px)
         out = {"control_steps": float(np.count_nonzero(keep)),
-               "feature_visible_fraction": float(np.mean(visible)) if len(err) else 0.0}
+               "feature_visible_fraction": float(np.mean(in_image)) if len(err) else 0.0}
         if np.any(visible):
             e = err[visible]
             out |= {"pixel_error_mean_px": float(np.mean(e)),
