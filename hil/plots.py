@@ -9,9 +9,11 @@ import numpy as np
 from hil.metrics import Table, xyz
 
 
-def _plane(path_mm: np.ndarray) -> tuple[int, int]:
-    """The two axes along which the reference path spreads most."""
-    spread = np.ptp(path_mm, axis=0)
+def _plane(points_mm: np.ndarray) -> tuple[int, int]:
+    """The two axes along which the points (the reference path, else the tip) spread most."""
+    if len(points_mm) == 0:
+        return 0, 1
+    spread = np.ptp(points_mm, axis=0)
     a, b = sorted(np.argsort(spread)[-2:])
     return int(a), int(b)
 
@@ -24,15 +26,23 @@ def plot_run(out: str | Path, title: str, path_mm: np.ndarray, runs: dict[str, T
     import matplotlib.pyplot as plt
 
     axes_names = "xyz"
-    a, b = _plane(path_mm)
+    first = next(iter(runs.values()))
+    a, b = _plane(path_mm if len(path_mm) else xyz(first, "gt.tip_position_mm"))
+    metric = "target.position_mm[0]" in first  # 3-D targets; else pixel targets (image tasks)
     fig, (ax_path, ax_err, ax_act) = plt.subplots(1, 3, figsize=(15, 4.6))
-    closed = np.vstack([path_mm, path_mm[:1]])
-    ax_path.plot(closed[:, a], closed[:, b], "k--", lw=1, label="reference")
+    if len(path_mm):
+        closed = np.vstack([path_mm, path_mm[:1]])
+        ax_path.plot(closed[:, a], closed[:, b], "k--", lw=1, label="reference")
     for i, (name, table) in enumerate(runs.items()):
         gt = xyz(table, "gt.tip_position_mm")
-        err = np.linalg.norm(gt - xyz(table, "target.position_mm"), axis=1)
         ax_path.plot(gt[:, a], gt[:, b], lw=1.2, label=f"tip ({name})")
-        ax_err.plot(table["t_s"], err, lw=1, label=name)
+        if metric:
+            err = np.linalg.norm(gt - xyz(table, "target.position_mm"), axis=1)
+            ax_err.plot(table["t_s"], err, lw=1, label=name)
+        elif i == 0 and "target.pixel_uv[0]" in table:
+            for j, axis in enumerate("uv"):
+                ax_err.plot(table["t_s"], table[f"target.pixel_uv[{j}]"], lw=1,
+                            label=f"target {axis} (px)")
         if i == 0:
             n = sum(1 for k in table if k.startswith("gt.actuator_position["))
             for j in range(n):
@@ -41,8 +51,12 @@ def plot_run(out: str | Path, title: str, path_mm: np.ndarray, runs: dict[str, T
     ax_path.set(xlabel=f"{axes_names[a]} (mm)", ylabel=f"{axes_names[b]} (mm)",
                 title="reference and true tip")
     ax_path.set_aspect("equal", adjustable="datalim")
-    ax_err.set(xlabel="t (s)", ylabel="tracking error (mm)", yscale="log",
-               title="distance to the current target")
+    if metric:
+        ax_err.set(xlabel="t (s)", ylabel="tracking error (mm)", yscale="log",
+                   title="distance to the current target")
+    else:
+        ax_err.set(xlabel="t (s)", ylabel="pixel target (px)",
+                   title="image target (its pixel error is in the metrics)")
     ax_act.set(xlabel="t (s)", ylabel="actuator position (plant units)",
                title=f"actuators ({next(iter(runs))})")
     for ax in (ax_path, ax_err, ax_act):
