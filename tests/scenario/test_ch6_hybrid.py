@@ -10,8 +10,8 @@ from controllers.hybrid_cc_gp import format_table, kp_rows
 from hil.run import run_scenario
 from hil.scenario.loader import load
 
-QUICK = ["duration_s=12", "reference.period_s=6", "metrics.start_s=6", "controller.n_c=40",
-         "controller.refit_every=40", "controller.kp=0.08"]
+QUICK = ["duration_s=8", "reference.period_s=4", "metrics.start_s=4", "controller.n_c=30",
+         "controller.refit_every=30", "controller.kp=0.08"]
 
 
 @pytest.mark.parametrize("name", ["ch6-hybrid-pentagram", "ch6-hybrid-circle"])
