@@ -10,6 +10,14 @@ relative motion ``Δ`` from a stream's previous estimate at ``t0`` is taken as a
 shortcut that ignores the correlation with ``x̂(t0)``. The process and measurement models are
 linear in the position, so the EKF is a linear Kalman filter here; ``filterpy.kalman`` does
 the algebra.
+
+With ``correlated_error = "bias"`` the state is augmented by a bias (3,) per correlated
+absolute stream (`fusion.fuser_inputs`): each step it decays by ``phi = exp(-dt / tau)`` with
+process covariance ``P_b (1 - phi²)``, and the stream measures ``x + b_s`` with its white
+covariance; a bias block starts at its stationary covariance on the stream's first
+measurement (unobserved before, and uncorrelated with the rest). With
+``motion_scale_error > 0`` the last three states are the model motion's per-axis
+scale error ``s`` (``x += (1 + s) ⊙ Δ``), a Gauss-Markov process as in the smoother.
 """
 
 from __future__ import annotations
@@ -50,27 +58,90 @@ class EkfState:
     gate: InnovationGate = field(default_factory=lambda: InnovationGate(0.9999))
     accepted: dict[str, int] = field(default_factory=dict)
     last_absolute_s: float = -np.inf
+    bias_cov: dict[str, np.ndarray] = field(default_factory=dict)
+    """Each bias stream's latest stationary covariance (mm²); absent until its first one."""
 
 
 class EkfNode(FuserNode):
     """Pose estimates + commanded motion in, FusedPose at rate_hz out (Kalman filter)."""
 
+    def __init__(self, name: str, params: FuserInputParams, u0: np.ndarray | None) -> None:
+        super().__init__(name, params, u0)
+        taus = params.absolute_correlation_s or (0.0,) * len(params.absolute)
+        self.bias_tau: dict[str, float] = {}
+        """Correlated streams with a bias block (in order: rows 3 + 3 i) and their tau (s)."""
+        if params.correlated_error == "bias":
+            self.bias_tau = {s: t for s, t in zip(params.absolute, taus, strict=True) if t > 0}
+        self.bias_row = {s: 3 + 3 * i for i, s in enumerate(self.bias_tau)}
+        self.scale_row = 3 + 3 * len(self.bias_tau) if params.motion_scale_error > 0 \
+            else None
+
     def initial_state(self, rng: np.random.Generator) -> Any:
-        kf = KalmanFilter(dim_x=3, dim_z=3)
-        kf.x = self.start_position().copy()
-        kf.P = np.eye(3) * self.params.initial_sigma_mm ** 2
-        kf.F = np.eye(3)
-        kf.H = np.eye(3)
+        n = 3 + 3 * len(self.bias_tau) + (3 if self.scale_row is not None else 0)
+        kf = KalmanFilter(dim_x=n, dim_z=3)
+        x = np.zeros(n)
+        x[:3] = self.start_position()
+        kf.x = x
+        kf.P = np.eye(n)
+        kf.P[:3, :3] = np.eye(3) * self.params.initial_sigma_mm ** 2
+        if self.scale_row is not None:
+            r = self.scale_row
+            kf.P[r:r + 3, r:r + 3] = np.eye(3) * self.params.motion_scale_error ** 2
+        kf.F = np.eye(n)
+        kf.H = np.eye(3, n)
         return EkfState(kf, self.inputs_state(), gate=InnovationGate(self.params.gate_probability))
+
+    def _predict(self, st: EkfState, motion: np.ndarray, q: np.ndarray) -> None:
+        """The position by the model's motion, each bias by its Gauss-Markov decay."""
+        n = st.kf.dim_x
+        f, big_q = np.eye(n), np.zeros((n, n))
+        big_q[:3, :3] = q
+        dt = 1.0 / self.params.rate_hz
+        for s, tau in self.bias_tau.items():
+            r = self.bias_row[s]
+            phi = float(np.exp(-dt / tau))
+            f[r:r + 3, r:r + 3] *= phi
+            pb = st.bias_cov.get(s)
+            if pb is not None:
+                big_q[r:r + 3, r:r + 3] = pb * (1.0 - phi ** 2)
+        if self.scale_row is not None:
+            r, pr = self.scale_row, self.params
+            phi = float(np.exp(-dt / pr.motion_error_correlation_s))
+            f[:3, r:r + 3] = np.diag(motion)
+            f[r:r + 3, r:r + 3] *= phi
+            big_q[r:r + 3, r:r + 3] = np.eye(3) * pr.motion_scale_error ** 2 * (1 - phi ** 2)
+        b = np.zeros((n, 3))
+        b[:3] = np.eye(3)
+        st.kf.predict(u=motion, B=b, F=f, Q=big_q)
+
+    def _bias_update(self, st: EkfState, z: np.ndarray, white: np.ndarray, pb: np.ndarray,
+                     source: str, gate_r: np.ndarray) -> bool:
+        """``z = x + b_s + v``; the gate on the position's innovation and the total error."""
+        kf, r = st.kf, self.bias_row[source]
+        innov = z - kf.x[:3]
+        if st.gate.rejects(float(innov @ np.linalg.solve(kf.P[:3, :3] + gate_r, innov)),
+                           source):
+            return False
+        if source not in st.bias_cov:  # first measurement: the bias at its stationary spread
+            kf.P[r:r + 3, :] = 0.0
+            kf.P[:, r:r + 3] = 0.0
+            kf.P[r:r + 3, r:r + 3] = pb
+            kf.x[r:r + 3] = 0.0
+        st.bias_cov[source] = pb
+        h = np.eye(3, kf.dim_x)
+        h[:, r:r + 3] = np.eye(3)
+        kf.update(z, R=white, H=h)
+        st.accepted[source] = st.accepted.get(source, 0) + 1
+        return True
 
     def _update(self, st: EkfState, z: np.ndarray, r: np.ndarray, source: str,
                 gate_r: np.ndarray | None = None) -> bool:
         kf = st.kf
-        innov = z - kf.x
+        innov = z - kf.x[:3]
         g_r = r if gate_r is None else gate_r
-        if st.gate.rejects(float(innov @ np.linalg.solve(kf.P + g_r, innov)), source):
+        if st.gate.rejects(float(innov @ np.linalg.solve(kf.P[:3, :3] + g_r, innov)), source):
             return False
-        kf.update(z, R=r)
+        kf.update(z, R=r, H=np.eye(3, kf.dim_x))
         st.accepted[source] = st.accepted.get(source, 0) + 1
         return True
 
@@ -89,13 +160,18 @@ class EkfNode(FuserNode):
         if motion is None:
             sigma = self.params.random_walk_mm_per_sqrt_s / np.sqrt(self.params.rate_hz)
             motion, q = np.zeros(3), np.eye(3) * sigma ** 2
-        kf.predict(u=motion, B=np.eye(3), Q=q)
+        self._predict(st, motion, q)
         for p in self.take_pending(ins):
             m = p.msg
             if p.kind == "abs":
-                if self._update(st, np.asarray(m.position_mm, float),
-                                self.absolute_cov(ins, p.source, m), p.source,
-                                gate_r=np.asarray(m.position_cov_mm2, float)):
+                n = self.absolute_noise(ins, p.source, m)
+                z, gate_r = np.asarray(m.position_mm, float), np.asarray(m.position_cov_mm2, float)
+                if n.bias_cov_mm2 is not None and p.source in self.bias_row:
+                    ok = self._bias_update(st, z, n.white_cov_mm2, n.bias_cov_mm2, p.source,
+                                           gate_r)
+                else:
+                    ok = self._update(st, z, n.white_cov_mm2, p.source, gate_r=gate_r)
+                if ok:
                     ins.rotation = np.asarray(m.rotation)
                     st.last_absolute_s = max(st.last_absolute_s, m.t_sample_s)
             else:
@@ -107,12 +183,13 @@ class EkfNode(FuserNode):
                          + past[1])
                     self._update(st, past[0] + d, r, p.source)
             self.report(ctx, "rejected", p.source, st.gate.rejected.get(p.source, 0))
-        st.history.append((t_s, kf.x.copy(), kf.P.copy()))
+        st.history.append((t_s, kf.x[:3].copy(), kf.P[:3, :3].copy()))
         while st.history and st.history[0][0] < t_s - HISTORY_S:
             st.history.popleft()
         self.emit_pose(ctx, FusedPose(
-            t_sample_s=t_s, position_mm=frozen_array(kf.x), rotation=frozen_array(ins.rotation),
-            position_cov_mm2=frozen_array(0.5 * (kf.P + kf.P.T)),
+            t_sample_s=t_s, position_mm=frozen_array(kf.x[:3]),
+            rotation=frozen_array(ins.rotation),
+            position_cov_mm2=frozen_array(0.5 * (kf.P[:3, :3] + kf.P[:3, :3].T)),
             dead_reckoning_s=t_s - st.last_absolute_s))
 
 

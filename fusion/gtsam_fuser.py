@@ -25,6 +25,7 @@ from fusion.fuser_inputs import (
     counter_figures,
     dead_reckoning_figures,
     initial_actuators,
+    split_figures,
 )
 from hil.components import AssemblyContext, Estimator
 from hil.estimates import EstimateRun, default_metrics
@@ -94,13 +95,23 @@ class GtsamFuserNode(FuserNode):
         g, ins = st.graph, st.inputs
         k = g.k_latest + 1
         motion, cov = self.predicted_motion(ins) if k > 0 else (None, None)
-        g.add_state(k, motion, cov)
+        pr = self.params
+        if pr.motion_scale_error > 0:
+            g.add_state(k, motion, cov, pr.motion_scale_error, pr.motion_error_correlation_s)
+        else:
+            g.add_state(k, motion, cov)
         for p in self.take_pending(ins):
             m = p.msg
             if p.kind == "abs":
-                cov = self.absolute_cov(ins, p.source, m)
-                if g.add_position(m.t_sample_s, m.position_mm, cov, p.source,
-                                  gate_cov_mm2=m.position_cov_mm2):
+                n = self.absolute_noise(ins, p.source, m)
+                if n.bias_cov_mm2 is None:
+                    ok = g.add_position(m.t_sample_s, m.position_mm, n.white_cov_mm2, p.source,
+                                        gate_cov_mm2=m.position_cov_mm2)
+                else:
+                    ok = g.add_biased_position(m.t_sample_s, m.position_mm, n.white_cov_mm2,
+                                               n.bias_cov_mm2, n.tau_s, p.source,
+                                               gate_cov_mm2=m.position_cov_mm2)
+                if ok:
                     ins.rotation = np.asarray(m.rotation)
             else:
                 assert p.previous is not None
@@ -142,6 +153,7 @@ class GtsamFixedLag(Estimator):
                                 "relocked": st.graph.gate.relocked,
                                 "invalid": st.inputs.invalid})
         out |= dead_reckoning_figures(run.messages(f"{name}.pose"))
+        out |= split_figures(st.inputs)
         out |= THESIS_FIGURES.get(params.thesis, {})
         if params.batch_reference and st.filtered:
             out |= _batch_figures(st, run)
@@ -152,7 +164,7 @@ def _batch_figures(st: FuserState, run: EstimateRun) -> dict[str, float]:
     """Offline LM over every factor, scored at the same grid times as the online output (the
     newest state at each step, what the controller gets) and as the fixed-lag smoothed one (each
     state when it leaves the window)."""
-    values = batch_solve(st.graph.log, st.filtered)
+    values = batch_solve(st.graph.log, st.filtered, st.graph.bias_values)
     ks = np.array(sorted(st.filtered))
     t = ks * st.graph.dt_s
     keep = (t >= run.start_s) & run.covered(t)
