@@ -11,13 +11,8 @@ shortcut that ignores the correlation with ``x̂(t0)``. The process and measurem
 linear in the position, so the EKF is a linear Kalman filter here; ``filterpy.kalman`` does
 the algebra.
 
-With ``correlated_error = "bias"`` the state is augmented by a bias (3,) per correlated
-absolute stream (`fusion.fuser_inputs`): each step it decays by ``phi = exp(-dt / tau)`` with
-process covariance ``P_b (1 - phi²)``, and the stream measures ``x + b_s`` with its white
-covariance; a bias block starts at its stationary covariance on the stream's first
-measurement (unobserved before, and uncorrelated with the rest). With
-``motion_scale_error > 0`` the last three states are the model motion's per-axis
-scale error ``s`` (``x += (1 + s) ⊙ Δ``), a Gauss-Markov process as in the smoother.
+With ``motion_scale_error > 0`` the last three states are the model motion's per-axis scale
+error ``s`` (``x += (1 + s) ⊙ Δ``), a Gauss-Markov process as in the smoother.
 """
 
 from __future__ import annotations
@@ -58,8 +53,6 @@ class EkfState:
     gate: InnovationGate = field(default_factory=lambda: InnovationGate(0.9999))
     accepted: dict[str, int] = field(default_factory=dict)
     last_absolute_s: float = -np.inf
-    bias_cov: dict[str, np.ndarray] = field(default_factory=dict)
-    """Each bias stream's latest stationary covariance (mm²); absent until its first one."""
 
 
 class EkfNode(FuserNode):
@@ -67,17 +60,10 @@ class EkfNode(FuserNode):
 
     def __init__(self, name: str, params: FuserInputParams, u0: np.ndarray | None) -> None:
         super().__init__(name, params, u0)
-        taus = params.absolute_correlation_s or (0.0,) * len(params.absolute)
-        self.bias_tau: dict[str, float] = {}
-        """Correlated streams with a bias block (in order: rows 3 + 3 i) and their tau (s)."""
-        if params.correlated_error == "bias":
-            self.bias_tau = {s: t for s, t in zip(params.absolute, taus, strict=True) if t > 0}
-        self.bias_row = {s: 3 + 3 * i for i, s in enumerate(self.bias_tau)}
-        self.scale_row = 3 + 3 * len(self.bias_tau) if params.motion_scale_error > 0 \
-            else None
+        self.scale_row = 3 if params.motion_scale_error > 0 else None
 
     def initial_state(self, rng: np.random.Generator) -> Any:
-        n = 3 + 3 * len(self.bias_tau) + (3 if self.scale_row is not None else 0)
+        n = 3 if self.scale_row is None else 6
         kf = KalmanFilter(dim_x=n, dim_z=3)
         x = np.zeros(n)
         x[:3] = self.start_position()
@@ -92,18 +78,12 @@ class EkfNode(FuserNode):
         return EkfState(kf, self.inputs_state(), gate=InnovationGate(self.params.gate_probability))
 
     def _predict(self, st: EkfState, motion: np.ndarray, q: np.ndarray) -> None:
-        """The position by the model's motion, each bias by its Gauss-Markov decay."""
+        """The position by the model's motion (and its scale error), the scale error by its
+        Gauss-Markov decay."""
         n = st.kf.dim_x
         f, big_q = np.eye(n), np.zeros((n, n))
         big_q[:3, :3] = q
         dt = 1.0 / self.params.rate_hz
-        for s, tau in self.bias_tau.items():
-            r = self.bias_row[s]
-            phi = float(np.exp(-dt / tau))
-            f[r:r + 3, r:r + 3] *= phi
-            pb = st.bias_cov.get(s)
-            if pb is not None:
-                big_q[r:r + 3, r:r + 3] = pb * (1.0 - phi ** 2)
         if self.scale_row is not None:
             r, pr = self.scale_row, self.params
             phi = float(np.exp(-dt / pr.motion_error_correlation_s))
@@ -113,26 +93,6 @@ class EkfNode(FuserNode):
         b = np.zeros((n, 3))
         b[:3] = np.eye(3)
         st.kf.predict(u=motion, B=b, F=f, Q=big_q)
-
-    def _bias_update(self, st: EkfState, z: np.ndarray, white: np.ndarray, pb: np.ndarray,
-                     source: str, gate_r: np.ndarray) -> bool:
-        """``z = x + b_s + v``; the gate on the position's innovation and the total error."""
-        kf, r = st.kf, self.bias_row[source]
-        innov = z - kf.x[:3]
-        if st.gate.rejects(float(innov @ np.linalg.solve(kf.P[:3, :3] + gate_r, innov)),
-                           source):
-            return False
-        if source not in st.bias_cov:  # first measurement: the bias at its stationary spread
-            kf.P[r:r + 3, :] = 0.0
-            kf.P[:, r:r + 3] = 0.0
-            kf.P[r:r + 3, r:r + 3] = pb
-            kf.x[r:r + 3] = 0.0
-        st.bias_cov[source] = pb
-        h = np.eye(3, kf.dim_x)
-        h[:, r:r + 3] = np.eye(3)
-        kf.update(z, R=white, H=h)
-        st.accepted[source] = st.accepted.get(source, 0) + 1
-        return True
 
     def _update(self, st: EkfState, z: np.ndarray, r: np.ndarray, source: str,
                 gate_r: np.ndarray | None = None) -> bool:
@@ -164,14 +124,9 @@ class EkfNode(FuserNode):
         for p in self.take_pending(ins):
             m = p.msg
             if p.kind == "abs":
-                n = self.absolute_noise(ins, p.source, m)
-                z, gate_r = np.asarray(m.position_mm, float), np.asarray(m.position_cov_mm2, float)
-                if n.bias_cov_mm2 is not None and p.source in self.bias_row:
-                    ok = self._bias_update(st, z, n.white_cov_mm2, n.bias_cov_mm2, p.source,
-                                           gate_r)
-                else:
-                    ok = self._update(st, z, n.white_cov_mm2, p.source, gate_r=gate_r)
-                if ok:
+                if self._update(st, np.asarray(m.position_mm, float),
+                                self.absolute_cov(ins, p.source, m), p.source,
+                                gate_r=np.asarray(m.position_cov_mm2, float)):
                     ins.rotation = np.asarray(m.rotation)
                     st.last_absolute_s = max(st.last_absolute_s, m.t_sample_s)
             else:

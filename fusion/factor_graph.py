@@ -11,15 +11,9 @@ its *sample* time, so a late measurement lands where its data were taken:
 * absolute positions (EM, FBG-ELM, FBG shape tip, aligned SLAM): ``PriorFactorPoint3`` on X(k);
 * relative motion (consecutive SLAM/VO poses, the kinematic model's predicted motion from the
   actuators): ``BetweenFactorPoint3``;
-* absolute positions with a time-correlated error (a SLAM map error, a learned model's error):
-  ``z = X(k) + B_s(j) + v``, with a bias state per stream. It is kept as ``C_s = -B_s`` so the
-  measurement is a ``BetweenFactorPoint3(C_s(j), X(k), z)`` (error ``X - C - z``); ``C_s`` is a
-  first-order Gauss-Markov process, ``C(j) = phi C(i) + w``, ``phi = exp(-(t_j - t_i)/tau)``,
-  ``cov(w) = P (1 - phi²)`` with ``P`` the bias's stationary covariance, a linear factor
-  (``LinearContainerFactor``, exact since it is linear). A bias state is made at a measurement's
-  grid index and chained to the stream's previous one; a chain whose last state left the window
-  starts anew with the stationary prior ``N(0, P)`` (after a gap > lag, >> tau, the old bias
-  says next to nothing).
+* with a correlated model error, the motion as ``X(k) = X(k-1) + (1 + S(k)) ⊙ motion + w``
+  with a per-axis scale error ``S(k)`` (a Gauss-Markov state, `FixedLagGraph.add_state`);
+  both factors are linear, kept as ``LinearContainerFactor`` (exact).
 
 Absolute factors carry a robust kernel (Huber or Cauchy) and are first gated on their
 innovation: a measurement whose Mahalanobis distance to the current estimate exceeds the
@@ -50,18 +44,10 @@ def X(k: int) -> int:  # noqa: N802 - GTSAM's symbol-key convention
     return int(gtsam.symbol("x", k))
 
 
-#: Grid indices per bias stream in the ``c`` symbol space (10^9 steps: 230 days at 50 Hz).
-_BIAS_STRIDE = 1_000_000_000
-
 
 def S(k: int) -> int:  # noqa: N802 - GTSAM's symbol-key convention
     """Symbol key of the model motion's per-axis scale error for the step into grid index k."""
     return int(gtsam.symbol("s", k))
-
-
-def C(stream: int, k: int) -> int:  # noqa: N802 - GTSAM's symbol-key convention
-    """Symbol key of bias stream ``stream``'s state (minus its bias) at grid index ``k``."""
-    return int(gtsam.symbol("c", stream * _BIAS_STRIDE + k))
 
 
 @dataclass(frozen=True)
@@ -141,13 +127,11 @@ class FixedLagGraph:
         self._values = gtsam.Values()
         self._stamps: dict[int, float] = {}
         self.gate = InnovationGate(config.gate_probability, 3, config.relock_after)
-        self.bias_streams: dict[str, int] = {}
-        self.bias_last: dict[str, int] = {}
-        """Grid index of each bias stream's newest state."""
-        self.bias_values: dict[int, FloatArray] = {}
-        """Each bias (and scale) state's initial guess (key -> value), for the batch."""
+        self.scale_values: dict[int, FloatArray] = {}
+        """Each scale state's initial guess (key -> S), for the batch reference."""
         self._scaled: set[int] = set()
         self._scale_guess = np.zeros(3)
+        self._scale_key: int | None = None
 
     # --------------------------------------------------------------------- grid
     def index(self, t_s: float) -> int:
@@ -193,40 +177,51 @@ class FixedLagGraph:
 
     def _add_scaled_motion(self, k: int, d: FloatArray, cov: FloatArray, sigma: float,
                            tau_s: float) -> None:
-        """X(k) - X(k-1) - diag(d) S(k) = d + w, and S(k)'s Gauss-Markov factor (linear)."""
+        """X(k) - X(k-1) - diag(d) S = d + w (linear), S the scale state of k's block.
+
+        The scale is held over blocks of tau / 10 (its correlation across a block is 0.9), with
+        a Gauss-Markov factor between consecutive blocks (a state per step cost ~1.3x more)."""
         if k != self.k_latest + 1:
             raise ValueError(f"states are added in order: expected {self.k_latest + 1}, got {k}")
+        m = max(1, round(0.1 * tau_s / self.dt_s))
+        k0 = k - k % m
+        if k0 not in self._scaled:
+            self._new_scale_block(k0, k0 - m, m * self.dt_s, sigma, tau_s)
         at = gtsam.Values()
-        for key in (X(k - 1), X(k), S(k)):
+        for key in (X(k - 1), X(k), S(k0)):
             at.insert(key, np.zeros(3))
         w = np.linalg.inv(np.linalg.cholesky(cov))
-        lin = gtsam.JacobianFactor(X(k - 1), -w, X(k), w, S(k), -w @ np.diag(d), w @ d,
+        lin = gtsam.JacobianFactor(X(k - 1), -w, X(k), w, S(k0), -w @ np.diag(d), w @ d,
                                    gtsam.noiseModel.Unit.Create(3))
         self._add(gtsam.LinearContainerFactor(lin, at), (k - 1, k))
-        prev = S(k - 1)
-        if k - 1 in self._scaled and k - 1 >= self.oldest_alive():
-            phi = math.exp(-self.dt_s / tau_s)
-            ws = np.eye(3) / (sigma * math.sqrt(1.0 - phi ** 2))
-            at = gtsam.Values()
-            at.insert(prev, np.zeros(3))
-            at.insert(S(k), np.zeros(3))
-            gm = gtsam.JacobianFactor(prev, -phi * ws, S(k), ws, np.zeros(3),
-                                      gtsam.noiseModel.Unit.Create(3))
-            self._add(gtsam.LinearContainerFactor(gm, at), (k - 1, k))
-            guess_s = phi * self._scale_guess
-        else:
-            self._add(gtsam.PriorFactorPoint3(S(k), np.zeros(3),
-                                              gtsam.noiseModel.Isotropic.Sigma(3, sigma)), (k,))
-            guess_s = np.zeros(3)
-        self._scaled.add(k)
-        self._scaled.discard(k - 2)
-        self._scale_guess = guess_s
-        self.bias_values[S(k)] = guess_s
-        self._values.insert(S(k), guess_s)
-        self._stamps[S(k)] = k * self.dt_s
-        self._values.insert(X(k), self.estimate + (1 + guess_s) * d)
+        self._scale_key = S(k0)
+        self._values.insert(X(k), self.estimate + (1 + self._scale_guess) * d)
         self._stamps[X(k)] = k * self.dt_s
         self.k_latest = k
+
+    def _new_scale_block(self, k0: int, k_prev: int, block_s: float, sigma: float,
+                         tau_s: float) -> None:
+        """S(k0), chained to the previous block's state if it is still in the window, else
+        with the stationary prior N(0, sigma²)."""
+        if k_prev in self._scaled and k_prev >= self.oldest_alive():
+            phi = math.exp(-block_s / tau_s)
+            ws = np.eye(3) / (sigma * math.sqrt(1.0 - phi ** 2))
+            at = gtsam.Values()
+            at.insert(S(k_prev), np.zeros(3))
+            at.insert(S(k0), np.zeros(3))
+            gm = gtsam.JacobianFactor(S(k_prev), -phi * ws, S(k0), ws, np.zeros(3),
+                                      gtsam.noiseModel.Unit.Create(3))
+            self._add(gtsam.LinearContainerFactor(gm, at), (k_prev, k0))
+            guess = phi * self._scale_guess
+        else:
+            self._add(gtsam.PriorFactorPoint3(S(k0), np.zeros(3),
+                                              gtsam.noiseModel.Isotropic.Sigma(3, sigma)), (k0,))
+            guess = np.zeros(3)
+        self._scaled = {k0}
+        self._scale_guess = guess
+        self.scale_values[S(k0)] = guess
+        self._values.insert(S(k0), guess)
+        self._stamps[S(k0)] = k0 * self.dt_s
 
     # -------------------------------------------------------------- measurements
     def _where(self, t_sample_s: float, source: str) -> int | None:
@@ -267,62 +262,6 @@ class FixedLagGraph:
         self.last_absolute_s = max(self.last_absolute_s, t_sample_s)
         return True
 
-    def add_biased_position(self, t_sample_s: float, position_mm: FloatArray,
-                            white_cov_mm2: FloatArray, bias_cov_mm2: FloatArray, tau_s: float,
-                            source: str, gate_cov_mm2: FloatArray) -> bool:
-        """An absolute tip position with white noise plus the stream's Gauss-Markov bias (module
-        doc); False when rejected (gate, on ``gate_cov_mm2``, the total error) or dropped."""
-        k = self._where(t_sample_s, source)
-        if k is None:
-            return False
-        z = np.asarray(position_mm, dtype=float)
-        innov = z - self.estimate
-        g_cov = np.asarray(gate_cov_mm2, dtype=float)
-        if self.gate.rejects(float(innov @ np.linalg.solve(g_cov + self.cov, innov)), source):
-            return False
-        key = self._bias_state(source, k, np.asarray(bias_cov_mm2, float), tau_s)
-        noise = self._robust(gtsam.noiseModel.Gaussian.Covariance(
-            np.asarray(white_cov_mm2, dtype=float)))
-        self._add(gtsam.BetweenFactorPoint3(key, X(k), z, noise), (k,))
-        self.counters.bump(self.counters.accepted, source)
-        self.last_absolute_s = max(self.last_absolute_s, t_sample_s)
-        return True
-
-    def _bias_state(self, source: str, k: int, p_mm2: FloatArray, tau_s: float) -> int:
-        """The key of ``source``'s bias state for grid index ``k``, made (with its Gauss-Markov
-        factor from the previous one, or the stationary prior) if it is new. A measurement
-        older than the stream's newest bias state (out of order) shares that state."""
-        s = self.bias_streams.setdefault(source, len(self.bias_streams))
-        last = self.bias_last.get(source)
-        if last is not None and last >= self.oldest_alive() and k <= last:
-            return C(s, last)
-        key = C(s, k)
-        if last is None or last < self.oldest_alive():
-            self._add(gtsam.PriorFactorPoint3(key, np.zeros(3),
-                                              gtsam.noiseModel.Gaussian.Covariance(p_mm2)), (k,))
-            guess = np.zeros(3)
-        else:
-            phi = math.exp(-(k - last) * self.dt_s / tau_s)
-            q = p_mm2 * (1.0 - phi ** 2)
-            w = np.linalg.inv(np.linalg.cholesky(q))  # whitened (a JacobianFactor's noise
-            lin = gtsam.JacobianFactor(C(s, last), -phi * w, key, w, np.zeros(3),  # is diagonal)
-                                       gtsam.noiseModel.Unit.Create(3))
-            at = gtsam.Values()
-            at.insert(C(s, last), np.zeros(3))
-            at.insert(key, np.zeros(3))
-            self._add(gtsam.LinearContainerFactor(lin, at), (last, k))
-            guess = phi * self._bias_estimate(C(s, last))
-        self._values.insert(key, guess)
-        self._stamps[key] = k * self.dt_s
-        self.bias_values[key] = guess
-        self.bias_last[source] = k
-        return key
-
-    def _bias_estimate(self, key: int) -> FloatArray:
-        if self._values.exists(key):
-            return np.asarray(self._values.atPoint3(key), dtype=float)
-        return np.asarray(self.smoother.calculateEstimatePoint3(key), dtype=float)
-
     def add_relative(self, t0_s: float, t1_s: float, motion_mm: FloatArray,
                      cov_mm2: FloatArray, source: str) -> bool:
         """Relative motion (mm, base frame) from the state at ``t0_s`` to the one at ``t1_s``."""
@@ -352,24 +291,24 @@ class FixedLagGraph:
         self._values = gtsam.Values()
         self._stamps = {}
         key = X(self.k_latest)
-        if self.k_latest in self._scaled:
+        if self._scale_key is not None:
             self._scale_guess = np.asarray(
-                self.smoother.calculateEstimatePoint3(S(self.k_latest)), dtype=float)
+                self.smoother.calculateEstimatePoint3(self._scale_key), dtype=float)
         self.estimate = np.asarray(self.smoother.calculateEstimatePoint3(key), dtype=float)
         self.cov = np.asarray(self.smoother.marginalCovariance(key), dtype=float)
 
 
 def batch_solve(log: list[LoggedFactor], guesses: dict[int, FloatArray],
-                bias_guesses: dict[int, FloatArray] | None = None) -> gtsam.Values:
+                extra: dict[int, FloatArray] | None = None) -> gtsam.Values:
     """Offline reference: Levenberg-Marquardt over every logged factor of the run
-    (``guesses``: grid index -> X; ``bias_guesses``: key -> C, `FixedLagGraph.bias_values`)."""
+    (``guesses``: grid index -> X; ``extra``: key -> S, `FixedLagGraph.scale_values`)."""
     graph = gtsam.NonlinearFactorGraph()
     for f in log:
         graph.add(f.factor)
     values = gtsam.Values()
     for k, p in guesses.items():
         values.insert(X(k), np.asarray(p, dtype=float))
-    for key, c in (bias_guesses or {}).items():
+    for key, c in (extra or {}).items():
         values.insert(key, np.asarray(c, dtype=float))
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(50)

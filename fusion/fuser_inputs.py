@@ -25,27 +25,13 @@ times ``max(1, tau / dt)``, one independent measurement's worth of information p
 usual treatment of time-correlated measurement noise without a bias state), so that 30
 SLAM poses a second with the same map error are not averaged as if independent.
 
-``correlated_error = "bias"`` models that error instead: each correlated stream gets a bias
-state ``B_s``, a first-order Gauss-Markov process with correlation time tau, and measures
-``z = X + B_s + v`` with white ``v``. The stream's stated covariance ``R`` is its total error
-(white + bias); it is split by the stream's own statistics, not by truth: the lag-one
-differences of consecutive measurements, less the model's motion between them, have a
-variance of twice the white part (a bias hardly changes in one sample, ``dt << tau``), so the
-white fraction ``f = var_white / mean_eig(R)`` (running, forgetting ``split_forgetting``,
-clipped to [0.05, 0.95]; 0.5 before ``split_min_pairs`` pairs: no evidence either way) gives
-``R_white = f R`` and the bias's stationary covariance ``(1 - f) R``. The white part is then
-used at full weight and the bias is estimated (`AbsoluteNoise`).
-
-Measurements are queued as they arrive and handed to the fuser at its next step, in sample-time
-order. A measurement without a finite position and positive-definite covariance is counted as
-invalid and never used.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
@@ -65,13 +51,6 @@ class FuserInputParams:
     """PoseEstimate outputs used for their motion between consecutive estimates."""
     absolute_correlation_s: tuple[float, ...] = ()
     """Error correlation time (s) of each ``absolute`` stream, in its order; () = all white."""
-    correlated_error: Literal["inflate", "bias"] = "inflate"
-    """How a correlated stream's error is used: its covariance inflated by tau / dt, or a
-    Gauss-Markov bias state per stream (module doc)."""
-    split_forgetting: float = 0.99
-    """Forgetting weight of the running white-noise variance per pair (memory ~100 pairs)."""
-    split_min_pairs: int = 10
-    """Pairs before the white/bias split uses its estimate (an even split before)."""
     relative_max_gap_s: float = 0.5
     """No relative motion across a longer gap (a relocalised SLAM restarts its chain)."""
     kinematics: NominalModelParams | None = None
@@ -131,11 +110,6 @@ class FuserInputParams:
                              f"(s), one per absolute stream, got {self.absolute_correlation_s}")
         if not 0.5 < self.gate_probability < 1.0:
             raise ValueError(f"gate_probability must be in (0.5, 1), got {self.gate_probability}")
-        if self.correlated_error not in ("inflate", "bias"):
-            raise ValueError("correlated_error: expected \"inflate\" or \"bias\", got "
-                             f"{self.correlated_error!r}")
-        if not 0.0 < self.split_forgetting < 1.0:
-            raise ValueError(f"split_forgetting must be in (0, 1), got {self.split_forgetting}")
         if not (self.absolute or self.relative):
             raise ValueError("absolute / relative: name at least one pose estimate output")
 
@@ -149,30 +123,6 @@ class Pending:
     msg: PoseEstimate
     previous: PoseEstimate | None = None
     """For "rel": the stream's previous estimate (the motion is msg - previous)."""
-
-
-@dataclass(frozen=True)
-class AbsoluteNoise:
-    """How one absolute measurement enters a fuser: ``z = X + B_s + v``, ``v ~ N(0, white)``.
-
-    ``bias_cov_mm2`` None: no bias state (a white stream, or ``correlated_error="inflate"``,
-    where ``white_cov_mm2`` is the inflated covariance)."""
-
-    white_cov_mm2: np.ndarray
-    bias_cov_mm2: np.ndarray | None = None
-    """Stationary covariance of the stream's bias (mm²)."""
-    tau_s: float = 0.0
-    """The bias's correlation time (s)."""
-
-
-@dataclass
-class WhiteSplit:
-    """A stream's running white-noise variance from its lag-one differences (mm², per axis)."""
-
-    var_mm2: float = 0.0
-    pairs: int = 0
-    last_t_s: float | None = None
-    last_mm: np.ndarray | None = None
 
 
 @dataclass
@@ -190,9 +140,6 @@ class InputState:
     """Sample time of each absolute stream's previous measurement (s)."""
     measured: bool = False
     model_mm: np.ndarray | None = None
-    model_velocity_mm_s: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    """The model's latest predicted velocity (mm/s), for the white/bias split."""
-    split: dict[str, WhiteSplit] = field(default_factory=dict)
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
     invalid: dict[str, int] = field(default_factory=dict)
     reported: dict[str, int] = field(default_factory=dict)
@@ -273,35 +220,6 @@ class FuserNode(Node):
         dt = tau if prev is None else msg.t_sample_s - prev
         return cov * max(1.0, tau / max(dt, 1e-6))
 
-    def absolute_noise(self, st: InputState, source: str, msg: PoseEstimate) -> AbsoluteNoise:
-        """How an absolute measurement is used (module doc): inflated, or white + bias."""
-        p = self.params
-        tau = p.absolute_correlation_s[p.absolute.index(source)] if p.absolute_correlation_s \
-            else 0.0
-        if p.correlated_error == "inflate" or tau <= 0:
-            return AbsoluteNoise(self.absolute_cov(st, source, msg))
-        cov = np.asarray(msg.position_cov_mm2, dtype=float)
-        f = self._white_fraction(st, source, msg, tau, cov)
-        return AbsoluteNoise(f * cov, (1.0 - f) * cov, tau)
-
-    def _white_fraction(self, st: InputState, source: str, msg: PoseEstimate, tau: float,
-                        cov: np.ndarray) -> float:
-        """Update the stream's running white variance with this measurement; its fraction of
-        the stated covariance. Pairs further apart than tau / 4 (the bias moves) are skipped."""
-        sp = st.split.setdefault(source, WhiteSplit())
-        z = np.asarray(msg.position_mm, dtype=float)
-        if sp.last_t_s is not None and sp.last_mm is not None:
-            dt = msg.t_sample_s - sp.last_t_s
-            if 0 < dt <= 0.25 * tau:
-                d = z - sp.last_mm - st.model_velocity_mm_s * dt
-                g = self.params.split_forgetting if sp.pairs else 0.0
-                sp.var_mm2 = g * sp.var_mm2 + (1 - g) * float(d @ d) / 6.0
-                sp.pairs += 1
-        sp.last_t_s, sp.last_mm = msg.t_sample_s, z
-        if sp.pairs < self.params.split_min_pairs:
-            return 0.5
-        return float(np.clip(sp.var_mm2 / (np.trace(cov) / 3.0), 0.05, 0.95))
-
     def predicted_motion(self, st: InputState) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The model's motion since the last call (mm) and its covariance, or (None, None)."""
         if self.model is None or st.command is None:
@@ -310,7 +228,6 @@ class FuserNode(Node):
         before = now if st.model_mm is None else st.model_mm
         st.model_mm = now
         d = now - before
-        st.model_velocity_mm_s = d * self.params.rate_hz
         sigma = self.params.motion_floor_mm + self.params.motion_error_fraction * float(
             np.linalg.norm(d))
         return d, np.eye(3) * sigma ** 2
@@ -399,9 +316,3 @@ def dead_reckoning_figures(poses: list[Message]) -> dict[str, float]:
     dr = dr[np.isfinite(dr)]
     return {"dead_reckoning_max_s": float(np.max(dr))} if len(dr) else {}
 
-
-def split_figures(st: InputState) -> dict[str, float]:
-    """Each bias stream's white-noise std from its lag-one differences (mm), and its pairs."""
-    return {k: v for src, sp in sorted(st.split.items())
-            for k, v in ((f"white_std_mm.{src}", float(np.sqrt(sp.var_mm2))),
-                         (f"white_pairs.{src}", float(sp.pairs)))}

@@ -25,7 +25,6 @@ from fusion.fuser_inputs import (
     counter_figures,
     dead_reckoning_figures,
     initial_actuators,
-    split_figures,
 )
 from hil.components import AssemblyContext, Estimator
 from hil.estimates import EstimateRun, default_metrics
@@ -103,15 +102,9 @@ class GtsamFuserNode(FuserNode):
         for p in self.take_pending(ins):
             m = p.msg
             if p.kind == "abs":
-                n = self.absolute_noise(ins, p.source, m)
-                if n.bias_cov_mm2 is None:
-                    ok = g.add_position(m.t_sample_s, m.position_mm, n.white_cov_mm2, p.source,
-                                        gate_cov_mm2=m.position_cov_mm2)
-                else:
-                    ok = g.add_biased_position(m.t_sample_s, m.position_mm, n.white_cov_mm2,
-                                               n.bias_cov_mm2, n.tau_s, p.source,
-                                               gate_cov_mm2=m.position_cov_mm2)
-                if ok:
+                cov = self.absolute_cov(ins, p.source, m)
+                if g.add_position(m.t_sample_s, m.position_mm, cov, p.source,
+                                  gate_cov_mm2=m.position_cov_mm2):
                     ins.rotation = np.asarray(m.rotation)
             else:
                 assert p.previous is not None
@@ -153,7 +146,6 @@ class GtsamFixedLag(Estimator):
                                 "relocked": st.graph.gate.relocked,
                                 "invalid": st.inputs.invalid})
         out |= dead_reckoning_figures(run.messages(f"{name}.pose"))
-        out |= split_figures(st.inputs)
         out |= THESIS_FIGURES.get(params.thesis, {})
         if params.batch_reference and st.filtered:
             out |= _batch_figures(st, run)
@@ -164,7 +156,7 @@ def _batch_figures(st: FuserState, run: EstimateRun) -> dict[str, float]:
     """Offline LM over every factor, scored at the same grid times as the online output (the
     newest state at each step, what the controller gets) and as the fixed-lag smoothed one (each
     state when it leaves the window)."""
-    values = batch_solve(st.graph.log, st.filtered, st.graph.bias_values)
+    values = batch_solve(st.graph.log, st.filtered, st.graph.scale_values)
     ks = np.array(sorted(st.filtered))
     t = ks * st.graph.dt_s
     keep = (t >= run.start_s) & run.covered(t)

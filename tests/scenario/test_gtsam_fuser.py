@@ -121,26 +121,3 @@ def test_the_predicted_actuator_slews_and_lags_behind_the_command() -> None:
         lagged.predicted_motion(st)
     assert 10.0 < st.actuator[0] < 90.0  # still on its way after the slew is done
 
-
-def test_a_correlated_stream_is_split_into_white_and_bias_by_its_own_differences() -> None:
-    """A still tip seen with 0.3 mm white noise and a stated 1 mm² error: ~9 % is white."""
-    params = FuserInputParams(absolute=("slam.pose", "em_tip.pose"),
-                              absolute_correlation_s=(1.0, 0.0), correlated_error="bias")
-    node = FuserNode("f", params, None)
-    st = node.inputs_state()
-    rng = np.random.default_rng(3)
-    cov = np.eye(3)
-
-    def pose(t: float) -> PoseEstimate:
-        return PoseEstimate(t_sample_s=t, position_mm=frozen_array(rng.normal(0, 0.3, 3)),
-                            rotation=frozen_array(np.eye(3)), position_cov_mm2=frozen_array(cov))
-
-    first = node.absolute_noise(st, "slam.pose", pose(0.0))
-    assert np.allclose(first.white_cov_mm2, 0.5 * cov) and first.tau_s == 1.0  # no evidence yet
-    for i in range(1, 600):
-        n = node.absolute_noise(st, "slam.pose", pose(i / 30))
-    assert n.bias_cov_mm2 is not None
-    assert 0.06 < n.white_cov_mm2[0, 0] < 0.12  # 0.09 = 0.3²
-    assert np.allclose(n.white_cov_mm2 + n.bias_cov_mm2, cov)  # the stated total, split
-    white = node.absolute_noise(st, "em_tip.pose", pose(20.0))
-    assert white.bias_cov_mm2 is None and np.allclose(white.white_cov_mm2, cov)

@@ -94,41 +94,39 @@ def test_config_errors_name_the_field() -> None:
         FactorGraphConfig(rate_hz=50.0, lag_s=0.01)
 
 
-def _biased_run(lag_s: float, relinearize_mm: float = 0.05
-                ) -> tuple[FixedLagGraph, dict[int, np.ndarray], np.ndarray]:
-    """A 30 Hz stream with a 1.5 mm offset (a map error, tau 10 s) + 0.2 mm white, and an
-    unbiased 40 Hz one with 0.5 mm white noise."""
+
+def _scaled_run(lag_s: float, scale: float, relinearize_mm: float = 0.05
+                ) -> tuple[FixedLagGraph, dict[int, np.ndarray]]:
+    """The model's motion 25 % short on x (a wrong gain), a 10 Hz sensor with 0.5 mm noise."""
     rng = np.random.default_rng(2)
-    offset = np.array([1.5, -1.0, 0.5])
     config = FactorGraphConfig(rate_hz=RATE, lag_s=lag_s, relinearize_threshold_mm=relinearize_mm)
     g = FixedLagGraph(config, _truth(0.0))
     out: dict[int, np.ndarray] = {}
     for k in range(int(6 * RATE)):
         t = k / RATE
-        dp = _truth(t) - _truth((k - 1) / RATE)
-        g.add_state(k, dp if k else None, np.eye(3) * 0.05 ** 2 if k else None)
-        if k % 5 in (0, 2):  # ~ 20 Hz of the biased stream
-            z = _truth(t) + offset + rng.normal(0, 0.2, 3)
-            g.add_biased_position(t, z, np.eye(3) * 0.04, np.eye(3) * 4.0, 10.0, "slam",
-                                  gate_cov_mm2=np.eye(3) * 4.04)
-        if k % 5 == 1:
+        dp = (_truth(t) - _truth((k - 1) / RATE)) * [0.75, 1.0, 1.0]
+        g.add_state(k, dp if k else None, np.eye(3) * 0.02 ** 2 if k else None,
+                    scale_sigma=scale, scale_tau_s=5.0)
+        if k % 5 == 0:
             g.add_position(t, _truth(t) + rng.normal(0, 0.5, 3), np.eye(3) * 0.25, "em")
         g.update()
         out[k] = g.estimate
-    return g, out, offset
+    return g, out
 
 
-def test_a_stream_bias_is_estimated_and_its_white_part_used() -> None:
-    g, out, offset = _biased_run(2.0)
+def test_a_correlated_motion_scale_error_is_estimated() -> None:
+    g, out = _scaled_run(2.0, 0.3)
+    _, white = _scaled_run(2.0, 0.0)
     err = [np.linalg.norm(out[k] - _truth(k / RATE)) for k in range(100, len(out))]
-    assert np.sqrt(np.mean(np.square(err))) < 0.4  # the offset (1.9 mm) does not pass through
-    key = max(g.bias_values)
-    bias = -np.asarray(g.smoother.calculateEstimatePoint3(key))
-    assert np.linalg.norm(bias - offset) < 0.4
+    err_white = [np.linalg.norm(white[k] - _truth(k / RATE)) for k in range(100, len(out))]
+    assert np.sqrt(np.mean(np.square(err))) < 0.6 * np.sqrt(np.mean(np.square(err_white)))
+    assert g._scale_key is not None
+    s = np.asarray(g.smoother.calculateEstimatePoint3(g._scale_key))
+    assert abs(s[0] - 1 / 0.75 + 1) < 0.15  # the model's motion is 1/0.75 short
 
 
-def test_batch_equals_fixed_lag_with_bias_states() -> None:
-    g, out, _ = _biased_run(10.0, relinearize_mm=1e-3)  # as the white batch test
-    batch = batch_solve(g.log, out, g.bias_values)
+def test_batch_equals_fixed_lag_with_scale_states() -> None:
+    g, out = _scaled_run(10.0, 0.3, relinearize_mm=1e-3)  # as the white batch test
+    batch = batch_solve(g.log, out, g.scale_values)
     k = max(out)
     assert np.linalg.norm(batch.atPoint3(X(k)) - out[k]) < 5e-3
