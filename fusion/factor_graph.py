@@ -131,7 +131,8 @@ class FixedLagGraph:
         """Each scale state's initial guess (key -> S), for the batch reference."""
         self._scaled: set[int] = set()
         self._scale_guess = np.zeros(3)
-        self._scale_key: int | None = None
+        self.scale_key: int | None = None
+        """The newest scale-error state (motion_scale_error), None without."""
 
     # --------------------------------------------------------------------- grid
     def index(self, t_s: float) -> int:
@@ -194,7 +195,7 @@ class FixedLagGraph:
         lin = gtsam.JacobianFactor(X(k - 1), -w, X(k), w, S(k0), -w @ np.diag(d), w @ d,
                                    gtsam.noiseModel.Unit.Create(3))
         self._add(gtsam.LinearContainerFactor(lin, at), (k - 1, k))
-        self._scale_key = S(k0)
+        self.scale_key = S(k0)
         self._values.insert(X(k), self.estimate + (1 + self._scale_guess) * d)
         self._stamps[X(k)] = k * self.dt_s
         self.k_latest = k
@@ -291,9 +292,9 @@ class FixedLagGraph:
         self._values = gtsam.Values()
         self._stamps = {}
         key = X(self.k_latest)
-        if self._scale_key is not None:
+        if self.scale_key is not None:
             self._scale_guess = np.asarray(
-                self.smoother.calculateEstimatePoint3(self._scale_key), dtype=float)
+                self.smoother.calculateEstimatePoint3(self.scale_key), dtype=float)
         self.estimate = np.asarray(self.smoother.calculateEstimatePoint3(key), dtype=float)
         self.cov = np.asarray(self.smoother.marginalCovariance(key), dtype=float)
 

@@ -120,8 +120,8 @@ def test_a_correlated_motion_scale_error_is_estimated() -> None:
     err = [np.linalg.norm(out[k] - _truth(k / RATE)) for k in range(100, len(out))]
     err_white = [np.linalg.norm(white[k] - _truth(k / RATE)) for k in range(100, len(out))]
     assert np.sqrt(np.mean(np.square(err))) < 0.6 * np.sqrt(np.mean(np.square(err_white)))
-    assert g._scale_key is not None
-    s = np.asarray(g.smoother.calculateEstimatePoint3(g._scale_key))
+    assert g.scale_key is not None
+    s = np.asarray(g.smoother.calculateEstimatePoint3(g.scale_key))
     assert abs(s[0] - 1 / 0.75 + 1) < 0.15  # the model's motion is 1/0.75 short
 
 
