@@ -10,7 +10,10 @@ its *sample* time, so a late measurement lands where its data were taken:
 
 * absolute positions (EM, FBG-ELM, FBG shape tip, aligned SLAM): ``PriorFactorPoint3`` on X(k);
 * relative motion (consecutive SLAM/VO poses, the kinematic model's predicted motion from the
-  actuators): ``BetweenFactorPoint3``.
+  actuators): ``BetweenFactorPoint3``;
+* with a correlated model error, the motion as ``X(k) = X(k-1) + (1 + S(k)) ⊙ motion + w``
+  with a per-axis scale error ``S(k)`` (a Gauss-Markov state, `FixedLagGraph.add_state`);
+  both factors are linear, kept as ``LinearContainerFactor`` (exact).
 
 Absolute factors carry a robust kernel (Huber or Cauchy) and are first gated on their
 innovation: a measurement whose Mahalanobis distance to the current estimate exceeds the
@@ -39,6 +42,12 @@ FloatArray = NDArray[np.float64]
 def X(k: int) -> int:  # noqa: N802 - GTSAM's symbol-key convention
     """Symbol key of the state at grid index ``k``."""
     return int(gtsam.symbol("x", k))
+
+
+
+def S(k: int) -> int:  # noqa: N802 - GTSAM's symbol-key convention
+    """Symbol key of the model motion's per-axis scale error for the step into grid index k."""
+    return int(gtsam.symbol("s", k))
 
 
 @dataclass(frozen=True)
@@ -118,6 +127,12 @@ class FixedLagGraph:
         self._values = gtsam.Values()
         self._stamps: dict[int, float] = {}
         self.gate = InnovationGate(config.gate_probability, 3, config.relock_after)
+        self.scale_values: dict[int, FloatArray] = {}
+        """Each scale state's initial guess (key -> S), for the batch reference."""
+        self._scaled: set[int] = set()
+        self._scale_guess = np.zeros(3)
+        self.scale_key: int | None = None
+        """The newest scale-error state (motion_scale_error), None without."""
 
     # --------------------------------------------------------------------- grid
     def index(self, t_s: float) -> int:
@@ -129,9 +144,19 @@ class FixedLagGraph:
         return max(0, self.k_latest - int(self.config.lag_s * self.config.rate_hz) + 1)
 
     def add_state(self, k: int, motion_mm: FloatArray | None = None,
-                  motion_cov_mm2: FloatArray | None = None) -> None:
+                  motion_cov_mm2: FloatArray | None = None, scale_sigma: float = 0.0,
+                  scale_tau_s: float = 0.0) -> None:
         """Create X(k) = X(k-1) + motion (k = k_latest + 1), with the motion's covariance, or a
-        random walk when ``motion_mm`` is None. The first state gets the initial prior."""
+        random walk when ``motion_mm`` is None. The first state gets the initial prior.
+
+        ``scale_sigma > 0``: the motion has a per-axis scale error ``S(k)`` (dimensionless),
+        ``X(k) = X(k-1) + (1 + S(k)) ⊙ motion + w``, ``S`` a Gauss-Markov process with
+        stationary std ``scale_sigma`` and correlation time ``scale_tau_s``; ``motion_cov_mm2``
+        is then that of the white ``w`` only."""
+        if k > 0 and motion_mm is not None and scale_sigma > 0:
+            self._add_scaled_motion(k, np.asarray(motion_mm, float),
+                                    np.asarray(motion_cov_mm2, float), scale_sigma, scale_tau_s)
+            return
         if k != self.k_latest + 1:
             raise ValueError(f"states are added in order: expected {self.k_latest + 1}, got {k}")
         if k == 0:
@@ -150,6 +175,54 @@ class FixedLagGraph:
         self._values.insert(X(k), guess)
         self._stamps[X(k)] = k * self.dt_s
         self.k_latest = k
+
+    def _add_scaled_motion(self, k: int, d: FloatArray, cov: FloatArray, sigma: float,
+                           tau_s: float) -> None:
+        """X(k) - X(k-1) - diag(d) S = d + w (linear), S the scale state of k's block.
+
+        The scale is held over blocks of tau / 10 (its correlation across a block is 0.9), with
+        a Gauss-Markov factor between consecutive blocks (a state per step cost ~1.3x more)."""
+        if k != self.k_latest + 1:
+            raise ValueError(f"states are added in order: expected {self.k_latest + 1}, got {k}")
+        m = max(1, round(0.1 * tau_s / self.dt_s))
+        k0 = k - k % m
+        if k0 not in self._scaled:
+            self._new_scale_block(k0, k0 - m, m * self.dt_s, sigma, tau_s)
+        at = gtsam.Values()
+        for key in (X(k - 1), X(k), S(k0)):
+            at.insert(key, np.zeros(3))
+        w = np.linalg.inv(np.linalg.cholesky(cov))
+        lin = gtsam.JacobianFactor(X(k - 1), -w, X(k), w, S(k0), -w @ np.diag(d), w @ d,
+                                   gtsam.noiseModel.Unit.Create(3))
+        self._add(gtsam.LinearContainerFactor(lin, at), (k - 1, k))
+        self.scale_key = S(k0)
+        self._values.insert(X(k), self.estimate + (1 + self._scale_guess) * d)
+        self._stamps[X(k)] = k * self.dt_s
+        self.k_latest = k
+
+    def _new_scale_block(self, k0: int, k_prev: int, block_s: float, sigma: float,
+                         tau_s: float) -> None:
+        """S(k0), chained to the previous block's state if it is still in the window, else
+        with the stationary prior N(0, sigma²)."""
+        if k_prev in self._scaled and k_prev >= self.oldest_alive():
+            phi = math.exp(-block_s / tau_s)
+            ws = np.eye(3) / (sigma * math.sqrt(1.0 - phi ** 2))
+            at = gtsam.Values()
+            at.insert(S(k_prev), np.zeros(3))
+            at.insert(S(k0), np.zeros(3))
+            gm = gtsam.JacobianFactor(S(k_prev), -phi * ws, S(k0), ws, np.zeros(3),
+                                      gtsam.noiseModel.Unit.Create(3))
+            self._add(gtsam.LinearContainerFactor(gm, at), (k_prev, k0))
+            guess = phi * self._scale_guess
+        else:
+            self._add(gtsam.PriorFactorPoint3(S(k0), np.zeros(3),
+                                              gtsam.noiseModel.Isotropic.Sigma(3, sigma)), (k0,))
+            guess = np.zeros(3)
+        self._scaled = {k0}
+        self._scale_guess = guess
+        self.scale_values[S(k0)] = guess
+        self._values.insert(S(k0), guess)
+        self._stamps[S(k0)] = k0 * self.dt_s
 
     # -------------------------------------------------------------- measurements
     def _where(self, t_sample_s: float, source: str) -> int | None:
@@ -219,18 +292,25 @@ class FixedLagGraph:
         self._values = gtsam.Values()
         self._stamps = {}
         key = X(self.k_latest)
+        if self.scale_key is not None:
+            self._scale_guess = np.asarray(
+                self.smoother.calculateEstimatePoint3(self.scale_key), dtype=float)
         self.estimate = np.asarray(self.smoother.calculateEstimatePoint3(key), dtype=float)
         self.cov = np.asarray(self.smoother.marginalCovariance(key), dtype=float)
 
 
-def batch_solve(log: list[LoggedFactor], guesses: dict[int, FloatArray]) -> gtsam.Values:
-    """Offline reference: Levenberg-Marquardt over every logged factor of the run."""
+def batch_solve(log: list[LoggedFactor], guesses: dict[int, FloatArray],
+                extra: dict[int, FloatArray] | None = None) -> gtsam.Values:
+    """Offline reference: Levenberg-Marquardt over every logged factor of the run
+    (``guesses``: grid index -> X; ``extra``: key -> S, `FixedLagGraph.scale_values`)."""
     graph = gtsam.NonlinearFactorGraph()
     for f in log:
         graph.add(f.factor)
     values = gtsam.Values()
     for k, p in guesses.items():
         values.insert(X(k), np.asarray(p, dtype=float))
+    for key, c in (extra or {}).items():
+        values.insert(key, np.asarray(c, dtype=float))
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(50)
     return gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()

@@ -25,9 +25,6 @@ times ``max(1, tau / dt)``, one independent measurement's worth of information p
 usual treatment of time-correlated measurement noise without a bias state), so that 30
 SLAM poses a second with the same map error are not averaged as if independent.
 
-Measurements are queued as they arrive and handed to the fuser at its next step, in sample-time
-order. A measurement without a finite position and positive-definite covariance is counted as
-invalid and never used.
 """
 
 from __future__ import annotations
@@ -60,6 +57,12 @@ class FuserInputParams:
     """The nominal model that predicts motion from the ``command`` input; none = random walk."""
     motion_error_fraction: float = 0.3
     """1-sigma error of the predicted motion, as a fraction of its size (model error)."""
+    motion_scale_error: float = 0.0
+    """1-sigma per-axis scale error of the predicted motion that is correlated in time (the
+    model is wrong the same way over a stretch of the path), a Gauss-Markov state of each
+    fuser; on top of the white ``motion_error_fraction``. 0 = none."""
+    motion_error_correlation_s: float = 1.0
+    """Correlation time of that scale error (s)."""
     motion_floor_mm: float = 0.02
     """1-sigma error of the predicted motion per fusion step even when still (mm)."""
     actuator_speed_steps_s: tuple[float, float, float] | None = None
@@ -81,12 +84,13 @@ class FuserInputParams:
     """Declared processing latency of each fused output (s)."""
 
     def __post_init__(self) -> None:
-        for name in ("relative_max_gap_s", "motion_error_fraction", "motion_floor_mm",
+        for name in ("relative_max_gap_s", "motion_error_fraction", "motion_error_correlation_s",
+                     "motion_floor_mm",
                      "random_walk_mm_per_sqrt_s", "rate_hz", "initial_sigma_mm"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {v}")
-        for name in ("latency_s", "actuator_lag_s"):
+        for name in ("latency_s", "actuator_lag_s", "motion_scale_error"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be >= 0, got {v}")
@@ -311,3 +315,4 @@ def dead_reckoning_figures(poses: list[Message]) -> dict[str, float]:
     dr = np.array([m.dead_reckoning_s for m in poses if isinstance(m, FusedPose)])
     dr = dr[np.isfinite(dr)]
     return {"dead_reckoning_max_s": float(np.max(dr))} if len(dr) else {}
+

@@ -94,7 +94,11 @@ class GtsamFuserNode(FuserNode):
         g, ins = st.graph, st.inputs
         k = g.k_latest + 1
         motion, cov = self.predicted_motion(ins) if k > 0 else (None, None)
-        g.add_state(k, motion, cov)
+        pr = self.params
+        if pr.motion_scale_error > 0:
+            g.add_state(k, motion, cov, pr.motion_scale_error, pr.motion_error_correlation_s)
+        else:
+            g.add_state(k, motion, cov)
         for p in self.take_pending(ins):
             m = p.msg
             if p.kind == "abs":
@@ -152,7 +156,7 @@ def _batch_figures(st: FuserState, run: EstimateRun) -> dict[str, float]:
     """Offline LM over every factor, scored at the same grid times as the online output (the
     newest state at each step, what the controller gets) and as the fixed-lag smoothed one (each
     state when it leaves the window)."""
-    values = batch_solve(st.graph.log, st.filtered)
+    values = batch_solve(st.graph.log, st.filtered, st.graph.scale_values)
     ks = np.array(sorted(st.filtered))
     t = ks * st.graph.dt_s
     keep = (t >= run.start_s) & run.covered(t)

@@ -120,3 +120,4 @@ def test_the_predicted_actuator_slews_and_lags_behind_the_command() -> None:
     for _ in range(5):
         lagged.predicted_motion(st)
     assert 10.0 < st.actuator[0] < 90.0  # still on its way after the slew is done
+

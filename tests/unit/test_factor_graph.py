@@ -92,3 +92,41 @@ def test_batch_equals_fixed_lag_when_the_window_covers_the_run() -> None:
 def test_config_errors_name_the_field() -> None:
     with pytest.raises(ValueError, match="lag_s"):
         FactorGraphConfig(rate_hz=50.0, lag_s=0.01)
+
+
+
+def _scaled_run(lag_s: float, scale: float, relinearize_mm: float = 0.05
+                ) -> tuple[FixedLagGraph, dict[int, np.ndarray]]:
+    """The model's motion 25 % short on x (a wrong gain), a 10 Hz sensor with 0.5 mm noise."""
+    rng = np.random.default_rng(2)
+    config = FactorGraphConfig(rate_hz=RATE, lag_s=lag_s, relinearize_threshold_mm=relinearize_mm)
+    g = FixedLagGraph(config, _truth(0.0))
+    out: dict[int, np.ndarray] = {}
+    for k in range(int(6 * RATE)):
+        t = k / RATE
+        dp = (_truth(t) - _truth((k - 1) / RATE)) * [0.75, 1.0, 1.0]
+        g.add_state(k, dp if k else None, np.eye(3) * 0.02 ** 2 if k else None,
+                    scale_sigma=scale, scale_tau_s=5.0)
+        if k % 5 == 0:
+            g.add_position(t, _truth(t) + rng.normal(0, 0.5, 3), np.eye(3) * 0.25, "em")
+        g.update()
+        out[k] = g.estimate
+    return g, out
+
+
+def test_a_correlated_motion_scale_error_is_estimated() -> None:
+    g, out = _scaled_run(2.0, 0.3)
+    _, white = _scaled_run(2.0, 0.0)
+    err = [np.linalg.norm(out[k] - _truth(k / RATE)) for k in range(100, len(out))]
+    err_white = [np.linalg.norm(white[k] - _truth(k / RATE)) for k in range(100, len(out))]
+    assert np.sqrt(np.mean(np.square(err))) < 0.6 * np.sqrt(np.mean(np.square(err_white)))
+    assert g.scale_key is not None
+    s = np.asarray(g.smoother.calculateEstimatePoint3(g.scale_key))
+    assert abs(s[0] - 1 / 0.75 + 1) < 0.15  # the model's motion is 1/0.75 short
+
+
+def test_batch_equals_fixed_lag_with_scale_states() -> None:
+    g, out = _scaled_run(10.0, 0.3, relinearize_mm=1e-3)  # as the white batch test
+    batch = batch_solve(g.log, out, g.scale_values)
+    k = max(out)
+    assert np.linalg.norm(batch.atPoint3(X(k)) - out[k]) < 5e-3
