@@ -33,7 +33,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from devices.fbg.messages import FbgPeaks
-from fusion.template_motion import Motion2dEstimate
+from fusion.template_motion import Motion2dEstimate, MotionScoring
 from hil.components import AssemblyContext, Estimator
 from hil.errors import HilError
 from hil.messages import FloatArray, Message, frozen_array
@@ -282,7 +282,7 @@ class FbgCameraPairs(Estimator):
 
 # ------------------------------------------------------------------ FBG-only motion
 @dataclass(frozen=True)
-class FbgMotionParams:
+class FbgMotionParams(MotionScoring):
     """The FBG interrogator, the model file and the estimation step."""
 
     peaks: str = "fbg.peaks"
@@ -293,17 +293,10 @@ class FbgMotionParams:
     """Time between estimates (s); 0 = the step the model was trained on."""
     latency_s: float = 0.001
     """Processing latency of one network evaluation (s)."""
-    truth_plane_z_mm: float = 120.0
-    """Scoring only: height of the true scene plane (mm), see `template_motion`."""
-    truth_focal_px: float = 282.84271247461896
-    """Scoring only: focal length of the true camera (px)."""
-    score_start_s: float = 0.0
-    """Scoring only: errors accumulate from this time (s)."""
-    cycle_s: float = 0.0
-    """Scoring only: one path cycle (s) for per-cycle figures; 0 = one window."""
 
     def __post_init__(self) -> None:
-        for name in ("step_s", "latency_s", "score_start_s", "cycle_s"):
+        super().__post_init__()
+        for name in ("step_s", "latency_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {v}")

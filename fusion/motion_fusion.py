@@ -28,7 +28,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from fusion.fbg_motion import CameraAlignedFbg, FbgMotionModel, load_model
-from fusion.template_motion import Motion2dEstimate
+from fusion.template_motion import Motion2dEstimate, MotionScoring
 from hil.components import AssemblyContext, Estimator
 from hil.messages import FloatArray, frozen_array
 from hil.node import Context
@@ -123,7 +123,7 @@ def weighted_motion(dz_camera_px: FloatArray, beta: float, dz_fbg_px: FloatArray
 
 
 @dataclass(frozen=True)
-class FbgEnhancedMotionParams:
+class FbgEnhancedMotionParams(MotionScoring):
     """Inputs, model file and the weight alpha of Eq. 6.6; ``truth_*`` for scoring only."""
 
     camera: str = "template.motion"
@@ -136,22 +136,13 @@ class FbgEnhancedMotionParams:
     """Share of the coherence in the camera's weight (thesis: 0.7)."""
     latency_s: float = 0.001
     """Processing latency after the camera estimate and its FBG scans are in (s)."""
-    truth_plane_z_mm: float = 120.0
-    """Scoring only: height of the true scene plane (mm), see `template_motion`."""
-    truth_focal_px: float = 282.84271247461896
-    """Scoring only: focal length of the true camera (px)."""
-    score_start_s: float = 0.0
-    """Scoring only: errors accumulate from this time (s)."""
-    cycle_s: float = 0.0
-    """Scoring only: one path cycle (s) for per-cycle figures; 0 = one window."""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if not (math.isfinite(self.alpha) and 0 <= self.alpha <= 1):
             raise ValueError(f"alpha must be in [0, 1], got {self.alpha}")
-        for name in ("latency_s", "score_start_s", "cycle_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be finite and >= 0, got {v}")
+        if not (math.isfinite(self.latency_s) and self.latency_s >= 0):
+            raise ValueError(f"latency_s must be finite and >= 0, got {self.latency_s}")
 
 
 class FbgEnhancedMotionNode(CameraAlignedFbg):

@@ -85,7 +85,29 @@ def match_block(previous: U8, current: U8, top_left: tuple[int, int], template_p
 
 
 @dataclass(frozen=True)
-class TemplateMotionParams:
+class MotionScoring:
+    """How a 2-D motion estimator is scored against the true image motion (never used to
+    estimate): the shared ``truth_*`` / scoring keys of every motion estimator's table."""
+
+    truth_plane_z_mm: float = 120.0
+    """Scoring only: height of the true scene plane (mm), to project the true image motion;
+    120 = 90 mm robot + 30 mm (liver distance, §6.3.2)."""
+    truth_focal_px: float = 282.84271247461896
+    """Scoring only: focal length of the true camera (px), 400x400 px at 90° diagonal."""
+    score_start_s: float = 0.0
+    """Scoring only: the accumulated errors count from this time (s) on (after the approach)."""
+    cycle_s: float = 0.0
+    """Scoring only: length of one path cycle (s) for per-cycle figures; 0 = one window."""
+
+    def __post_init__(self) -> None:
+        for name in ("score_start_s", "cycle_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v}")
+
+
+@dataclass(frozen=True)
+class TemplateMotionParams(MotionScoring):
     """Block matching settings (px, s) and the covariance map; ``truth_*`` for scoring only."""
 
     frames: str = "camera.frames"
@@ -100,22 +122,13 @@ class TemplateMotionParams:
     """Processing latency (s): the estimate is emitted this long after the frame arrives."""
     var_per_incoherence_px2: float = 2.0e4
     """Variance added per unit of incoherence 1 - beta (px^2), per axis."""
-    truth_plane_z_mm: float = 120.0
-    """Scoring only (never used to estimate): height of the true scene plane (mm), to project
-    the true image motion; 120 = 90 mm robot + 30 mm (liver distance, §6.3.2)."""
-    truth_focal_px: float = 282.84271247461896
-    """Scoring only: focal length of the true camera (px), 400x400 px at 90° diagonal."""
-    score_start_s: float = 0.0
-    """Scoring only: the accumulated errors count from this time (s) on (after the approach)."""
-    cycle_s: float = 0.0
-    """Scoring only: length of one path cycle (s) for per-cycle figures; 0 = one window."""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.template_px < 8 or self.search_px < 1:
             raise ValueError(f"template_px must be >= 8 and search_px >= 1, got "
                              f"{self.template_px}, {self.search_px}")
-        for name in ("min_interval_s", "latency_s", "var_per_incoherence_px2", "score_start_s",
-                     "cycle_s"):
+        for name in ("min_interval_s", "latency_s", "var_per_incoherence_px2"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {v}")
