@@ -80,6 +80,13 @@ def cc_step(model: KinematicModel, u: np.ndarray, p_feedback: np.ndarray, p_targ
     return u + kp * du
 
 
+def bounded_step(u: np.ndarray, u_next: np.ndarray, max_step: np.ndarray, lower: np.ndarray,
+                 upper: np.ndarray) -> np.ndarray:
+    """``u_next`` moved at most ``max_step`` per actuator from ``u`` (the steppers' speed over
+    one control step), then clipped to the plant's limits."""
+    return np.clip(u + np.clip(u_next - u, -max_step, max_step), lower, upper)
+
+
 class CCModelNode(Node):
     """CC model-based controller node (Eq. 6.39-6.40)."""
 
@@ -108,10 +115,9 @@ class CCModelNode(Node):
         u = np.asarray(measured.position) if isinstance(measured, ActuatorState) \
             and np.all(np.isfinite(measured.position)) else ctx.state["u"]
         p = self.params
-        u_next = cc_step(self.model, u, feedback.position_mm, msg.position_mm, self.u0, p.kp,
-                         p.beta)
-        u_next = u + np.clip(u_next - u, -self.max_step, self.max_step)
-        u_next = np.clip(u_next, self.lower, self.upper)
+        u_next = bounded_step(u, cc_step(self.model, u, feedback.position_mm, msg.position_mm,
+                                         self.u0, p.kp, p.beta),
+                              self.max_step, self.lower, self.upper)
         ctx.state["u"] = u_next
         ctx.emit("command", ActuatorCommand(t_sample_s=ctx.time_s, position=u_next))
 

@@ -46,7 +46,7 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Kernel, WhiteKernel
 
-from controllers.cc_model import MODEL_ACTUATORS, cc_step
+from controllers.cc_model import MODEL_ACTUATORS, bounded_step, cc_step
 from hil import kinematics
 from hil.cc_models import ChamberCCModel, KinematicModel
 from hil.components import AssemblyContext, Controller
@@ -326,9 +326,8 @@ class HybridNode(Node):
         if st["compensating"]:  # Eq. 6.43, queried with the motion this step is to make
             dp_e = gp.predict(np.concatenate([u, p.kp * dp_star]))
             dp_cmd = dp_star + p.error_gain * dp_e * float(np.linalg.norm(dp_star))
-        u_next = cc_step(st["model"], u, pos, pos + dp_cmd, self.u0, p.kp, p.beta)
-        u_next = u + np.clip(u_next - u, -self.max_step, self.max_step)
-        u_next = np.clip(u_next, self.lower, self.upper)
+        u_next = bounded_step(u, cc_step(st["model"], u, pos, pos + dp_cmd, self.u0, p.kp, p.beta),
+                              self.max_step, self.lower, self.upper)
         st["u"] = u_next
         ctx.emit("command", ActuatorCommand(t_sample_s=ctx.time_s, position=u_next))
 
