@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import cho_solve, solve_triangular
+from scipy.linalg.lapack import dpotri
 from scipy.optimize import minimize
 
 FloatArray = NDArray[np.float64]
@@ -70,13 +71,25 @@ def kernel(a: FloatArray, b: FloatArray, h: Hyper) -> FloatArray:
     return h.signal_std ** 2 * np.exp(-0.5 * np.maximum(d2, 0.0))
 
 
-def neg_log_marginal_likelihood(theta: FloatArray, x: FloatArray,
-                                y: FloatArray) -> tuple[float, FloatArray]:
-    """-log p(y | X, theta) and its gradient in theta = log(sigma_s, l_1..l_d, sigma_n)."""
+def pair_sq_diffs(x: FloatArray) -> FloatArray:
+    """Squared differences of every pair of rows of x (n, d), as (n*n, d): the part of the
+    kernel that does not depend on theta, computed once per fit."""
+    x = np.asarray(x, dtype=float)
+    return ((x[:, None, :] - x[None, :, :]) ** 2).reshape(-1, x.shape[1])
+
+
+def neg_log_marginal_likelihood(theta: FloatArray, x: FloatArray, y: FloatArray,
+                                sq_diffs: FloatArray | None = None) -> tuple[float, FloatArray]:
+    """-log p(y | X, theta) and its gradient in theta = log(sigma_s, l_1..l_d, sigma_n).
+
+    ``sq_diffs`` is `pair_sq_diffs(x)`, passed in by the optimiser so each evaluation costs one
+    matrix-vector product for the kernel, a Cholesky factor and its inverse (LAPACK potri).
+    """
     h = Hyper.from_theta(theta)
     n = len(y)
-    diff2 = (x[:, None, :] - x[None, :, :]) ** 2 / h.lengths ** 2  # (n, n, d)
-    kf = h.signal_std ** 2 * np.exp(-0.5 * diff2.sum(-1))
+    d2 = pair_sq_diffs(x) if sq_diffs is None else sq_diffs
+    inv_l2 = 1.0 / h.lengths ** 2
+    kf = h.signal_std ** 2 * np.exp(-0.5 * (d2 @ inv_l2)).reshape(n, n)
     k = kf + (h.noise_std ** 2 + 1e-10) * np.eye(n)
     try:
         chol = np.linalg.cholesky(k)
@@ -84,22 +97,30 @@ def neg_log_marginal_likelihood(theta: FloatArray, x: FloatArray,
         return 1e25, np.zeros_like(theta)
     alpha = cho_solve((chol, True), y)
     nll = 0.5 * y @ alpha + np.log(np.diag(chol)).sum() + 0.5 * n * math.log(2 * math.pi)
-    w = np.outer(alpha, alpha) - cho_solve((chol, True), np.eye(n))
+    k_inv, info = dpotri(chol, lower=1)
+    if info != 0:
+        return 1e25, np.zeros_like(theta)
+    k_inv = np.tril(k_inv) + np.tril(k_inv, -1).T  # potri fills the lower triangle only
+    w = np.outer(alpha, alpha) - k_inv
+    wk = w * kf
     grad = np.empty_like(theta)
-    grad[0] = -0.5 * np.sum(w * 2.0 * kf)
-    grad[1:-1] = -0.5 * np.einsum("ij,ijd->d", w * kf, diff2)
-    grad[-1] = -0.5 * np.trace(w) * 2.0 * h.noise_std ** 2
+    grad[0] = -np.sum(wk)
+    grad[1:-1] = -0.5 * (wk.reshape(-1) @ d2) * inv_l2
+    grad[-1] = -np.trace(w) * h.noise_std ** 2
     return float(nll), grad
 
 
 def fit_hyperparameters(x: FloatArray, y: FloatArray, min_noise_std: float = 1e-3,
-                        max_iterations: int = 100) -> Hyper:
+                        max_iterations: int = 100,
+                        sq_diffs: FloatArray | None = None) -> Hyper:
     """Maximise the log marginal likelihood (L-BFGS-B, analytic gradient) from a data-scaled start.
 
     Lengths are bounded to [1e-2, 1e2] x the input's spread, the noise std to at least
-    ``min_noise_std`` (output units) so the factor stays well conditioned.
+    ``min_noise_std`` (output units) so the factor stays well conditioned. ``sq_diffs``
+    (`pair_sq_diffs(x)`) may be shared by the fits of several outputs on the same inputs.
     """
     x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    d2 = pair_sq_diffs(x) if sq_diffs is None else sq_diffs
     spread = np.maximum(np.std(x, axis=0), 1e-6)
     y_std = max(float(np.std(y)), float(np.sqrt(np.mean(y ** 2))), 1e-6)
     start = Hyper(y_std, spread.copy(), 0.1 * y_std)
@@ -108,7 +129,7 @@ def fit_hyperparameters(x: FloatArray, y: FloatArray, min_noise_std: float = 1e-
               + [(math.log(1e-2 * s), math.log(1e2 * s)) for s in spread]
               + [(noise_lo, max(math.log(10 * y_std), noise_lo + 1.0))])
     theta0 = np.clip(start.theta(), [b[0] for b in bounds], [b[1] for b in bounds])
-    res = minimize(neg_log_marginal_likelihood, theta0, args=(x, y), jac=True,
+    res = minimize(neg_log_marginal_likelihood, theta0, args=(x, y, d2), jac=True,
                    method="L-BFGS-B", bounds=bounds, options={"maxiter": max_iterations})
     return Hyper.from_theta(res.x if np.all(np.isfinite(res.x)) else theta0)
 
@@ -297,13 +318,15 @@ class Lgpr:
             xj, yj = x[labels == j][-config.max_points:], y[labels == j][-config.max_points:]
             if len(xj) >= config.min_fit_points:
                 xf, yf = xj[-config.fit_points:], yj[-config.fit_points:]
-                hypers = [fit_hyperparameters(xf, yf[:, s], config.min_noise_std)
+                d2 = pair_sq_diffs(xf)
+                hypers = [fit_hyperparameters(xf, yf[:, s], config.min_noise_std, sq_diffs=d2)
                           for s in range(y.shape[1])]
             else:
                 if overall is None:
                     sub = rng.permutation(len(x))[:config.fit_points]
-                    overall = [fit_hyperparameters(x[sub], y[sub, s], config.min_noise_std)
-                               for s in range(y.shape[1])]
+                    d2 = pair_sq_diffs(x[sub])
+                    overall = [fit_hyperparameters(x[sub], y[sub, s], config.min_noise_std,
+                                                   sq_diffs=d2) for s in range(y.shape[1])]
                 hypers = overall
             models.append(LocalGP(xj, yj, hypers, config.n_u))
         return cls(models, config)

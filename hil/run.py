@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from hil import metrics
 from hil.clock import WallClock
@@ -71,7 +72,18 @@ def _finite(value: Any) -> Any:
 def run_scenario(sc: Scenario, *, realtime: bool = False,
                  progress: Callable[[float], None] | None = None,
                  assembly: Assembly | None = None) -> RunResult:
-    """Assemble (unless given) and run ``sc`` with its seed; return the trace and metrics."""
+    """Assemble (unless given) and run ``sc`` with its seed; return the trace and metrics.
+
+    BLAS runs on one thread: the simulator's matrices are small (GP fits, Kalman and factor
+    graph updates), where OpenBLAS threads only contend with the run's own thread (3-7x slower
+    LGPR fits on a busy 2-core machine), and the results do not depend on the core count.
+    """
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _run(sc, realtime, progress, assembly)
+
+
+def _run(sc: Scenario, realtime: bool, progress: Callable[[float], None] | None,
+         assembly: Assembly | None) -> RunResult:
     assembly = assembly or assemble(sc)
     clock = make_clock(realtime)
     runtime = Runtime(assembly.graph, clock, sc.seed)
