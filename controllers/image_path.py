@@ -25,10 +25,10 @@ import numpy as np
 from hil import paths
 from hil.components import AssemblyContext
 from hil.messages import Message, frozen_array
-from hil.metrics import Table, xyz
+from hil.metrics import Table
 from hil.node import Context, Node
 from hil.scenario.model import MetricsSpec
-from hil.tasks import FloatArray, ImageTarget, ImageTargetParams, Task
+from hil.tasks import FloatArray, ImageTarget, ImageTargetParams, Task, TaskSeries, pixel_series
 
 
 @dataclass(frozen=True)
@@ -138,15 +138,16 @@ class ImagePathTask(Task):
         return {"target": f"{name}.target"}
 
     @classmethod
+    def series(cls, table: Table, params: Any) -> TaskSeries | None:
+        return pixel_series(table, params.camera().project)
+
+    @classmethod
     def metrics(cls, table: Table, params: Any, spec: MetricsSpec, path_mm: FloatArray,
                 closed: bool) -> dict[str, float]:
         cycle = table["target.cycle"]
         keep = (table["t_s"] >= spec.start_s) & (cycle >= 0) & (cycle < params.cycles)
-        tip = xyz(table, "gt.tip_position_mm")[keep]
-        rot = np.stack([table[f"gt.tip_rotation[{i}]"] for i in range(9)], axis=1)[keep]
-        seen = params.camera().project(tip, rot.reshape(-1, 3, 3))
-        goal = np.column_stack([table["target.pixel_uv[0]"], table["target.pixel_uv[1]"]])[keep]
-        err = np.linalg.norm(seen - goal, axis=1)
+        px = pixel_series(table, params.camera().project)
+        seen, goal, err = px.actual[keep], px.goal[keep], px.error[keep]
         cam = params.camera()
         in_image = np.isfinite(err) & (seen[:, 0] >= 0) & (seen[:, 0] < cam.width_px) \
             & (seen[:, 1] >= 0) & (seen[:, 1] < cam.height_px)

@@ -56,6 +56,41 @@ class Task(Component):
         """Points to draw and to measure path deviation against, and whether they close."""
         return np.zeros((0, 3)), False
 
+    @classmethod
+    def series(cls, table: Table, params: Any) -> TaskSeries | None:
+        """The task's error at every trace row, on ground truth (for plots); None without a
+        3-D target. Image tasks override it with the pixel error of the true projection."""
+        if "target.position_mm[0]" not in table:
+            return None
+        actual, goal = xyz(table, "gt.tip_position_mm"), xyz(table, "target.position_mm")
+        return TaskSeries("tracking error", "mm", np.linalg.norm(actual - goal, axis=1),
+                          actual, goal)
+
+
+@dataclass(frozen=True)
+class TaskSeries:
+    """A task's error over a run (one value per trace row), and what it compares."""
+
+    what: str
+    """What the error is ("tracking error", "pixel error")."""
+    unit: str
+    """Its unit ("mm", "px")."""
+    error: FloatArray
+    """(n,) distance of ``actual`` to ``goal``; NaN where undefined."""
+    actual: FloatArray
+    """(n, 2 | 3) where the task's point truly was (tip mm, or the feature's pixel)."""
+    goal: FloatArray
+    """(n, 2 | 3) where it should have been (the current target)."""
+
+
+def pixel_series(table: Table, project: Any) -> TaskSeries:
+    """Pixel error of the true projection of the tracked feature (``project(tip, R)``)."""
+    tip = xyz(table, "gt.tip_position_mm")
+    rot = np.stack([table[f"gt.tip_rotation[{i}]"] for i in range(9)], axis=1)
+    seen = project(tip, rot.reshape(-1, 3, 3))
+    goal = np.column_stack([table["target.pixel_uv[0]"], table["target.pixel_uv[1]"]])
+    return TaskSeries("pixel error", "px", np.linalg.norm(seen - goal, axis=1), seen, goal)
+
 
 # -- path following ----------------------------------------------------------------------------
 def reference_polyline(ref: ReferenceSpec, scenario_dir: str,
@@ -410,14 +445,15 @@ class ImageTargetTask(Task):
         return {"target": f"{name}.target"}
 
     @classmethod
+    def series(cls, table: Table, params: Any) -> TaskSeries | None:
+        return pixel_series(table, params.project)
+
+    @classmethod
     def metrics(cls, table: Table, params: Any, spec: MetricsSpec, path_mm: FloatArray,
                 closed: bool) -> dict[str, float]:
         keep = table["t_s"] >= spec.start_s
-        tip = xyz(table, "gt.tip_position_mm")[keep]
-        rot = np.stack([table[f"gt.tip_rotation[{i}]"] for i in range(9)], axis=1)[keep]
-        seen = params.project(tip, rot.reshape(-1, 3, 3))
-        goal = np.column_stack([table["target.pixel_uv[0]"], table["target.pixel_uv[1]"]])[keep]
-        err = np.linalg.norm(seen - goal, axis=1)
+        px = pixel_series(table, params.project)
+        seen, err = px.actual[keep], px.error[keep]
         visible = np.isfinite(err)  # in front of the camera: the error is defined
         in_image = visible & (seen[:, 0] >= 0) & (seen[:, 0] < params.width_px) \
             & (seen[:, 1] >= 0) & (seen[:, 1] < params.height_px)

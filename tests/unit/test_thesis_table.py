@@ -1,0 +1,98 @@
+"""`hil bench thesis.scenarios`: claims file checks, expressions over a run's JSON, verdicts."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from hil.errors import HilError
+from hil.thesis import (
+    DEFAULT_CLAIMS,
+    MARKER_END,
+    MARKER_START,
+    evaluate,
+    load_claims,
+    lookup,
+    replace_between_markers,
+    table_markdown,
+    verdict,
+)
+
+ROOT = Path(__file__).resolve().parents[2]
+DOC = {"metrics": {"target1.final_pixel_error_px": 4.0, "pixel_error_rmse_px_cycle1": 20.0,
+                   "pixel_error_rmse_px_cycle3": 5.0, "none": None},
+       "comparisons": {"cc": {"metrics": {"tracking_error_mean_mm": 2.0}}},
+       "estimators": {"gtsam": {"position_rmse_mm": 0.5}}}
+
+
+def test_lookup_takes_the_longest_name_at_each_level() -> None:
+    assert lookup(DOC, "metrics.target1.final_pixel_error_px") == 4.0
+    assert lookup(DOC, "comparisons.cc.metrics.tracking_error_mean_mm") == 2.0
+    assert math.isnan(lookup(DOC, "metrics.absent"))
+    assert math.isnan(lookup(DOC, "metrics.none"))  # null in the JSON: not computed
+    assert math.isnan(lookup(DOC, "metrics"))  # a table is not a number
+
+
+def test_expressions_ratios_percentages_and_functions() -> None:
+    ratio = "{metrics.pixel_error_rmse_px_cycle3} / {metrics.pixel_error_rmse_px_cycle1}"
+    assert evaluate(ratio, DOC) == pytest.approx(0.25)
+    pct = "100 * (1 - {estimators.gtsam.position_rmse_mm} / " \
+          "{comparisons.cc.metrics.tracking_error_mean_mm})"
+    assert evaluate(pct, DOC) == pytest.approx(75.0)
+    assert evaluate("max({metrics.target1.final_pixel_error_px}, 7, -2)", DOC) == 7.0
+    assert math.isnan(evaluate("{metrics.absent} / 2", DOC))
+    assert math.isnan(evaluate("1 / ({metrics.target1.final_pixel_error_px} - 4)", DOC))
+
+
+def test_verdicts() -> None:
+    assert verdict(5.0, "<= 5.4") == "yes" and verdict(5.5, "<= 5.4") == "NO"
+    assert verdict(70.0, ">= 68.9") == "yes" and verdict(0.3, "< 0.25") == "NO"
+    assert verdict(math.nan, "<= 1") == "n/a" and verdict(1.0, "") == "-"
+
+
+def test_the_shipped_claims_file_is_valid_and_names_real_scenarios() -> None:
+    claims = load_claims(ROOT / DEFAULT_CLAIMS)
+    assert len(claims.claims) >= 20
+    shipped = {p.stem for p in (ROOT / "scenarios").glob("*.toml")}
+    assert {c.scenario for c in claims.claims} <= shipped
+    assert set(claims.quick) <= shipped
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ('[[claim]]\nscenario = "a"\nexperiment = "e"\nthesis = "t"\nours = "import os"\n',
+     "not an arithmetic expression"),
+    ('[[claim]]\nscenario = "a"\nexperiment = "e"\nthesis = "t"\nours = "__import__(1)"\n',
+     "the only functions are"),
+    ('[[claim]]\nscenario = "a"\nexperiment = "e"\nthesis = "t"\nours = "{x}"\nholds = "~ 1"\n',
+     "holds = '~ 1'"),
+    ('[[claim]]\nscenario = "a"\nexperiment = "e"\nthesis = "t"\nours = "{x}"\nunits = "mm"\n',
+     "unknown key(s) ['units']"),
+    ('[[claim]]\nscenario = "a"\nexperiment = "e"\nours = "{x}"\n', "'thesis' must be"),
+    ('[claims]\n', "unknown table(s)"),
+    ('[quick]\na = "duration_s=1"\n', "[quick] must map"),
+    ('[[claim]\n', "not valid TOML"),
+])
+def test_bad_claims_files_name_the_file_row_and_key(tmp_path: Path, text: str,
+                                                    message: str) -> None:
+    f = tmp_path / "claims.toml"
+    f.write_text(text)
+    with pytest.raises(HilError) as err:
+        load_claims(f)
+    assert str(f) in str(err.value) and message in str(err.value)
+
+
+def test_table_and_readme_markers(tmp_path: Path) -> None:
+    f = tmp_path / "c.toml"
+    f.write_text('[[claim]]\nscenario = "s"\nexperiment = "cycle 3"\nthesis = "5.4 px"\n'
+                 'ours = "{metrics.pixel_error_rmse_px_cycle3}"\nunit = "px"\nholds = "<= 5.4"\n'
+                 '[[claim]]\nscenario = "t"\nexperiment = "other"\nthesis = "1"\nours = "{a}"\n')
+    md = table_markdown(load_claims(f), {"s": DOC, "t": "calibration missing"}, quick=False)
+    assert "| cycle 3 | `s` | 5.4 px | 5.000 px | <= 5.4 | yes |" in md
+    assert "not run: calibration missing" in md
+    readme = f"intro\n{MARKER_START}\nold table\n{MARKER_END}\nrest\n"
+    new = replace_between_markers(readme, md, "README.md")
+    assert "old table" not in new and md in new and new.endswith(f"{MARKER_END}\nrest\n")
+    with pytest.raises(HilError, match="expected the markers"):
+        replace_between_markers("no markers", md, "README.md")
