@@ -21,6 +21,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from hil import registry
+from hil.dashboard import cli as dashboard
 from hil.errors import HilError
 from hil.scenario.loader import warnings as scenario_warnings
 
@@ -67,11 +68,13 @@ def _parser() -> argparse.ArgumentParser:
     mode.add_argument("--fast", action="store_true", help="simulated time, as fast as possible "
                       "(default)")
     mode.add_argument("--realtime", action="store_true", help="wall-clock time")
+    dashboard.add_run_options(run)
     val = sub.add_parser("validate", help="check a scenario and each of its variants (schema and "
                          "graph) without running")
     val.add_argument("scenario")
     val.add_argument("--seed", type=int, help="override the scenario's seed")
     val.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    dashboard.add_view_parser(sub)
     lst = sub.add_parser("list", help="registered plants, devices, estimators, fusers, "
                          "controllers; `hil list scenarios` for the scenario files")
     lst.add_argument("what", nargs="?", choices=["scenarios"],
@@ -93,13 +96,24 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    sc = _load(args)
+    outputs = _output_paths(args, sc)  # checked now, so that a long run's results are not lost
+    dashboard.check_run_options(args)
+    for warning in scenario_warnings(sc):
+        console.print(f"[yellow]warning:[/] {escape(warning)}", highlight=False, soft_wrap=True)
+    session = dashboard.open_session(args, args.realtime, console.print)
+    try:
+        return _run_and_report(args, sc, outputs, session)
+    finally:
+        if session is not None:
+            session.stop()
+
+
+def _run_and_report(args: argparse.Namespace, sc: Scenario, outputs: tuple[str, str, str],
+                    session: dashboard.Session | None) -> int:
     from hil.run import run_with_variants
     from hil.trace import write_path, write_trace
 
-    sc = _load(args)
-    outputs = _output_paths(args, sc)  # checked now, so that a long run's results are not lost
-    for warning in scenario_warnings(sc):
-        console.print(f"[yellow]warning:[/] {escape(warning)}", highlight=False, soft_wrap=True)
     with Progress(TextColumn("[bold]{task.description}[/]"), BarColumn(),
                   TextColumn("{task.completed:.1f}/{task.total:.1f} s sim"), TimeElapsedColumn(),
                   console=console, transient=False) as bar:
@@ -109,8 +123,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
             task = bar.add_task(label, total=scen.duration_s)
             return lambda t: bar.update(task, completed=t)
 
-        result, results = run_with_variants(sc, realtime=args.realtime, progress_for=progress_for,
-                                            overrides=tuple(args.overrides))
+        result, results = run_with_variants(
+            sc, realtime=args.realtime, progress_for=progress_for,
+            overrides=tuple(args.overrides),
+            attach=session.recorder.attach if session is not None else None)
     out.print(_metrics_table(sc.name, sc.seed, result.metrics,
                              {n: r.metrics for n, r in results.items()}))
     if result.estimators:
@@ -148,6 +164,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         plot_run(plot_path, f"{sc.name} (seed {sc.seed})", result.path_mm,
                  {"this run": result.table} | {n: r.table for n, r in results.items()})
         console.print(f"plot -> {plot_path}")
+    if session is not None:
+        dashboard.finish_session(session, args, console.print)
     return 0
 
 
@@ -418,6 +436,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_run(args)
         if args.command == "validate":
             return _cmd_validate(args)
+        if args.command == "view":
+            return dashboard.cmd_view(args, console.print)
         return _cmd_list(args)
     except HilError as exc:
         console.print(f"[red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)

@@ -149,17 +149,22 @@ def check_writable(path: str | Path, option: str) -> None:
 
 
 ProgressFor = Callable[[str, Scenario], Callable[[float], None] | None]
+AttachTap = Callable[[Assembly, Scenario], Assembly]
 
 
 def run_with_variants(sc: Scenario, *, realtime: bool = False,
                       progress_for: ProgressFor | None = None,
-                      overrides: tuple[str, ...] = ()) -> tuple[RunResult, dict[str, RunResult]]:
+                      overrides: tuple[str, ...] = (),
+                      attach: AttachTap | None = None) -> tuple[RunResult, dict[str, RunResult]]:
     """Run the scenario and each of its variants (same seed); every graph is checked first.
 
     Returns the main result, with ``comparisons`` and the ``--set`` ``overrides`` it was loaded
-    with filled in, and the variants' own results.
+    with filled in, and the variants' own results. ``attach`` may add a tap to the main run's
+    assembly (the rerun dashboard), after every graph has been checked.
     """
     runs = {"": (sc, assemble(sc))} | {n: (v, assemble(v)) for n, v in sc.variants.items()}
+    if attach is not None:
+        runs[""] = (sc, attach(runs[""][1], sc))
     results = {}
     for name, (scen, assembly) in runs.items():
         progress = progress_for(name, scen) if progress_for else None

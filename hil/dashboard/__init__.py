@@ -1,0 +1,1 @@
+"""The live rerun dashboard: a recorder tapping the graph, the drawing registry, the viewer."""

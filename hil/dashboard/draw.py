@@ -1,0 +1,282 @@
+"""How each message type is drawn in rerun: the drawing registry and the `Canvas` drawers use.
+
+A drawer is ``draw(canvas, tap, msg)``: it turns one message of the tapped output ``tap`` into
+rerun archetypes (``canvas.log``) or scalar samples (``canvas.scalar``, batched into columns).
+Drawers run on the recorder's background thread, never on the graph's.
+
+Message types of the core (`hil.messages`) are drawn here. A device family or estimator that
+adds a message type registers its drawers in its own folder (``rerun_draw.py``) and names it in
+the ``continuum_hil.drawings`` entry points: the entry point is a `Drawings` object, so the core
+imports no family. A `Drawings` may also draw static geometry of a component (a plant's phantom,
+a camera's scene) from the component's validated parameters, once, before the run.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from importlib.metadata import entry_points
+from typing import Any
+
+import numpy as np
+import rerun as rr
+
+from hil.messages import (
+    ActuatorCommand,
+    ActuatorState,
+    Event,
+    Message,
+    PlantState,
+    PoseEstimate,
+    Target,
+    TipPose,
+    TissueContact,
+)
+
+GROUP = "continuum_hil.drawings"
+
+
+@dataclass(frozen=True)
+class Tap:
+    """One tapped output: its trace prefix (``est.slam.pose``), source node and port."""
+
+    prefix: str
+    component: str
+    port: str
+
+
+class Canvas:
+    """What a drawer draws on: rerun logging at the current time, scalars batched in columns.
+
+    ``latest`` holds the last message drawn per tap prefix and ``"gt"`` (ground truth), so a
+    drawer may place its data on the robot (the fiber's gratings on the backbone).
+    """
+
+    def __init__(self, rec: rr.RecordingStream, batch_rows: int = 512) -> None:
+        self.rec = rec
+        self.latest: dict[str, Message] = {}
+        self.state: dict[str, Any] = {}
+        """Per-drawer memory (a baseline wavelength, a colour map), keyed by the drawer."""
+        self._batch_rows = batch_rows
+        self._times: tuple[int, float, float | None] = (0, 0.0, None)
+        self._series: dict[str, tuple[list[int], list[float], list[float], list[float]]] = {}
+
+    def set_time(self, step: int, sim_time_s: float, wall_time_s: float | None) -> None:
+        """The time of what is drawn next: control step, simulated s, wall clock s (or None)."""
+        self._times = (step, sim_time_s, wall_time_s)
+        self.rec.set_time("step", sequence=step)
+        self.rec.set_time("sim_time", duration=sim_time_s)
+        if wall_time_s is not None:
+            self.rec.set_time("wall_time", timestamp=wall_time_s)
+
+    def log(self, entity: str, archetype: Any, static: bool = False) -> None:
+        self.rec.log(entity, archetype, static=static)
+
+    def scalar(self, entity: str, value: float) -> None:
+        """One sample of the time series ``entity`` at the current time (sent in batches)."""
+        steps, sims, walls, values = self._series.setdefault(entity, ([], [], [], []))
+        step, sim, wall = self._times
+        steps.append(step)
+        sims.append(sim)
+        walls.append(math.nan if wall is None else wall)
+        values.append(float(value))
+        if len(values) >= self._batch_rows:
+            self._send(entity)
+
+    def flush(self) -> None:
+        for entity in list(self._series):
+            self._send(entity)
+
+    def _send(self, entity: str) -> None:
+        steps, sims, walls, values = self._series.pop(entity)
+        if not values:
+            return
+        indexes = [rr.TimeColumn("step", sequence=steps),
+                   rr.TimeColumn("sim_time", duration=sims)]
+        if not any(math.isnan(w) for w in walls):
+            indexes.append(rr.TimeColumn("wall_time", timestamp=walls))
+        self.rec.send_columns(entity, indexes=indexes,
+                              columns=rr.Scalars.columns(scalars=np.asarray(values)))
+
+
+Drawer = Callable[[Canvas, Tap, Any], None]
+StaticDrawer = Callable[[Canvas, str, Any], None]
+"""``draw(canvas, component_name, params)``: static geometry of one component, drawn once."""
+
+
+@dataclass
+class Drawings:
+    """A family's drawers: by message type, by component type (static), and their rates.
+
+    ``max_rate_hz`` caps how often a message type is drawn (decimation on the graph thread,
+    before anything is queued): 0 draws every message (events), a type without an entry is
+    drawn at the recorder's series rate, and ``video`` types at its video rate.
+    """
+
+    messages: dict[type, Drawer] = field(default_factory=dict)
+    statics: dict[str, StaticDrawer] = field(default_factory=dict)
+    max_rate_hz: dict[type, float] = field(default_factory=dict)
+    video: set[type] = field(default_factory=set)
+
+    def update(self, other: Drawings) -> None:
+        self.messages |= other.messages
+        self.statics |= other.statics
+        self.max_rate_hz |= other.max_rate_hz
+        self.video |= other.video
+
+    def is_video(self, msg_type: type) -> bool:
+        return any(cls in self.video for cls in msg_type.__mro__)
+
+    def drawer(self, msg_type: type) -> Drawer | None:
+        """The drawer of ``msg_type`` or of its nearest registered base class."""
+        for cls in msg_type.__mro__:
+            if cls in self.messages:
+                return self.messages[cls]
+        return None
+
+    def rate_hz(self, msg_type: type) -> float | None:
+        for cls in msg_type.__mro__:
+            if cls in self.max_rate_hz:
+                return self.max_rate_hz[cls]
+        return None
+
+
+def load_drawings() -> Drawings:
+    """The core's drawings plus every ``continuum_hil.drawings`` entry point."""
+    out = core_drawings()
+    for ep in sorted(entry_points(group=GROUP), key=lambda e: e.name):
+        found = ep.load()
+        if not isinstance(found, Drawings):
+            raise TypeError(f"entry point {GROUP}:{ep.name} ({ep.value}) is not a Drawings")
+        out.update(found)
+    return out
+
+
+# ------------------------------------------------------------------ helpers for drawers
+
+
+def qualified(base: str, component: str, default: str) -> str:
+    """``base`` for the component named as usual (``em``), ``base/<component>`` otherwise."""
+    return base if component == default else f"{base}/{component}"
+
+
+def index_suffix(port: str) -> str:
+    """``sensor0`` -> ``sensor_0`` (the entity convention); other names unchanged."""
+    head = port.rstrip("0123456789")
+    return f"{head}_{port[len(head):]}" if head != port and head else port
+
+
+def covariance_ellipsoid(cov_mm2: np.ndarray, sigmas: float = 2.0
+                         ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Half sizes (3,) mm and rotation (xyzw quaternion) of the ``sigmas`` ellipsoid."""
+    cov = np.asarray(cov_mm2, dtype=float)
+    if cov.shape != (3, 3) or not np.all(np.isfinite(cov)):
+        return None
+    vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
+    if np.linalg.det(vecs) < 0:
+        vecs[:, 0] = -vecs[:, 0]
+    from scipy.spatial.transform import Rotation
+
+    return sigmas * np.sqrt(np.clip(vals, 0.0, None)), Rotation.from_matrix(vecs).as_quat()
+
+
+def path_deviation_mm(path_mm: np.ndarray, point_mm: np.ndarray) -> float:
+    """Distance (mm) from ``point_mm`` to the polyline ``path_mm`` (n, 3)."""
+    a, b = path_mm[:-1], path_mm[1:]
+    if len(a) == 0:
+        return float(np.linalg.norm(point_mm - path_mm[0])) if len(path_mm) else math.nan
+    ab = b - a
+    t = np.clip(np.einsum("ij,ij->i", point_mm - a, ab) / np.maximum(
+        np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
+    return float(np.min(np.linalg.norm(a + t[:, None] * ab - point_mm, axis=1)))
+
+
+# ------------------------------------------------------------------ the core's drawers
+
+ESTIMATE_COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40),
+                    (148, 103, 189), (140, 86, 75), (227, 119, 194), (23, 190, 207)]
+
+
+def draw_plant_state(canvas: Canvas, tap: Tap, msg: PlantState) -> None:
+    """Ground truth: backbone polyline, tip frame, the actuators' true positions."""
+    canvas.latest["gt"] = msg
+    if msg.backbone_mm.ndim == 2 and len(msg.backbone_mm) > 1:
+        canvas.log("world/robot/backbone", rr.LineStrips3D([msg.backbone_mm],
+                                                           colors=[(200, 200, 200)]))
+    canvas.log("world/robot/tip", rr.Transform3D(translation=msg.tip_position_mm,
+                                                 mat3x3=msg.tip_rotation))
+    for i, x in enumerate(msg.actuator_position.reshape(-1)):
+        canvas.scalar(f"metrics/actuator/{i}/position", x)
+    target = canvas.latest.get("target")
+    if isinstance(target, Target | TipPose):
+        canvas.scalar("metrics/tracking_error_mm",
+                      float(np.linalg.norm(msg.tip_position_mm - target.position_mm)))
+    path = canvas.state.get("path_mm")
+    if path is not None and len(path):
+        canvas.scalar("metrics/path_deviation_mm", path_deviation_mm(path, msg.tip_position_mm))
+
+
+def draw_target(canvas: Canvas, tap: Tap, msg: Target) -> None:
+    canvas.latest["target"] = msg
+    canvas.log("world/targets", rr.Points3D([msg.position_mm], radii=0.8,
+                                            colors=[(255, 60, 60)]))
+
+
+def draw_command(canvas: Canvas, tap: Tap, msg: ActuatorCommand) -> None:
+    for i, x in enumerate(msg.position.reshape(-1)):
+        canvas.scalar(f"metrics/actuator/{i}/command", x)
+
+
+def draw_actuator_state(canvas: Canvas, tap: Tap, msg: ActuatorState) -> None:
+    for i, x in enumerate(msg.position.reshape(-1)):
+        canvas.scalar(f"metrics/actuator/{i}/{tap.component}", x)
+
+
+def estimate_entity(tap: Tap) -> str:
+    base = f"world/estimates/{tap.component}"
+    return base if tap.port == "pose" else f"{base}/{tap.port}"
+
+
+def draw_pose_estimate(canvas: Canvas, tap: Tap, msg: TipPose) -> None:
+    """A pose estimate: its frame, its 2-sigma covariance ellipsoid, its error against truth."""
+    entity = estimate_entity(tap)
+    colours = canvas.state.setdefault("estimate_colours", {})
+    colour = colours.setdefault(entity, ESTIMATE_COLOURS[len(colours) % len(ESTIMATE_COLOURS)])
+    canvas.log(entity, rr.Transform3D(translation=msg.position_mm, mat3x3=msg.rotation))
+    ell = covariance_ellipsoid(msg.position_cov_mm2) if isinstance(msg, PoseEstimate) else None
+    if ell is not None:
+        canvas.log(f"{entity}/covariance", rr.Ellipsoids3D(
+            half_sizes=[ell[0]], quaternions=[ell[1]], colors=[colour]))
+    canvas.log(f"{entity}/position", rr.Points3D([[0.0, 0.0, 0.0]], radii=0.6, colors=[colour]))
+    gt = canvas.latest.get("gt")
+    if isinstance(gt, PlantState):
+        canvas.scalar(f"metrics/estimate_error_mm/{tap.component}",
+                      float(np.linalg.norm(msg.position_mm - gt.tip_position_mm)))
+
+
+EVENT_LEVELS = {"fault": "ERROR", "lost_track": "WARN", "occlusion": "WARN",
+                "rejected": "WARN", "ablation": "INFO"}
+
+
+def draw_event(canvas: Canvas, tap: Tap, msg: Event) -> None:
+    level = next((v for k, v in EVENT_LEVELS.items() if msg.kind.startswith(k)), "INFO")
+    canvas.log("events", rr.TextLog(f"[{msg.kind}] {msg.source}: {msg.text}", level=level))
+
+
+def draw_contact(canvas: Canvas, tap: Tap, msg: TissueContact) -> None:
+    canvas.scalar("metrics/contact/force_n", msg.force_n)
+    was = canvas.state.get("in_contact", False)
+    if msg.in_contact != was:
+        canvas.state["in_contact"] = msg.in_contact
+        canvas.log("events", rr.TextLog(f"[contact] {tap.component}: tip "
+                                        f"{'touches' if msg.in_contact else 'leaves'} the wall "
+                                        f"({msg.force_n:.3f} N)", level="INFO"))
+
+
+def core_drawings() -> Drawings:
+    return Drawings(messages={PlantState: draw_plant_state, Target: draw_target,
+                              ActuatorCommand: draw_command, ActuatorState: draw_actuator_state,
+                              TipPose: draw_pose_estimate, Event: draw_event,
+                              TissueContact: draw_contact},
+                    max_rate_hz={Event: 0.0})
