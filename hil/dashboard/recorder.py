@@ -124,11 +124,12 @@ class DashboardNode(Node):
 
     def _tap(self, ctx: Context, prefix: str, msg: Message) -> None:
         rate = self._rates.get(prefix)
-        if rate:
-            now = ctx.time_s
-            if now < ctx.state.next_s.get(prefix, -np.inf):
+        if rate:  # at most `rate` per second on average, on a grid that does not drift
+            now, period = ctx.time_s, 1.0 / rate
+            due = ctx.state.next_s.get(prefix)
+            if due is not None and now < due - 1e-9:
                 return
-            ctx.state.next_s[prefix] = now + 1.0 / rate
+            ctx.state.next_s[prefix] = (now if due is None else max(due, now - period)) + period
         self._put(ctx, prefix, msg)
 
     def _on_command(self, ctx: Context, msg: Message) -> None:

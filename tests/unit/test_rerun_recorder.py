@@ -1,0 +1,149 @@
+"""The rerun dashboard: a saved recording read back against the trace; the drop counter."""
+
+from __future__ import annotations
+
+import threading
+from collections import defaultdict
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+import rerun as rr
+from rerun.chunk import RrdReader
+
+from hil.dashboard.draw import load_drawings
+from hil.dashboard.recorder import LogQueue, Recorder
+from hil.run import run_scenario
+from hil.scenario import load
+from hil.scenario.assemble import assemble
+
+SCENARIO = Path(__file__).parents[2] / "scenarios" / "ch3-cc-circle.toml"
+
+
+def read_entities(path: Path) -> dict[str, pa.Table]:
+    """Every entity of a .rrd as one table (its chunks concatenated, sorted by step)."""
+    batches: dict[str, list[pa.RecordBatch]] = defaultdict(list)
+    for chunk in RrdReader(str(path)).stream().collect().stream().to_chunks():
+        batch = chunk.to_record_batch()
+        batches[batch.schema.metadata[b"rerun:entity_path"].decode()].append(batch)
+    out = {}
+    for entity, parts in batches.items():
+        table = pa.Table.from_batches(parts, schema=parts[0].schema) if len(
+            {p.schema for p in parts}) == 1 else pa.concat_tables(
+                [pa.Table.from_batches([p]) for p in parts], promote_options="permissive")
+        out[entity] = table.sort_by("step") if "step" in table.column_names else table
+    return out
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict, dict]:
+    sc = replace(load(str(SCENARIO), ["duration_s=4"]), variants={})
+    plain = run_scenario(sc)
+    rrd = tmp_path_factory.mktemp("rrd") / "run.rrd"
+    rec = Recorder([rr.FileSink(str(rrd))], realtime=False)
+    result = run_scenario(sc, assembly=rec.attach(assemble(sc), sc))
+    assert rec.close() == 0
+    return rrd, plain.table, result.table
+
+
+def test_recording_changes_nothing_in_the_run(recorded: tuple[Path, dict, dict]) -> None:
+    _, plain, with_rrd = recorded
+    assert list(plain) == list(with_rrd)
+    for column in plain:
+        np.testing.assert_array_equal(plain[column], with_rrd[column], err_msg=column)
+
+
+def test_entities_and_row_counts(recorded: tuple[Path, dict, dict]) -> None:
+    rrd, table, _ = recorded
+    steps = len(table["t_s"])
+    assert steps == 81  # 4 s at the 20 Hz control rate, t = 0 included
+    entities = read_entities(rrd)
+    per_step = ["world/robot/tip", "world/robot/backbone", "world/targets",
+                "metrics/tracking_error_mm", "metrics/path_deviation_mm",
+                *(f"metrics/actuator/{i}/{kind}" for i in range(3)
+                  for kind in ("command", "position"))]
+    for entity in per_step:
+        assert entities[f"/{entity}"].num_rows == steps, entity
+        assert entities[f"/{entity}"]["step"].to_pylist() == list(range(steps)), entity
+    assert entities["/world/reference/path"].num_rows == 1  # static, logged once
+    path = np.asarray(entities["/world/reference/path"]["LineStrips3D:strips"][0].as_py()[0])
+    assert path.shape == (401, 3)  # the 400-point circle, closed
+    sim = np.asarray(entities["/world/robot/tip"]["sim_time"].cast(pa.int64()).to_pylist())
+    np.testing.assert_array_equal(sim, np.round(table["t_s"] * 1e9).astype(np.int64))
+
+
+def test_tip_pose_equals_the_trace_ground_truth(recorded: tuple[Path, dict, dict]) -> None:
+    rrd, table, _ = recorded
+    tip = read_entities(rrd)["/world/robot/tip"]
+    translation = np.array([row[0] for row in tip["Transform3D:translation"].to_pylist()])
+    rotation = np.array([row[0] for row in tip["Transform3D:mat3x3"].to_pylist()])
+    gt_pos = np.column_stack([table[f"gt.tip_position_mm[{i}]"] for i in range(3)])
+    gt_rot = np.column_stack([table[f"gt.tip_rotation[{i}]"] for i in range(9)])
+    # rerun stores Vec3D / Mat3x3 as float32 (Mat3x3 column-major): equal to the last bit there
+    np.testing.assert_array_equal(translation, gt_pos.astype(np.float32))
+    col_major = gt_rot.reshape(-1, 3, 3).transpose(0, 2, 1).reshape(-1, 9)
+    np.testing.assert_array_equal(rotation, col_major.astype(np.float32))
+    assert np.ptp(gt_pos[:, 0]) > 1.0  # the tip moved: the comparison is not of constants
+
+
+def test_drop_counter_when_the_queue_is_full() -> None:
+    handled: list[int] = []
+    q = LogQueue(handled.append, maxsize=2, drop_when_full=True)
+    for i in range(5):  # the worker is not started yet: the queue fills after two
+        q.put(i)
+    assert q.dropped == 3
+    q.start()
+    q.close()
+    assert handled == [0, 1] and q.handled == 2
+
+
+def test_waiting_queue_loses_nothing() -> None:
+    gate = threading.Event()
+    handled: list[int] = []
+    q = LogQueue(lambda i: (gate.wait(5), handled.append(i)), maxsize=2, drop_when_full=False)
+    q.start()
+    threading.Timer(0.05, gate.set).start()
+    for i in range(50):
+        q.put(i)
+    q.close()
+    assert handled == list(range(50)) and q.dropped == 0
+
+
+def test_drawings_registered_by_the_families() -> None:
+    from devices.camera.messages import CameraFrame
+    from devices.em_tracker.messages import EmSensorPose
+    from devices.fbg.messages import FbgPeaks
+
+    drawings = load_drawings()
+    for msg_type in (CameraFrame, EmSensorPose, FbgPeaks):
+        assert drawings.drawer(msg_type) is not None, msg_type
+    assert drawings.is_video(CameraFrame) and "ep_catheter" in drawings.statics
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--rrd", "{tmp}"], "is a directory"),
+    (["--rrd", "{tmp}/out.txt"], "expected a .rrd file name"),
+    (["--rrd", "{tmp}/x.rrd", "--video-hz", "0"], "--video-hz 0.0"),
+    (["--serve", "--memory-limit", "lots"], "--memory-limit lots"),
+])
+def test_bad_dashboard_options_exit_2_before_the_run(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], message: str) -> None:
+    from hil.cli import main
+
+    args = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    assert main(["run", str(SCENARIO), *args]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not list(tmp_path.iterdir())  # nothing written, nothing started
+
+
+def test_view_refuses_a_file_that_is_not_a_recording(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from hil.cli import main
+
+    fake = tmp_path / "fake.rrd"
+    fake.write_text("x_mm,y_mm\n")
+    assert main(["view", str(fake)]) == 2
+    assert "not a rerun recording" in capsys.readouterr().err
