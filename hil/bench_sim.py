@@ -48,6 +48,10 @@ RUNS: tuple[tuple[str, str, float], ...] = (
 )
 #: The engine, devices and trace may cost this fraction on top of the plant alone.
 OVERHEAD_TARGET = 0.30
+#: The rerun recording (``hil run --rrd``) may add this fraction to the run time ...
+RECORDING_TARGET = 0.25
+#: ... measured on the heaviest scenario (every device, five estimators and fusers).
+RECORDING_SCENARIO = "ch6-occlusion"
 
 
 @dataclass
@@ -153,6 +157,45 @@ def timed_run(sc: Scenario) -> tuple[float, float, dict[str, float]]:
     return wall, cpu, scores
 
 
+def recording_overhead(name: str, duration_s: float, repeat: int) -> dict[str, float]:
+    """Wall / CPU s of the main run without and with a rerun recording (to a temporary file).
+
+    The best of ``repeat`` pairs; CPU time includes the recorder's drawing thread.
+    """
+    import tempfile
+    from pathlib import Path
+
+    import rerun as rr
+
+    from hil.dashboard.recorder import Recorder
+
+    sc = replace(load(name, [f"duration_s={duration_s:g}"]), variants={})
+    best: dict[str, float] = {}
+    for _ in range(repeat):
+        assembly = assemble(sc)
+        t0, c0 = time.perf_counter(), time.process_time()
+        Runtime(assembly.graph, SimClock(), sc.seed).run(sc.duration_s)
+        plain = (time.perf_counter() - t0, time.process_time() - c0)
+        with tempfile.TemporaryDirectory() as tmp:
+            rrd = Path(tmp) / "bench.rrd"
+            rec = Recorder([rr.FileSink(str(rrd))], realtime=False)
+            graph = rec.attach(assemble(sc), sc).graph
+            t0, c0 = time.perf_counter(), time.process_time()
+            Runtime(graph, SimClock(), sc.seed).run(sc.duration_s)
+            dropped = rec.close()
+            recorded = (time.perf_counter() - t0, time.process_time() - c0)
+            size = rrd.stat().st_size
+        figures = {"plain_wall_s": plain[0], "plain_cpu_s": plain[1],
+                   "rrd_wall_s": recorded[0], "rrd_cpu_s": recorded[1],
+                   "messages": float(rec.queue.handled), "dropped": float(dropped),
+                   "rrd_mb": size / 1e6}
+        figures["overhead_wall"] = figures["rrd_wall_s"] / figures["plain_wall_s"] - 1
+        figures["overhead_cpu"] = figures["rrd_cpu_s"] / figures["plain_cpu_s"] - 1
+        if not best or figures["overhead_cpu"] < best["overhead_cpu"]:
+            best = figures
+    return best
+
+
 def max_relative_difference(a: dict[str, float], b: dict[str, float]) -> float:
     """Largest |a - b| / |b| over the metrics both have (0 where b is 0 and a equals it)."""
     diffs = [abs(a[k] - b[k]) / abs(b[k]) if b[k] else float(a[k] != b[k])
@@ -210,6 +253,9 @@ def main(argv: list[str]) -> int:
                     help="skip the eager (fixed-step) comparison runs")
     ap.add_argument("--set", action="append", default=[], dest="overrides",
                     metavar="KEY=VALUE", help="override a scenario key (e.g. duration_s=20)")
+    ap.add_argument("--recording-s", type=float, default=10.0, metavar="S",
+                    help=f"simulated s of {RECORDING_SCENARIO} for the rerun recording's "
+                    "overhead (0: skip; default 10)")
     args = ap.parse_args(argv)
     console = Console(width=max(Console().width, 170))  # the table is wide; never squash it
     figures = []
@@ -244,7 +290,23 @@ def main(argv: list[str]) -> int:
                   "that is not shared gives; targets are judged on it). overhead = (CPU - plant "
                   "alone - controller) / plant alone: the engine, devices, task and trace on top "
                   "of the run's plant log replayed on a fresh plant with no other node.")
+    if args.recording_s > 0:
+        _print_recording(console, args.recording_s, args.repeat)
     return 0
+
+
+def _print_recording(console: Console, duration_s: float, repeat: int) -> None:
+    console.print(f"rerun recording overhead: {RECORDING_SCENARIO}, {duration_s:g} s, main run, "
+                  f"best of {repeat} ...")
+    r = recording_overhead(RECORDING_SCENARIO, duration_s, repeat)
+    ok = "ok" if r["overhead_cpu"] <= RECORDING_TARGET else f"> {RECORDING_TARGET:.0%}"
+    console.print(f"  without: {r['plain_wall_s']:.2f} s wall, {r['plain_cpu_s']:.2f} s CPU; "
+                  f"with --rrd: {r['rrd_wall_s']:.2f} s wall, {r['rrd_cpu_s']:.2f} s CPU "
+                  f"(recorder thread included)")
+    console.print(f"  overhead {r['overhead_cpu']:+.1%} CPU ({ok}, target <= "
+                  f"{RECORDING_TARGET:.0%}, on CPU as above), {r['overhead_wall']:+.1%} wall; "
+                  f"{r['messages']:.0f} messages drawn, {r['dropped']:.0f} dropped, "
+                  f"{r['rrd_mb']:.1f} MB")
 
 
 if __name__ == "__main__":

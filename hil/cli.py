@@ -95,13 +95,18 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _echo(line: str) -> None:
+    """One terminal line, never wrapped (URLs stay clickable and parseable)."""
+    console.print(line, markup=False, highlight=False, soft_wrap=True)
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     sc = _load(args)
     outputs = _output_paths(args, sc)  # checked now, so that a long run's results are not lost
     dashboard.check_run_options(args)
     for warning in scenario_warnings(sc):
         console.print(f"[yellow]warning:[/] {escape(warning)}", highlight=False, soft_wrap=True)
-    session = dashboard.open_session(args, args.realtime, console.print)
+    session = dashboard.open_session(args, args.realtime, _echo)
     try:
         return _run_and_report(args, sc, outputs, session)
     finally:
@@ -165,7 +170,7 @@ def _run_and_report(args: argparse.Namespace, sc: Scenario, outputs: tuple[str, 
                  {"this run": result.table} | {n: r.table for n, r in results.items()})
         console.print(f"plot -> {plot_path}")
     if session is not None:
-        dashboard.finish_session(session, args, console.print)
+        dashboard.finish_session(session, args, _echo)
     return 0
 
 
@@ -437,7 +442,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "validate":
             return _cmd_validate(args)
         if args.command == "view":
-            return dashboard.cmd_view(args, console.print)
+            return dashboard.cmd_view(args, _echo)
         return _cmd_list(args)
     except HilError as exc:
         console.print(f"[red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)

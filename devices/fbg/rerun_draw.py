@@ -50,8 +50,7 @@ def draw_peaks(canvas: Canvas, tap: Tap, msg: FbgPeaks) -> None:
     s = np.linspace(0, arc[-1], len(strain) + 2)[1:-1]
     pts = np.column_stack([np.interp(s, arc, bb[:, i]) for i in range(3)])
     entity = qualified("world/fiber", tap.component, "fbg") + "/gratings"
-    canvas.log(entity, rr.Points3D(pts, radii=1.0, colors=_colours(strain),
-                                   labels=[f"{e * 1e6:.0f} µε" for e in np.nan_to_num(strain)]))
+    canvas.log(entity, rr.Points3D(pts, radii=1.0, colors=_colours(strain)))
 
 
 DRAWINGS = Drawings(messages={FbgPeaks: draw_peaks})

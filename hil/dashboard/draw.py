@@ -167,18 +167,40 @@ def index_suffix(port: str) -> str:
     return f"{head}_{port[len(head):]}" if head != port and head else port
 
 
-def covariance_ellipsoid(cov_mm2: np.ndarray, sigmas: float = 2.0
-                         ) -> tuple[np.ndarray, np.ndarray] | None:
-    """Half sizes (3,) mm and rotation (xyzw quaternion) of the ``sigmas`` ellipsoid."""
+def covariance_ellipsoid(cov_mm2: np.ndarray, frame: np.ndarray | None = None,
+                         sigmas: float = 2.0) -> tuple[np.ndarray, np.ndarray] | None:
+    """Half sizes (3,) mm and rotation (xyzw quaternion) of the ``sigmas`` ellipsoid.
+
+    ``cov_mm2`` is in the base frame; with ``frame`` (the 3x3 rotation of the entity it is drawn
+    under) the rotation is expressed in that frame.
+    """
     cov = np.asarray(cov_mm2, dtype=float)
     if cov.shape != (3, 3) or not np.all(np.isfinite(cov)):
         return None
     vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
     if np.linalg.det(vecs) < 0:
         vecs[:, 0] = -vecs[:, 0]
-    from scipy.spatial.transform import Rotation
+    if frame is not None:
+        vecs = np.asarray(frame, dtype=float).T @ vecs
+    return sigmas * np.sqrt(np.clip(vals, 0.0, None)), quaternion_xyzw(vecs)
 
-    return sigmas * np.sqrt(np.clip(vals, 0.0, None)), Rotation.from_matrix(vecs).as_quat()
+
+def quaternion_xyzw(r: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) of a rotation matrix (Shepperd's method)."""
+    t = np.trace(r)
+    if t > 0:
+        w = 0.5 * math.sqrt(1.0 + t)
+        f = 0.25 / w
+        q = [(r[2, 1] - r[1, 2]) * f, (r[0, 2] - r[2, 0]) * f, (r[1, 0] - r[0, 1]) * f, w]
+    else:
+        i = int(np.argmax(np.diag(r)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        v = 0.5 * math.sqrt(max(1.0 + r[i, i] - r[j, j] - r[k, k], 1e-300))
+        f = 0.25 / v
+        q = [0.0, 0.0, 0.0, (r[k, j] - r[j, k]) * f]
+        q[i], q[j], q[k] = v, (r[j, i] + r[i, j]) * f, (r[k, i] + r[i, k]) * f
+    out = np.array(q)
+    return out / np.linalg.norm(out)
 
 
 def path_deviation_mm(path_mm: np.ndarray, point_mm: np.ndarray) -> float:
@@ -206,6 +228,10 @@ def draw_plant_state(canvas: Canvas, tap: Tap, msg: PlantState) -> None:
                                                            colors=[(200, 200, 200)]))
     canvas.log("world/robot/tip", rr.Transform3D(translation=msg.tip_position_mm,
                                                  mat3x3=msg.tip_rotation))
+    if not canvas.state.get("tip_marker"):  # static child: drawn wherever the tip frame is
+        canvas.state["tip_marker"] = True
+        canvas.log("world/robot/tip/marker", rr.Points3D([[0.0, 0.0, 0.0]], radii=1.2,
+                                                         colors=[(250, 250, 250)]), static=True)
     for i, x in enumerate(msg.actuator_position.reshape(-1)):
         canvas.scalar(f"metrics/actuator/{i}/position", x)
     target = canvas.latest.get("target")
@@ -219,7 +245,7 @@ def draw_plant_state(canvas: Canvas, tap: Tap, msg: PlantState) -> None:
 
 def draw_target(canvas: Canvas, tap: Tap, msg: Target) -> None:
     canvas.latest["target"] = msg
-    canvas.log("world/targets", rr.Points3D([msg.position_mm], radii=0.8,
+    canvas.log("world/targets", rr.Points3D([msg.position_mm], radii=1.5,
                                             colors=[(255, 60, 60)]))
 
 
@@ -239,16 +265,18 @@ def estimate_entity(tap: Tap) -> str:
 
 
 def draw_pose_estimate(canvas: Canvas, tap: Tap, msg: TipPose) -> None:
-    """A pose estimate: its frame, its 2-sigma covariance ellipsoid, its error against truth."""
+    """A pose estimate: its frame, a marker and its 2-sigma covariance ellipsoid (one call),
+    and its error against the latest truth."""
     entity = estimate_entity(tap)
     colours = canvas.state.setdefault("estimate_colours", {})
     colour = colours.setdefault(entity, ESTIMATE_COLOURS[len(colours) % len(ESTIMATE_COLOURS)])
-    canvas.log(entity, rr.Transform3D(translation=msg.position_mm, mat3x3=msg.rotation))
-    ell = covariance_ellipsoid(msg.position_cov_mm2) if isinstance(msg, PoseEstimate) else None
+    parts: list[Any] = [rr.Points3D([[0.0, 0.0, 0.0]], radii=0.6, colors=[colour])]
+    ell = covariance_ellipsoid(msg.position_cov_mm2, msg.rotation) \
+        if isinstance(msg, PoseEstimate) else None
     if ell is not None:
-        canvas.log(f"{entity}/covariance", rr.Ellipsoids3D(
-            half_sizes=[ell[0]], quaternions=[ell[1]], colors=[colour]))
-    canvas.log(f"{entity}/position", rr.Points3D([[0.0, 0.0, 0.0]], radii=0.6, colors=[colour]))
+        parts.append(rr.Ellipsoids3D(half_sizes=[ell[0]], quaternions=[ell[1]], colors=[colour]))
+    canvas.rec.log(entity, rr.Transform3D(translation=msg.position_mm, mat3x3=msg.rotation),
+                   *parts)
     gt = canvas.latest.get("gt")
     if isinstance(gt, PlantState):
         canvas.scalar(f"metrics/estimate_error_mm/{tap.component}",

@@ -167,7 +167,7 @@ class Recorder:
     """
 
     def __init__(self, sinks: list[Any], *, realtime: bool, video_hz: float = 5.0,
-                 series_hz: float = 50.0, queue_size: int = 4096,
+                 series_hz: float = 20.0, queue_size: int = 4096,
                  application_id: str = "continuum-hil", recording_id: str | None = None,
                  drawings: Drawings | None = None) -> None:
         self.rec = rr.RecordingStream(application_id, recording_id=recording_id,
@@ -241,7 +241,7 @@ class Recorder:
             closed = bool(getattr(assembly, "closed", False))
             strip = np.vstack([path, path[:1]]) if closed else path
             self.rec.log("world/reference/path", rr.LineStrips3D([strip], colors=[(90, 160, 255)],
-                                                                  radii=0.15), static=True)
+                                                                  radii=0.4), static=True)
         if scenario is None:
             return
         components = [(scenario.plant.key, "plant", scenario.plant)]
