@@ -174,7 +174,8 @@ def run_with_variants(sc: Scenario, *, realtime: bool = False,
     with filled in, and the variants' own results. ``attach`` may add a tap to the main run's
     assembly (the rerun dashboard), after every graph has been checked.
     """
-    runs = {"": (sc, assemble(sc))} | {n: (v, assemble(v)) for n, v in sc.variants.items()}
+    with threadpool_limits(limits=1, user_api="blas"):  # assembly fits models (LGPR) too
+        runs = {"": (sc, assemble(sc))} | {n: (v, assemble(v)) for n, v in sc.variants.items()}
     if attach is not None:
         runs[""] = (sc, attach(runs[""][1], sc))
     results = {}
