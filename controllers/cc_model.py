@@ -20,7 +20,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from hil.cc_models import ChamberCCModel, KinematicModel, TendonCCModel
+from hil.cc_models import CatheterCCModel, ChamberCCModel, KinematicModel, TendonCCModel
 from hil.components import AssemblyContext, Controller
 from hil.errors import HilError
 from hil.messages import ActuatorCommand, ActuatorState, Target, TipPose
@@ -30,25 +30,33 @@ from hil.node import Context, Node
 MODEL_ACTUATORS = {
     "tendon_planar": ("insertion_mm", "rotation_rad", "tendon_mm"),
     "pneumatic_3ch": ("stepper1_steps", "stepper2_steps", "stepper3_steps"),
+    "catheter_cc": ("knob_rad", "rotation_rad", "insertion_mm"),
 }
 #: Actuator spaces of our plants; a plant named otherwise (e.g. an FMU's inputs) is trusted.
-KNOWN_SPACES = {*MODEL_ACTUATORS.values(), ("knob_rad", "rotation_rad", "insertion_mm")}
+KNOWN_SPACES = set(MODEL_ACTUATORS.values())
 
 
 @dataclass(frozen=True)
 class CCModelParams:
     """Scenario table of the CC model-based controller."""
 
-    model: Literal["tendon_planar", "pneumatic_3ch"] = "tendon_planar"
-    """Which CC model the controller believes (in the plant's actuator units)."""
+    model: Literal["tendon_planar", "pneumatic_3ch", "catheter_cc"] = "tendon_planar"
+    """Which CC model the controller believes (in the plant's actuator units); ``catheter_cc``
+    is the EP catheter of §5.4.2.1 (Eq. 5.1-5.2, 5.11-5.12)."""
     kp: float = 1.0
     """Proportional gain Kp of Eq. 6.40 (the thesis tunes 0.04-0.10 on the real robot)."""
     beta: float = 0.1
     """Null-space gain beta of Eq. 6.39, pulling u towards its initial value u0."""
     length_mm: float = 65.0
-    """Bendable length the model assumes (mm)."""
+    """Bendable length the model assumes (mm) (the catheter's datasheet: 63.4 mm)."""
     tendon_spacing_mm: float = 2.0
-    """Tendon spacing dR (mm), tendon model only."""
+    """Tendon spacing dR (mm), tendon and catheter models."""
+    cam_radius_mm: float = 5.0
+    """Knob cam radius r_cam (mm) of Eq. 5.12, catheter model only (nominal)."""
+    tip_length_mm: float = 14.0
+    """Rigid distal tip d0 (mm) of Eq. 5.2, catheter model only (nominal)."""
+    torsion_k: float = 1.0
+    """Torsional transmission K (theta_r = K alpha), catheter model only (~1 in PTFE)."""
     chamber_offset_mm: float = 4.0
     """Chamber offset d (mm), pneumatic model only."""
     steps_per_mm: tuple[float, float, float] = (100.0, 100.0, 100.0)
@@ -63,10 +71,15 @@ class CCModelParams:
             raise ValueError(f"beta must be >= 0, got {self.beta}")
         if any(s <= 0 for s in self.max_step):
             raise ValueError(f"max_step values must be > 0, got {self.max_step}")
+        if self.model == "catheter_cc":
+            self.kinematic_model()  # its own checks (lengths > 0)
 
     def kinematic_model(self) -> KinematicModel:
         if self.model == "tendon_planar":
             return TendonCCModel(self.length_mm, self.tendon_spacing_mm)
+        if self.model == "catheter_cc":
+            return CatheterCCModel(self.length_mm, self.tip_length_mm, self.cam_radius_mm,
+                                   self.tendon_spacing_mm, self.torsion_k)
         return ChamberCCModel(self.length_mm, self.chamber_offset_mm, self.steps_per_mm)
 
 
