@@ -60,6 +60,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, help="override the scenario's seed")
     run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                      help="override any scenario value, e.g. --set controller.kp=0.5")
+    run.add_argument("--quick", action="store_true", help="apply the scenario's [quick] "
+                     "overrides first (a short smoke run; --set still wins)")
     run.add_argument("--json", help="write metrics JSON here")
     run.add_argument("--trace", help="write the per-control-step trace (.csv or .parquet)")
     run.add_argument("--plot", help="write a PNG: path vs tip, tracking error, actuators")
@@ -72,6 +74,7 @@ def _parser() -> argparse.ArgumentParser:
     val.add_argument("scenario")
     val.add_argument("--seed", type=int, help="override the scenario's seed")
     val.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    val.add_argument("--quick", action="store_true", help="validate the [quick] smoke run")
     lst = sub.add_parser("list", help="registered plants, devices, estimators, fusers, "
                          "controllers; `hil list scenarios` for the scenario files")
     lst.add_argument("what", nargs="?", choices=["scenarios"],
@@ -110,7 +113,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
             return lambda t: bar.update(task, completed=t)
 
         result, results = run_with_variants(sc, realtime=args.realtime, progress_for=progress_for,
-                                            overrides=tuple(args.overrides))
+                                            overrides=("--quick",) * args.quick
+                                            + tuple(args.overrides))
     out.print(_metrics_table(sc.name, sc.seed, result.metrics,
                              {n: r.metrics for n, r in results.items()}))
     if result.estimators:
@@ -152,11 +156,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _load(args: argparse.Namespace) -> Scenario:
-    """The scenario with ``--set`` overrides (and ``--seed``) applied."""
+    """The scenario with ``--quick``, then ``--set`` overrides (and ``--seed``) applied."""
     from hil.scenario import load
 
     seed = [f"seed={args.seed}"] if args.seed is not None else []
-    return load(args.scenario, [*args.overrides, *seed])
+    return load(args.scenario, [*args.overrides, *seed], quick=args.quick)
 
 
 def _output_paths(args: argparse.Namespace, sc: Scenario) -> tuple[str, str, str]:

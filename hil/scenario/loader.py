@@ -27,7 +27,7 @@ from hil.scenario.model import (
 from hil.schema import check_unit_rules, convert, parse_dataclass
 
 SECTIONS = ("plant", "controller", "devices", "estimators", "fusion", "fusers", "task",
-            "disturbances", "reference", "metrics", "outputs", "variants")
+            "disturbances", "reference", "metrics", "outputs", "variants", "quick")
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -89,7 +89,7 @@ def _variants(data: dict[str, Any], file: str) -> dict[str, Scenario]:
         if not isinstance(overrides, dict) or not overrides:
             raise ScenarioError(file, f"variants.{name}", 'a table of "dotted.key" = value',
                                 overrides)
-        raw = copy.deepcopy({k: v for k, v in data.items() if k != "variants"})
+        raw = copy.deepcopy({k: v for k, v in data.items() if k not in ("variants", "quick")})
         for key, value in overrides.items():
             set_path(raw, key.split("."), value, f"{file}: variants.{name}")
         try:
@@ -98,6 +98,37 @@ def _variants(data: dict[str, Any], file: str) -> dict[str, Scenario]:
             raise ScenarioError(file, f"variants.{name} -> {exc.key}", exc.expected,
                                 exc.got) from None
     return out
+
+
+def _quick_table(data: dict[str, Any], file: str) -> dict[str, Any]:
+    """The ``[quick]`` table: ``"dotted.key" = value`` overrides for a smoke run (``--quick``)."""
+    table = data.get("quick", {})
+    if not isinstance(table, dict) or ("quick" in data and not table):
+        raise ScenarioError(file, "quick", 'a table of "dotted.key" = value (the --set keys)',
+                            table)
+    for key in table:
+        if key.split(".")[0] in ("quick", "variants"):
+            raise ScenarioError(file, f"quick.{key}", "a key outside [quick] and [variants]")
+    return table
+
+
+def apply_quick(data: dict[str, Any], file: str) -> None:
+    """Apply the scenario's ``[quick]`` overrides to the raw table and drop it (``--quick``)."""
+    for key, value in _quick_table(data, file).items():
+        set_path(data, key.split("."), value, f"{file}: quick")
+    data.pop("quick", None)
+
+
+def _check_quick(data: dict[str, Any], file: str) -> None:
+    """The scenario with its ``[quick]`` overrides applied must validate too."""
+    if "quick" not in data:
+        return
+    raw = copy.deepcopy(data)
+    apply_quick(raw, file)
+    try:
+        validate(raw, file)
+    except ScenarioError as exc:
+        raise ScenarioError(file, f"quick -> {exc.key}", exc.expected, exc.got) from None
 
 
 def _component(kind: str, key: str, table: Any, file: str) -> ComponentSpec:
@@ -196,6 +227,7 @@ def validate(data: dict[str, Any], file: str = "") -> Scenario:
     if "fusion" in data:
         fusers = {"fusion": _component("fusers", "fusion", data["fusion"], file)} | fusers
     task = data.get("task")
+    _check_quick(data, file)
     return Scenario(
         **{f.name: getattr(header, f.name) for f in dataclasses.fields(header)},
         file=file,
@@ -231,8 +263,9 @@ def resolve(path_or_name: str) -> Path:
     raise HilError(f"no scenario {path_or_name!r}{registry.unknown_name_hint(path_or_name, known)}")
 
 
-def load(path_or_name: str, overrides: list[str] | None = None) -> Scenario:
-    """Read, override and validate a scenario file."""
+def load(path_or_name: str, overrides: list[str] | None = None, quick: bool = False) -> Scenario:
+    """Read, override and validate a scenario file; ``quick`` applies its ``[quick]`` table
+    first (the ``--set`` overrides then win over it)."""
     path = resolve(path_or_name)
     try:
         data = tomllib.loads(path.read_text())
@@ -242,5 +275,9 @@ def load(path_or_name: str, overrides: list[str] | None = None) -> Scenario:
         raise HilError(f"scenario {path}: cannot read it as a TOML file ({exc})") from None
     except tomllib.TOMLDecodeError as exc:
         raise HilError(f"{path}: not valid TOML ({exc})") from None
+    if quick:
+        if "quick" not in data:
+            raise HilError(f"{path}: --quick needs a [quick] table of overrides in the scenario")
+        apply_quick(data, str(path))
     apply_overrides(data, overrides or [])
     return validate(data, str(path))

@@ -1,0 +1,69 @@
+"""`hil run --quick`: a scenario's [quick] overrides for a smoke run, and their validation."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from hil.cli import main
+from hil.errors import HilError, ScenarioError
+from hil.scenario import load
+
+ROOT = Path(__file__).resolve().parents[2]
+SQUARE = (ROOT / "scenarios" / "ch3-cc-square.toml").read_text()
+
+
+def _write(tmp_path: Path, quick: str) -> str:
+    path = tmp_path / "s.toml"
+    path.write_text(SQUARE + "\n" + quick)
+    return str(path)
+
+
+def test_quick_applies_its_overrides_and_set_wins(tmp_path: Path) -> None:
+    path = _write(tmp_path, '[quick]\nduration_s = 2.0\n"controller.kp" = 0.5\n'
+                            '"reference.period_s" = 4.0\n')
+    full = load(path)
+    assert full.duration_s != 2.0
+    quick = load(path, quick=True)
+    assert quick.duration_s == 2.0
+    assert quick.controller.params.kp == 0.5
+    assert quick.reference.period_s == 4.0
+    assert load(path, ["duration_s=3.0"], quick=True).duration_s == 3.0
+
+
+def test_quick_run_is_marked_in_the_json(tmp_path: Path) -> None:
+    path = _write(tmp_path, '[quick]\nduration_s = 1.0\n"metrics.start_s" = 0.0\n')
+    out = tmp_path / "m.json"
+    assert main(["run", path, "--quick", "--json", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["overrides"] == ["--quick"]
+    assert doc["metrics"]["control_steps"] <= 21  # 1 s at 20 Hz
+    assert main(["validate", path, "--quick"]) == 0
+
+
+@pytest.mark.parametrize(("quick", "key"), [
+    ('[quick]\n"controller.kp" = -1.0\n', "quick -> controller"),
+    ('[quick]\n"controler.kp" = 1.0\n', "quick -> controler"),
+    ('quick = 3\n', "'quick'"),
+    ('[quick]\n"variants.x.seed" = 2\n', "quick.variants.x.seed"),
+])
+def test_a_bad_quick_table_is_refused_without_quick_too(tmp_path: Path, quick: str,
+                                                        key: str) -> None:
+    if quick.startswith("quick ="):  # a top-level key must come before the tables
+        path = tmp_path / "s.toml"
+        path.write_text(quick + SQUARE)
+        path_s = str(path)
+    else:
+        path_s = _write(tmp_path, quick)
+    with pytest.raises(ScenarioError, match=key) as err:
+        load(path_s)
+    assert str(tmp_path) in str(err.value)
+    assert main(["validate", path_s]) == 2
+
+
+def test_quick_without_a_quick_table_is_a_clear_error() -> None:
+    with pytest.raises(HilError, match=r"--quick needs a \[quick\] table"):
+        load("ch3-cc-square", quick=True)
+    assert main(["run", "ch3-cc-square", "--quick"]) == 2
