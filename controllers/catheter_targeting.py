@@ -59,6 +59,10 @@ class CatheterTargetingParams:
     """Largest tip speed the controller asks for (mm/s): the safety limit of §5.7.5."""
     max_step: tuple[float, float, float] = (0.025, 0.05, 0.5)
     """Largest change of [knob rad, rotation rad, insertion mm] per control step."""
+    guaranteed_speed: bool = True
+    """True: bound the tip speed without trusting the model's cancellation between actuators
+    (holds on the real catheter); False: only the model's tip step |J du| is limited (the
+    normalised step of §5.6.3 as written)."""
     damping: float = 1e-3
     """Damped least squares: J^T (J J^T + damping^2 I)^-1 (mm); keeps du finite when the
     catheter is straight (its rotation column is then zero)."""
@@ -103,10 +107,11 @@ def targeting_step(model: CatheterCCModel, u: np.ndarray, p_mm: np.ndarray,
     jac = model.jacobian(u)
     lam2 = params.damping ** 2
     du = jac.T @ np.linalg.solve(jac @ jac.T + lam2 * np.eye(3), dp)
-    bound = float(np.linalg.norm(jac, axis=0) @ np.abs(du))  # tip motion without cancellation
-    step = params.tip_speed_mm_s * dt_s
-    if bound > step:
-        du = du * (step / bound)
+    if params.guaranteed_speed:  # each actuator's own tip motion, summed: no cancellation
+        bound = float(np.linalg.norm(jac, axis=0) @ np.abs(du))
+        step = params.tip_speed_mm_s * dt_s
+        if bound > step:
+            du = du * (step / bound)
     return scaled_actuator_step(du, np.asarray(params.max_step))
 
 

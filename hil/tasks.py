@@ -404,6 +404,23 @@ def lesion_metrics(table: Table, targets_mm: FloatArray, tolerance_mm: float, dw
     return out
 
 
+def tip_speed_metrics(table: Table, start_s: float, window_s: float = 0.5) -> dict[str, float]:
+    """Highest true tip speed (mm/s) over ``window_s`` windows: the safety speed limit of
+    §5.7.5 as the tip really moved (flow and wall included)."""
+    t = table["t_s"]
+    keep = t >= start_s
+    t, tip = t[keep], xyz(table, "gt.tip_position_mm")[keep]
+    if len(t) < 2:
+        return {}
+    j = np.searchsorted(t, t + window_s)
+    ok = j < len(t)
+    if not np.any(ok):
+        return {}
+    i, j = np.flatnonzero(ok), j[ok]
+    speed = np.linalg.norm(tip[j] - tip[i], axis=1) / (t[j] - t[i])
+    return {"tip_speed_max_mm_s": float(np.max(speed))}
+
+
 def _ablation_metrics(table: Table, keep: NDArray[np.bool_], t: FloatArray,
                       index: NDArray[np.intp], dist: FloatArray, n: int) -> dict[str, float]:
     """The RF generator's record from an ablation trace (rows ``keep``, resets left out)."""
@@ -454,9 +471,12 @@ class LesionTask(Task):
     @classmethod
     def metrics(cls, table: Table, params: Any, spec: MetricsSpec, path_mm: FloatArray,
                 closed: bool) -> dict[str, float]:
-        return lesion_metrics(table, np.asarray(params.targets_mm, dtype=float),
-                              params.tolerance_mm, params.dwell_s, spec.start_s,
-                              ablation=getattr(params, "impedance_max_ohm", 0.0) > 0)
+        out = lesion_metrics(table, np.asarray(params.targets_mm, dtype=float),
+                             params.tolerance_mm, params.dwell_s, spec.start_s,
+                             ablation=getattr(params, "impedance_max_ohm", 0.0) > 0)
+        if isinstance(params, LesionTaskParams):
+            out |= tip_speed_metrics(table, spec.start_s)
+        return out
 
     @classmethod
     def path_mm(cls, params: Any, scenario_dir: str, file: str = "") -> tuple[FloatArray, bool]:
