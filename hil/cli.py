@@ -61,6 +61,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, help="override the scenario's seed")
     run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                      help="override any scenario value, e.g. --set controller.kp=0.5")
+    run.add_argument("--quick", action="store_true", help="apply the scenario's [quick] "
+                     "overrides first (a short smoke run; --set still wins)")
     run.add_argument("--json", help="write metrics JSON here")
     run.add_argument("--trace", help="write the per-control-step trace (.csv or .parquet)")
     run.add_argument("--plot", help="write a PNG: path vs tip, tracking error, actuators")
@@ -74,6 +76,7 @@ def _parser() -> argparse.ArgumentParser:
     val.add_argument("scenario")
     val.add_argument("--seed", type=int, help="override the scenario's seed")
     val.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    val.add_argument("--quick", action="store_true", help="validate the [quick] smoke run")
     dashboard.add_view_parser(sub)
     lst = sub.add_parser("list", help="registered plants, devices, estimators, fusers, "
                          "controllers; `hil list scenarios` for the scenario files")
@@ -130,7 +133,7 @@ def _run_and_report(args: argparse.Namespace, sc: Scenario, outputs: tuple[str, 
 
         result, results = run_with_variants(
             sc, realtime=args.realtime, progress_for=progress_for,
-            overrides=tuple(args.overrides),
+            overrides=("--quick",) * args.quick + tuple(args.overrides),
             attach=session.recorder.attach if session is not None else None)
     out.print(_metrics_table(sc.name, sc.seed, result.metrics,
                              {n: r.metrics for n, r in results.items()}))
@@ -175,11 +178,11 @@ def _run_and_report(args: argparse.Namespace, sc: Scenario, outputs: tuple[str, 
 
 
 def _load(args: argparse.Namespace) -> Scenario:
-    """The scenario with ``--set`` overrides (and ``--seed``) applied."""
+    """The scenario with ``--quick``, then ``--set`` overrides (and ``--seed``) applied."""
     from hil.scenario import load
 
     seed = [f"seed={args.seed}"] if args.seed is not None else []
-    return load(args.scenario, [*args.overrides, *seed])
+    return load(args.scenario, [*args.overrides, *seed], quick=args.quick)
 
 
 def _output_paths(args: argparse.Namespace, sc: Scenario) -> tuple[str, str, str]:
