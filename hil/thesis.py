@@ -18,8 +18,8 @@ claim on it is judged on that run, and the bench writes a Markdown table (experi
 ours | holds?) and one PNG per scenario (the task's trajectory against its goal, and its error
 over time with the cycles marked). ``--readme`` replaces the table between the README's
 ``<!-- thesis-table -->`` markers: it is regenerated, never edited by hand.
-``--quick`` runs each scenario with its ``[quick]`` overrides from the claims file (a smoke run:
-its figures are not the thesis comparison and never go into the README).
+``--quick`` runs each scenario with its own ``[quick]`` overrides (``hil run --quick``; a smoke
+run: its figures are not the thesis comparison and never go into the README).
 """
 
 from __future__ import annotations
@@ -67,10 +67,9 @@ class Claim:
 
 @dataclass(frozen=True)
 class Claims:
-    """The claims file: its rows and each scenario's ``--quick`` overrides."""
+    """The claims file's rows."""
 
     claims: tuple[Claim, ...]
-    quick: dict[str, tuple[str, ...]]
     file: str
 
 
@@ -83,9 +82,9 @@ def load_claims(path: str | Path) -> Claims:
         raise HilError(f"{p}: cannot read the claims file ({exc.strerror})") from None
     except tomllib.TOMLDecodeError as exc:
         raise HilError(f"{p}: not valid TOML ({exc})") from None
-    unknown = set(data) - {"claim", "quick"}
+    unknown = set(data) - {"claim"}
     if unknown:
-        raise HilError(f"{p}: unknown table(s) {sorted(unknown)}; expected [[claim]] and [quick]")
+        raise HilError(f"{p}: unknown table(s) {sorted(unknown)}; expected [[claim]] only")
     keys = set(Claim.__dataclass_fields__)
     rows = []
     for i, row in enumerate(data.get("claim", [])):
@@ -104,11 +103,7 @@ def load_claims(path: str | Path) -> Claims:
                            "'< N' or '> N'")
         _parse(claim.ours, where)
         rows.append(claim)
-    quick = data.get("quick", {})
-    if not isinstance(quick, dict) or not all(
-            isinstance(v, list) and all(isinstance(s, str) for s in v) for v in quick.values()):
-        raise HilError(f"{p}: [quick] must map scenario names to lists of 'key=value' strings")
-    return Claims(tuple(rows), {k: tuple(v) for k, v in quick.items()}, str(p))
+    return Claims(tuple(rows), str(p))
 
 
 # -- the expressions ---------------------------------------------------------------------------
@@ -205,13 +200,13 @@ def _fmt(value: float, unit: str) -> str:
 
 
 # -- running ---------------------------------------------------------------------------------
-def run_scenario_doc(name: str, overrides: tuple[str, ...], png: Path | None) -> dict[str, Any]:
+def run_scenario_doc(name: str, quick: bool, png: Path | None) -> dict[str, Any]:
     """Run one scenario with its variants; its JSON document, and its figure if asked."""
     from hil.run import run_with_variants
     from hil.scenario import load
 
-    sc = load(name, list(overrides))
-    main, variants = run_with_variants(sc, overrides=overrides)
+    sc = load(name, [], quick=quick)
+    main, variants = run_with_variants(sc, overrides=("--quick",) * quick)
     if png is not None:
         runs = {"main": (sc, main.table)} | {n: (sc.variants[n], r.table)
                                              for n, r in variants.items()}
@@ -350,9 +345,8 @@ def main(argv: list[str]) -> int:
         task = bar.add_task("thesis scenarios", total=len(names))
         for name in names:
             bar.update(task, description=f"thesis: {name}")
-            overrides = claims.quick.get(name, ()) if args.quick else ()
             try:
-                docs[name] = run_scenario_doc(name, overrides, out / f"{name}.png")
+                docs[name] = run_scenario_doc(name, args.quick, out / f"{name}.png")
             except HilError as exc:  # e.g. a calibration file not made yet: say so in the row
                 docs[name] = str(exc).splitlines()[0]
                 console.print(f"[yellow]{name}: not run:[/] {exc}", highlight=False)

@@ -227,8 +227,7 @@ def validate(data: dict[str, Any], file: str = "") -> Scenario:
     if "fusion" in data:
         fusers = {"fusion": _component("fusers", "fusion", data["fusion"], file)} | fusers
     task = data.get("task")
-    _check_quick(data, file)
-    return Scenario(
+    sc = Scenario(
         **{f.name: getattr(header, f.name) for f in dataclasses.fields(header)},
         file=file,
         plant=_component("plants", "plant", data["plant"], file),
@@ -243,6 +242,8 @@ def validate(data: dict[str, Any], file: str = "") -> Scenario:
         outputs=parse_dataclass(OutputsSpec, data.get("outputs", {}), "outputs", file),
         variants=_variants(data, file),
     )
+    _check_quick(data, file)  # after the main table: its own errors name their own keys
+    return sc
 
 
 def scenario_dirs() -> list[Path]:

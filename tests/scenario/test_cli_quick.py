@@ -12,7 +12,8 @@ from hil.errors import HilError, ScenarioError
 from hil.scenario import load
 
 ROOT = Path(__file__).resolve().parents[2]
-SQUARE = (ROOT / "scenarios" / "ch3-cc-square.toml").read_text()
+# ch3-cc-square without its own [quick] table (each test writes its own)
+SQUARE = (ROOT / "scenarios" / "ch3-cc-square.toml").read_text().split("\n[quick]")[0]
 
 
 def _write(tmp_path: Path, quick: str) -> str:
@@ -63,7 +64,19 @@ def test_a_bad_quick_table_is_refused_without_quick_too(tmp_path: Path, quick: s
     assert main(["validate", path_s]) == 2
 
 
-def test_quick_without_a_quick_table_is_a_clear_error() -> None:
+def test_quick_without_a_quick_table_is_a_clear_error(tmp_path: Path) -> None:
+    path = _write(tmp_path, "")
     with pytest.raises(HilError, match=r"--quick needs a \[quick\] table"):
-        load("ch3-cc-square", quick=True)
-    assert main(["run", "ch3-cc-square", "--quick"]) == 2
+        load(path, quick=True)
+    assert main(["run", path, "--quick"]) == 2
+
+
+SHIPPED = sorted((ROOT / "scenarios").glob("*.toml"))
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
+def test_every_shipped_scenario_has_a_quick_run_that_validates(path: Path) -> None:
+    """`hil run --quick NAME` works for every scenario (the thesis bench's smoke run)."""
+    quick = load(str(path), quick=True)
+    full = load(str(path))
+    assert quick.duration_s <= min(full.duration_s, 60.0)

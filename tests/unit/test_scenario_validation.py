@@ -92,7 +92,9 @@ def test_device_latency_and_jitter_finite_and_not_negative(field: str, value: st
 
 def test_a_bad_value_in_a_variant_names_the_variant(tmp_path: Path) -> None:
     scen = tmp_path / "s.toml"
-    scen.write_text(Path(CIRCLE).read_text() + '"controller.beta" = nan\n')
+    text = Path(CIRCLE).read_text().replace(
+        "[variants.realistic_plant]\n", '[variants.realistic_plant]\n"controller.beta" = nan\n')
+    scen.write_text(text)
     with pytest.raises(ScenarioError) as info:
         load(str(scen))
     assert info.value.key == "variants.realistic_plant -> controller.beta"

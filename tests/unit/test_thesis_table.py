@@ -57,7 +57,6 @@ def test_the_shipped_claims_file_is_valid_and_names_real_scenarios() -> None:
     assert len(claims.claims) >= 20
     shipped = {p.stem for p in (ROOT / "scenarios").glob("*.toml")}
     assert {c.scenario for c in claims.claims} <= shipped
-    assert set(claims.quick) <= shipped
 
 
 @pytest.mark.parametrize(("text", "message"), [
@@ -71,7 +70,6 @@ def test_the_shipped_claims_file_is_valid_and_names_real_scenarios() -> None:
      "unknown key(s) ['units']"),
     ('[[claim]]\nscenario = "a"\nexperiment = "e"\nours = "{x}"\n', "'thesis' must be"),
     ('[claims]\n', "unknown table(s)"),
-    ('[quick]\na = "duration_s=1"\n', "[quick] must map"),
     ('[[claim]\n', "not valid TOML"),
 ])
 def test_bad_claims_files_name_the_file_row_and_key(tmp_path: Path, text: str,
