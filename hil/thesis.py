@@ -338,6 +338,7 @@ def main(argv: list[str]) -> int:
         names = [n for n in names if n in args.only]
     out = Path(args.out or ("out/thesis-quick" if args.quick else "docs/thesis"))
     docs: dict[str, dict[str, Any] | str] = {}
+    out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     with Progress(TextColumn("[bold]{task.description}[/]"), BarColumn(),
                   TextColumn("{task.completed}/{task.total} scenarios"), TimeElapsedColumn(),
@@ -346,7 +347,9 @@ def main(argv: list[str]) -> int:
         for name in names:
             bar.update(task, description=f"thesis: {name}")
             try:
-                docs[name] = run_scenario_doc(name, args.quick, out / f"{name}.png")
+                doc = run_scenario_doc(name, args.quick, out / f"{name}.png")
+                docs[name] = doc
+                (out / f"{name}.json").write_text(json.dumps(doc, indent=1, sort_keys=True))
             except HilError as exc:  # e.g. a calibration file not made yet: say so in the row
                 docs[name] = str(exc).splitlines()[0]
                 console.print(f"[yellow]{name}: not run:[/] {exc}", highlight=False)
