@@ -195,6 +195,8 @@ def verdict(value: float, holds: str) -> str:
 def _fmt(value: float, unit: str) -> str:
     if not math.isfinite(value):
         return "not computed"
+    if value == int(value) and not unit:  # a count (targets reached)
+        return str(int(value))
     digits = 3 if abs(value) < 10 else 1
     return f"{value:.{digits}f} {unit}".strip()
 
