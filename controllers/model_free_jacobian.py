@@ -127,6 +127,14 @@ class ModelFreeJacobianParams:
     """Null-space pull towards start_position (Eq. 6.39's term), 0 = none (thesis Eq. 6.11)."""
     max_step: tuple[float, ...] = ()
     """Largest change of each actuator per control step (actuator units); empty = unbounded."""
+    init_settle_steps: int = 0
+    """Control steps (with new feedback) each initialisation increment is held, moving
+    towards it at ``max_step``, before its displacement is read: with drives and a slewing
+    plant the motion takes several steps. Its column is then divided by the increment the
+    actuators report (0 = read at the next feedback, divided by ``init_step``)."""
+    accumulate_secant: bool = False
+    """A skipped update (|W du| < ``min_update_motion``) keeps its reference point, so the
+    next secant spans the motion since the last update (True) instead of one step."""
     feedback_origin: tuple[float, ...] = ()
     """Task-space position of a relative feedback's zero (image: the template's start pixel,
     the image centre (200, 200) px); empty = zeros."""
@@ -142,6 +150,8 @@ class ModelFreeJacobianParams:
                 raise ValueError(f"{name} must be finite and >= 0, got {v}")
         if any(s <= 0 for s in self.max_step):
             raise ValueError(f"max_step values must be > 0, got {self.max_step}")
+        if self.init_settle_steps < 0:
+            raise ValueError(f"init_settle_steps must be >= 0, got {self.init_settle_steps}")
         if not self.init_step or any(s == 0 for s in self.init_step):
             raise ValueError(f"init_step: one non-zero increment per actuator, got "
                              f"{self.init_step}")
@@ -171,6 +181,9 @@ class _State:
     u_prev: FloatArray | None = None
     updates: int = 0
     skipped: int = 0
+    init_wait: int = 0
+    init_goal: FloatArray | None = None
+    init_du: list[float] = field(default_factory=list)
 
 
 class ModelFreeJacobianNode(Node):
@@ -236,18 +249,30 @@ class ModelFreeJacobianNode(Node):
 
     def _init_step(self, ctx: Context, s: _State, z: FloatArray, u_now: FloatArray) -> None:
         """Eq. 6.9: record the displacement of the last increment, actuate the next DoF."""
+        if s.init_wait > 0 and s.init_goal is not None:
+            s.init_wait -= 1
+            self._send(ctx, s, s.init_goal, u_now)  # hold the increment (reach it first)
+            return
         k = len(s.init_dz) if s.z_prev is not None else -1
         if k >= 0:
             s.init_dz.append(z - s.z_prev)
+            assert s.u_prev is not None
+            s.init_du.append(float(u_now[k] - s.u_prev[k]))
         s.z_prev, s.u_prev = z, u_now
         k += 1
         n = len(self.init_step)
         if k < n:
             step = np.zeros(n)
             step[k] = self.init_step[k]
-            self._send(ctx, s, u_now + step, u_now)
+            s.init_goal, s.init_wait = u_now + step, self.params.init_settle_steps
+            self._send(ctx, s, s.init_goal, u_now)
             return
-        s.jac = initial_jacobian(self.init_step, np.stack(s.init_dz))
+        moved = np.array(s.init_du)
+        # with settling, the increment the drives report (a slow or lagging drive may not
+        # have made all of it); without, the commanded one (the feedback came first)
+        steps = moved if self.params.init_settle_steps > 0 and np.all(
+            np.abs(moved) > 0.1 * np.abs(self.init_step)) else self.init_step
+        s.jac = initial_jacobian(steps, np.stack(s.init_dz))
         s.w = weighting(s.jac) if self.params.weighted else None
         s.phase = "servo"
 
@@ -255,13 +280,16 @@ class ModelFreeJacobianNode(Node):
         """Eq. 6.10: secant update with the motion since the previous feedback step."""
         assert s.jac is not None and s.z_prev is not None and s.u_prev is not None
         du, dz = u_now - s.u_prev, z - s.z_prev
-        s.z_prev, s.u_prev = z, u_now
         if not self.params.update:
+            s.z_prev, s.u_prev = z, u_now
             return
         w = s.w if s.w is not None else np.ones_like(du)
         if float(np.linalg.norm(w * du)) < self.params.min_update_motion:
             s.skipped += 1
+            if not self.params.accumulate_secant:
+                s.z_prev, s.u_prev = z, u_now
             return
+        s.z_prev, s.u_prev = z, u_now
         s.jac = secant_update(s.jac, du, dz, s.w)
         s.updates += 1
 

@@ -266,10 +266,13 @@ class TeleopParams(LesionParams):
     """How hard the operator corrects the seen error (1/s): set-point speed = gain x error."""
     tremor_mm: float = 0.1
     """Hand tremor: Gaussian noise on each set-point increment (mm, 1 sigma)."""
+    start_s: float = 0.0
+    """The operator starts (and the first lesion's clock) at this time (s); before it the
+    set-point is the measured tip (hold), so a controller can initialise (§5.4.2.2)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        for name in ("reaction_s", "tremor_mm"):
+        for name in ("reaction_s", "tremor_mm", "start_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {v}")
@@ -298,6 +301,12 @@ class TeleoperatorNode(LesionTargetsNode):
         op: _Operator = ctx.state
         p, t = self.params, ctx.time_s
         fb = ctx.latest("feedback")
+        if t < p.start_s:  # not started: hold the tip where it is
+            op.progress.since_s = t
+            if isinstance(fb, TipPose):
+                ctx.emit("target", Target(t_sample_s=t, position_mm=frozen_array(
+                    np.asarray(fb.position_mm, dtype=float)), index=0, cycle=0))
+            return
         if isinstance(fb, TipPose):
             op.seen.append((t, np.asarray(fb.position_mm, dtype=float)))
         while len(op.seen) > 1 and op.seen[1][0] <= t - p.reaction_s:

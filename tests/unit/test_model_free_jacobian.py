@@ -172,3 +172,51 @@ def test_secant_learning_corrects_a_wrong_initial_jacobian() -> None:
     assert np.mean(errors[-100:]) < 2.0  # tracking again
     # the learned J maps like the new plant on the moves made (1.26 without the updates)
     assert np.linalg.norm(ctx.state.jac @ np.linalg.pinv(rot @ A) - np.eye(2)) < 0.3
+
+
+def _lagging_init(settle: int, accumulate: bool = False) -> tuple[_Ctx, ModelFreeJacobianNode]:
+    """Drives that make at most 4 units per step, behind an init step of 10 (> max_step)."""
+    from hil.messages import ActuatorState
+
+    params = ModelFreeJacobianParams(init_step=(10.0, 10.0, 10.0),
+                                     start_position=(500.0, 500.0, 500.0), max_step=(8.0,) * 3,
+                                     feedback_origin=(0.0, 0.0), damping=0.0,
+                                     init_settle_steps=settle, accumulate_secant=accumulate,
+                                     min_update_motion=5.0)
+    node = ModelFreeJacobianNode("c", params, np.full(3, 500.0), np.zeros(3),
+                                 np.full(3, 1500.0))
+    ctx = _Ctx(node.initial_state(np.random.default_rng(0)))
+    u = np.full(3, 500.0)
+    for k in range(40):
+        ctx.time_s = 0.05 * k
+        if ctx.sent:
+            u = u + np.clip(ctx.sent[-1] - u, -4.0, 4.0)
+        ctx.inputs["actuator_state"] = ActuatorState(t_sample_s=ctx.time_s,
+                                                     position=frozen_array(u),
+                                                     velocity=frozen_array(np.zeros(3)))
+        ctx.inputs["feedback"] = _Motion(t_sample_s=ctx.time_s, z_px=frozen_array(A @ (u - 500)))
+        node._on_target(ctx, Target(t_sample_s=ctx.time_s,  # type: ignore[arg-type]
+                                    position_mm=frozen_array(A @ (u - 500)), index=0, cycle=0))
+        if ctx.state.phase == "servo":
+            break
+    return ctx, node
+
+
+def test_settled_initialisation_divides_by_the_reported_increment() -> None:
+    ctx, _ = _lagging_init(settle=5)
+    assert ctx.state.phase == "servo"
+    np.testing.assert_allclose(ctx.state.jac, A, atol=1e-9)  # held until reached: exact
+    ctx, _ = _lagging_init(settle=0)  # read at once and divided by 10: 0.4 of A
+    np.testing.assert_allclose(ctx.state.jac, 0.4 * A, atol=1e-9)
+
+
+def test_accumulated_secant_keeps_its_reference_while_skipping() -> None:
+    ctx, node = _lagging_init(settle=5, accumulate=True)
+    st = ctx.state
+    ref = st.u_prev.copy()
+    u = ref + np.array([1.0, 0.0, 0.0])  # |W du| = 0.6 < 5: skipped, reference kept
+    node._learn(st, A @ (u - 500), u)
+    assert st.skipped == 1 and np.array_equal(st.u_prev, ref)
+    ctx2, node2 = _lagging_init(settle=5, accumulate=False)
+    node2._learn(ctx2.state, A @ (u - 500), u)
+    assert np.array_equal(ctx2.state.u_prev, u)  # one-step secants: the reference moves on
