@@ -87,7 +87,7 @@ class LearnedPccNode(Node):
                  u0: FloatArray, lower: FloatArray, upper: FloatArray) -> None:
         super().__init__(name)
         self.params, self.model = params, model
-        self.branches = BendBranches(model)
+        self.branches = BendBranches(model, knob_limits_rad=(float(lower[0]), float(upper[0])))
         self.u0, self.lower, self.upper = u0, lower, upper
         self.max_step = np.asarray(params.max_step, dtype=float) if params.max_step \
             else np.full(3, np.inf)

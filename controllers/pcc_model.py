@@ -281,11 +281,13 @@ class BendBranches:
     """theta(u, +1) and theta(u, -1) tabulated on the knob range, for the play and its inverse.
 
     Each branch is made monotone non-decreasing in u (the knob bends one way), as its inverse
-    must be a function.
+    must be a function. ``knob_limits_rad`` (default: the excitation's range) may reach beyond
+    the trained range: there k_c and l_c stay at their edge values and dL keeps its Eq. 5.12.
     """
 
-    def __init__(self, model: LearnedPccModel, points: int = 2001) -> None:
-        lo, hi = model.knob_range_rad
+    def __init__(self, model: LearnedPccModel, points: int = 2001,
+                 knob_limits_rad: tuple[float, float] | None = None) -> None:
+        lo, hi = knob_limits_rad or model.knob_range_rad
         self.u = np.linspace(lo, hi, points)
         self.up = np.maximum.accumulate(model.tip_bend_rad(self.u, 1.0))
         self.down = np.maximum.accumulate(model.tip_bend_rad(self.u, -1.0))
