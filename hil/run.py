@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from hil import metrics
 from hil.clock import WallClock
@@ -71,7 +72,18 @@ def _finite(value: Any) -> Any:
 def run_scenario(sc: Scenario, *, realtime: bool = False,
                  progress: Callable[[float], None] | None = None,
                  assembly: Assembly | None = None) -> RunResult:
-    """Assemble (unless given) and run ``sc`` with its seed; return the trace and metrics."""
+    """Assemble (unless given) and run ``sc`` with its seed; return the trace and metrics.
+
+    BLAS runs on one thread: the simulator's matrices are small (GP fits, Kalman and factor
+    graph updates), where OpenBLAS threads only contend with the run's own thread (3-7x slower
+    LGPR fits on a busy 2-core machine), and the results do not depend on the core count.
+    """
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _run(sc, realtime, progress, assembly)
+
+
+def _run(sc: Scenario, realtime: bool, progress: Callable[[float], None] | None,
+         assembly: Assembly | None) -> RunResult:
     assembly = assembly or assemble(sc)
     clock = make_clock(realtime)
     runtime = Runtime(assembly.graph, clock, sc.seed)
@@ -149,17 +161,23 @@ def check_writable(path: str | Path, option: str) -> None:
 
 
 ProgressFor = Callable[[str, Scenario], Callable[[float], None] | None]
+AttachTap = Callable[[Assembly, Scenario], Assembly]
 
 
 def run_with_variants(sc: Scenario, *, realtime: bool = False,
                       progress_for: ProgressFor | None = None,
-                      overrides: tuple[str, ...] = ()) -> tuple[RunResult, dict[str, RunResult]]:
+                      overrides: tuple[str, ...] = (),
+                      attach: AttachTap | None = None) -> tuple[RunResult, dict[str, RunResult]]:
     """Run the scenario and each of its variants (same seed); every graph is checked first.
 
     Returns the main result, with ``comparisons`` and the ``--set`` ``overrides`` it was loaded
-    with filled in, and the variants' own results.
+    with filled in, and the variants' own results. ``attach`` may add a tap to the main run's
+    assembly (the rerun dashboard), after every graph has been checked.
     """
-    runs = {"": (sc, assemble(sc))} | {n: (v, assemble(v)) for n, v in sc.variants.items()}
+    with threadpool_limits(limits=1, user_api="blas"):  # assembly fits models (LGPR) too
+        runs = {"": (sc, assemble(sc))} | {n: (v, assemble(v)) for n, v in sc.variants.items()}
+    if attach is not None:
+        runs[""] = (sc, attach(runs[""][1], sc))
     results = {}
     for name, (scen, assembly) in runs.items():
         progress = progress_for(name, scen) if progress_for else None
