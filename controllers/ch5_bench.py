@@ -81,15 +81,15 @@ def infinity_main(argv: list[str]) -> int:
     pcc, cc = runs[""], runs[CC_VARIANT]
     print("ch5-infinity (thesis §5.7.6): path deviation of the true tip from the ∞ (mm), "
           "EM feedback, commands through the CiA 402 drives")
-    print(f"{'model':<26}{'mean':>8}{'max':>8}   thesis mean / max")
+    print(f"{'model':<36}{'mean':>8}{'max':>8}   thesis mean / max")
     for label, m, key in (("learned PCC (main)", pcc, "learned_pcc"),
                           (f"CC model ({CC_VARIANT})", cc, "cc_model")):
         th = THESIS_INFINITY[key]
-        print(f"{label:<26}{m['path_deviation_mean_mm']:8.3f}{m['path_deviation_max_mm']:8.3f}"
+        print(f"{label:<36}{m['path_deviation_mean_mm']:8.3f}{m['path_deviation_max_mm']:8.3f}"
               f"   {th[0]:.2f} / {th[1]:.2f}")
     for name, m in runs.items():
         if name not in ("", CC_VARIANT):
-            print(f"{'variant ' + name:<26}{m['path_deviation_mean_mm']:8.3f}"
+            print(f"{'variant ' + name:<36}{m['path_deviation_mean_mm']:8.3f}"
                   f"{m['path_deviation_max_mm']:8.3f}")
     ratio = pcc["path_deviation_mean_mm"] / cc["path_deviation_mean_mm"]
     ok = pcc["path_deviation_mean_mm"] <= 0.62 and ratio <= 0.6
@@ -137,6 +137,11 @@ def teleop_main(argv: list[str]) -> int:
         print(f"{k + ' (' + unit + ')':<34}{scale * cc_m:13.2f} ± {scale * cc_h:5.2f}"
               f"{scale * mf_m:15.2f} ± {scale * mf_h:5.2f}{scale * d_m:13.2f} ± {scale * d_h:5.2f}"
               f"   {scale * th[0]:.2f} -> {scale * th[1]:.2f}")
+    better = [np.nanmean(per[""][k]) < np.nanmean(per[CC_VARIANT][k]) for k in keys]
+    print(f"model-free below model-based on the mean of both indices: "
+          f"{'holds' if all(better) else 'does NOT hold'} "
+          "(" + ", ".join(f"{k}: {'yes' if b else 'no'}"
+                          for k, b in zip(keys, better, strict=True)) + ")")
     print("ablation distance = mean true distance while within the 2 mm tolerance (the thesis's "
           "subjects ablated at any distance, by foot pedal)")
     return 0

@@ -47,21 +47,23 @@ def test_learned_backlash_from_fbg_shapes_reverses_with_the_direction(pcc_model:
 
 def test_ch5_infinity_smoke(pcc_model: Path, tmp_path: Path) -> None:
     out = tmp_path / "m.json"
-    assert main(["run", str(ROOT / "scenarios" / "ch5-infinity.toml"), "--set", "duration_s=20",
-                 "--set", f"controller.model_file={pcc_model}", "--json", str(out)]) == 0
+    assert main(["run", str(ROOT / "scenarios" / "ch5-infinity.toml"), "--quick",
+                 "--set", f"controller.model_file={pcc_model}",
+                 "--json", str(out)]) == 0
     doc = json.loads(out.read_text())
     m = doc["metrics"]
     assert m["control_steps"] >= 190  # scored from metrics.start_s = 10 s
     assert m["path_deviation_mean_mm"] < 3.0  # wide: 10 s scored, quick model
-    assert set(doc["comparisons"]) >= {"no_backlash_compensation"}
+    assert set(doc["comparisons"]) == {"no_backlash_compensation", "cc_model"}
 
 
 def test_ch5_teleop_smoke(tmp_path: Path) -> None:
     out = tmp_path / "m.json"
-    assert main(["run", str(ROOT / "scenarios" / "ch5-teleop.toml"), "--set", "duration_s=12",
+    assert main(["run", str(ROOT / "scenarios" / "ch5-teleop.toml"), "--quick",
                  "--json", str(out)]) == 0
     doc = json.loads(out.read_text())
     m = doc["metrics"]
     assert m["targets_total"] == 121
     assert 0.0 <= m["missed_fraction"] <= 1.0
     assert m["travel_distance_mm"] > 5.0  # the operator moved the tip after start_s
+    assert doc["comparisons"]["cc_model"]["metrics"]["targets_total"] == 121
