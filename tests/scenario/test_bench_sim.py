@@ -10,10 +10,11 @@ from hil.cli import main
 
 def test_bench_sim_prints_its_table(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "sim", "--only", "square", "--set", "duration_s=3",
-                 "--repeat", "1"]) == 0
+                 "--repeat", "1", "--recording-s", "1"]) == 0
     text = capsys.readouterr().out
     assert "ch3-cc-square" in text and "x RT CPU" in text and "metrics vs eager" in text
     assert "where the time goes" in text and "plant" in text
+    assert "rerun recording overhead" in text
 
 
 def test_figures_split_the_run_by_node_and_replay_the_plant() -> None:
