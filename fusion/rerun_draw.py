@@ -3,10 +3,13 @@
 Pose estimates (`PoseEstimate`, `FusedPose`) are drawn by the core (``world/estimates/NAME``);
 here the rest:
 
-* `Motion2dEstimate` (template / FBG image motion): ``camera/template``, the last motion as an
-  arrow from the image centre (px), and ``metrics/motion/NAME/beta`` (coherence);
-* `SlamStatus`: ``metrics/slam/NAME/inliers`` and a line in ``events`` on each change of the
-  tracking state (loss of track, relocalisation);
+* `Motion2dEstimate` (template / FBG image motion): ``camera/template/NAME``, the tracked
+  block as a box where it was found in the frame (``box_px``, from `template_motion`) with the
+  last motion as an arrow from its centre (x5, px; from the image centre for a motion without
+  a box, e.g. the FBG's), and ``metrics/motion/NAME/beta`` (coherence);
+* `SlamStatus`: ``camera/features/NAME``, the tracked (inlier) features on the image at the
+  recorder's video rate (cleared when not tracking); ``metrics/slam/NAME/inliers``, and a line
+  in ``events`` on each change of the tracking state (loss of track, relocalisation);
 * `ShapeEstimate`: ``world/estimates/NAME/shape``, the reconstructed backbone at the gratings.
 """
 
@@ -20,19 +23,40 @@ from fusion.template_motion import Motion2dEstimate
 from fusion.vo.node import SlamStatus
 from hil.dashboard.draw import Canvas, Drawings, Tap
 
+TEMPLATE_COLOUR = (255, 80, 200)
+FEATURE_COLOUR = (60, 255, 60)
+
 
 def draw_motion(canvas: Canvas, tap: Tap, msg: Motion2dEstimate) -> None:
-    shape = canvas.state.get("camera_shape", (480, 640))
-    centre = [shape[1] / 2.0, shape[0] / 2.0]
+    entity = f"camera/template/{tap.component}"
     dz = np.nan_to_num(np.asarray(msg.dz_px, dtype=float))
-    canvas.log(f"camera/template/{tap.component}", rr.Arrows2D(
-        origins=[centre], vectors=[dz * 5.0], labels=[f"{tap.component} β={msg.beta:.2f}"]))
+    label = f"{tap.component} β={msg.beta:.3f}"
+    box = getattr(msg, "box_px", None)
+    if box is not None and np.all(np.isfinite(box)):
+        u, v, w, h = (float(x) for x in box)
+        centre = [u + w / 2.0, v + h / 2.0]
+        canvas.rec.log(entity, rr.Boxes2D(mins=[[u, v]], sizes=[[w, h]], labels=[label],
+                                          colors=[TEMPLATE_COLOUR], radii=-2.0),
+                       rr.Arrows2D(origins=[centre], vectors=[dz * 5.0],
+                                   colors=[TEMPLATE_COLOUR], radii=-2.0))
+    else:
+        shape = canvas.state.get("camera_shape", (480, 640))
+        centre = [shape[1] / 2.0, shape[0] / 2.0]
+        canvas.log(entity, rr.Arrows2D(origins=[centre], vectors=[dz * 5.0], labels=[label],
+                                       colors=[TEMPLATE_COLOUR], radii=-2.0))
     if np.isfinite(msg.beta):
         canvas.scalar(f"metrics/motion/{tap.component}/beta", msg.beta)
 
 
 def draw_slam_status(canvas: Canvas, tap: Tap, msg: SlamStatus) -> None:
     canvas.scalar(f"metrics/slam/{tap.component}/inliers", msg.inliers)
+    features = getattr(msg, "features_px", None)
+    entity = f"camera/features/{tap.component}"
+    if canvas.due(entity, canvas.state.get("video_hz", 5.0)):
+        if features is not None and len(features):
+            canvas.log(entity, rr.Points2D(features, radii=-2.5, colors=[FEATURE_COLOUR]))
+        else:
+            canvas.log(entity, rr.Clear(recursive=False))
     key = f"slam_state/{tap.prefix}"
     if canvas.state.get(key) != msg.state:
         canvas.state[key] = msg.state

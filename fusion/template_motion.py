@@ -46,7 +46,9 @@ class Motion2dEstimate(Message):
 
     ``dz_px``: motion from ``t_previous_s`` to ``t_sample_s``; ``z_px``: the cumulative motion
     since the first frame; ``beta``: coherence of the match in [0, 1] (NaN if not from a camera
-    match); ``cov_px2``: covariance of ``dz_px`` (2, 2).
+    match); ``cov_px2``: covariance of ``dz_px`` (2, 2). ``box_px``: where the tracked block
+    was found in the new frame, (u, v, width, height) px of its top-left corner and size, for
+    display (None when not from a camera match; not a trace column).
     """
 
     t_previous_s: float
@@ -54,6 +56,9 @@ class Motion2dEstimate(Message):
     beta: float
     z_px: FloatArray
     cov_px2: FloatArray
+    box_px: FloatArray | None = None
+
+    trace_exclude: ClassVar[tuple[str, ...]] = ("box_px",)
 
 
 def to_gray(image: U8) -> U8:
@@ -173,6 +178,7 @@ class TemplateMotionNode(Node):
         dz, beta = match_block(s.previous, gray, s.top_left, p.template_px, p.search_px)
         s.z_px = s.z_px + dz
         u, v = s.top_left[0] + int(dz[0]), s.top_left[1] + int(dz[1])
+        box = frozen_array([u, v, p.template_px, p.template_px])
         h, w = gray.shape
         margin = p.search_px
         if not (margin <= u <= w - p.template_px - margin and
@@ -181,7 +187,7 @@ class TemplateMotionNode(Node):
         var = QUANTISATION_VAR_PX2 + p.var_per_incoherence_px2 * max(1.0 - beta, 0.0)
         est = Motion2dEstimate(t_sample_s=msg.t_sample_s, t_previous_s=s.t_previous_s,
                                dz_px=frozen_array(dz), beta=beta, z_px=frozen_array(s.z_px),
-                               cov_px2=frozen_array(np.eye(2) * var))
+                               cov_px2=frozen_array(np.eye(2) * var), box_px=box)
         s.previous, s.t_previous_s, s.top_left = gray, msg.t_sample_s, (u, v)
         if p.latency_s > 0:
             ctx.schedule(p.latency_s, lambda c: c.emit("motion", est))

@@ -1,12 +1,14 @@
 #!/usr/bin/env python3
 """Dev tool: screenshot of the live dashboard (`hil run SCENARIO --serve`) in headless Chromium.
 
-    .venv/bin/python tools/dashboard_screenshot.py [--scenario scenarios/ch3-cc-circle.toml]
-        [--out docs/dashboard.png] [--set duration_s=60]
+    .venv/bin/python tools/dashboard_screenshot.py [--scenario scenarios/ch6-occlusion.toml]
+        [--out docs/dashboard.png] [--set duration_s=20] [--rrd saved.rrd]
 
-Starts ``hil run ... --serve`` (viewer on 127.0.0.1 only), waits until the run has finished and
-the viewer serves it, points Debian's ``chromium`` at the printed URL, then stops hil with
-Ctrl-C (which stops its viewer child). Needs ``apt-get install -y chromium``; no test uses it.
+Starts ``hil run ... --serve`` (viewer on 127.0.0.1 only), or ``hil view saved.rrd`` with
+``--rrd``, waits until the run has finished and the viewer serves it, points Debian's
+``chromium`` at the printed URL, then stops hil with Ctrl-C (which stops its viewer child).
+``--max-kb`` re-encodes the PNG with a reduced palette when it is larger (needs Pillow, which
+matplotlib brings). Needs ``apt-get install -y chromium``; no test uses it.
 """
 
 from __future__ import annotations
@@ -30,10 +32,13 @@ SERVING = re.compile(r"dashboard: serving (http://127\.0\.0\.1:\d+/\S+)")
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--scenario", default=str(ROOT / "scenarios" / "ch3-cc-circle.toml"))
+    p.add_argument("--scenario", default=str(ROOT / "scenarios" / "ch6-occlusion.toml"))
+    p.add_argument("--rrd", help="serve this saved recording (hil view) instead of a run")
     p.add_argument("--out", default=str(ROOT / "docs" / "dashboard.png"))
     p.add_argument("--set", dest="overrides", action="append", default=[])
     p.add_argument("--window-size", default="1600,1000")
+    p.add_argument("--max-kb", type=float, default=400.0,
+                   help="re-encode the PNG with fewer colours when it is larger (kB)")
     p.add_argument("--wait-s", type=float, default=40.0,
                    help="real seconds to let the wasm viewer load and stream before the shot")
     args = p.parse_args()
@@ -42,7 +47,8 @@ def main() -> int:
         print("error: no chromium (apt-get install -y chromium)", file=sys.stderr)
         return 2
     hil = str(ROOT / ".venv" / "bin" / "hil")
-    cmd = [hil, "run", args.scenario, "--serve", *(a for s in args.overrides for a in ("--set", s))]
+    cmd = [hil, "view", args.rrd] if args.rrd else [
+        hil, "run", args.scenario, "--serve", *(a for s in args.overrides for a in ("--set", s))]
     run = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True,
                            start_new_session=True)
     try:
@@ -55,8 +61,9 @@ def main() -> int:
                      "--disable-background-networking", "--no-first-run",
                      "--enable-unsafe-swiftshader", f"--user-data-dir={profile}",
                      f"--window-size={args.window_size}"]
-            out.write_bytes(_screenshot(chromium, flags, url, args.wait_s))
-        print(f"screenshot -> {out}")
+            out.write_bytes(_shrink(_screenshot(chromium, flags, url, args.wait_s),
+                                    int(args.max_kb * 1000)))
+        print(f"screenshot -> {out} ({out.stat().st_size / 1000:.0f} kB)")
         return 0
     finally:
         if run.poll() is None:
@@ -125,6 +132,23 @@ def _screenshot(chromium: str, flags: list[str], url: str, wait_s: float) -> byt
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(5)
+
+
+def _shrink(png: bytes, max_bytes: int) -> bytes:
+    """``png`` as is when small enough, else re-encoded with a 256- then 128-colour palette."""
+    if len(png) <= max_bytes:
+        return png
+    import io
+
+    from PIL import Image
+
+    image = Image.open(io.BytesIO(png)).convert("RGB")
+    for colours in (256, 128, 64):
+        buf = io.BytesIO()
+        image.quantize(colours, dither=Image.Dither.NONE).save(buf, "PNG", optimize=True)
+        if buf.tell() <= max_bytes:
+            break
+    return buf.getvalue()
 
 
 def _wait_for_url(run: subprocess.Popen[str], timeout_s: float) -> str:

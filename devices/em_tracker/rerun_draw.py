@@ -1,8 +1,10 @@
 """How EM sensor poses are drawn (``continuum_hil.drawings`` entry point ``em_tracker``).
 
-``world/em/sensor_k``: the sensor frame as the tracker reports it (field generator frame, mm),
-with its RMS error as a time series ``metrics/em/sensor_k/rms_error_mm``; a missing or
-out-of-volume reading clears the frame and puts a line in ``events``.
+``world/em/sensor_k``: the sensor frame as the driver reports it, in the robot base frame (the
+frame of the backbone; the driver registers the field-generator reading by its own
+``base_in_field_mm``, never by the emulator's truth), with its RMS error as a time series
+``metrics/em/sensor_k/rms_error_mm``; a missing or out-of-volume reading leaves the last frame
+and puts a line in ``events``.
 """
 
 from __future__ import annotations

@@ -27,6 +27,7 @@ def draw_la_phantom(canvas: Canvas, name: str, params: Any) -> None:
               for po in polars]
     strips += [np.stack([la_phantom.wall_point_mm(p, po, az) for po in polars])
                for az in azimuths[:-1:3]]
+    canvas.scene_points.extend(strips)  # the 3D eye frames the wall too
     canvas.log("world/scene/la_phantom", rr.LineStrips3D(strips, colors=[(200, 120, 120)],
                                                          radii=0.1), static=True)
 

@@ -41,7 +41,7 @@ from fusion.vo.align import Alignment, fit_alignment, smooth_variance
 from fusion.vo.tracker import LOST, STATE_CODES, TRACKING, FrameResult, Tracker, TrackerConfig
 from hil.components import AssemblyContext, Estimator
 from hil.estimates import EstimateRun, trajectory_metrics
-from hil.messages import Message, PoseEstimate, frozen_array
+from hil.messages import FloatArray, Message, PoseEstimate, frozen_array
 from hil.node import Context, Node
 
 #: Datasheet tip camera: 400 x 400 px, 90° diagonal field of view.
@@ -63,6 +63,11 @@ class SlamStatus(Message):
     map_points: int
     relocalisations: int
     keyframe: bool
+    features_px: FloatArray | None = None
+    """Image positions (n, 2) px of the tracked (inlier) features, for display; None when
+    not tracking. Not a trace column."""
+
+    trace_exclude: ClassVar[tuple[str, ...]] = ("features_px",)
 
 
 @dataclass(frozen=True)
@@ -181,7 +186,8 @@ class MonoSlamNode(Node):
             aligned=st.alignment is not None, n_features=res.n_features, inliers=res.inliers,
             reprojection_rms_px=res.reprojection_rms_px, keyframes=tr.keyframes,
             map_points=len(tr.map), relocalisations=tr.relocalisations + st.restarts,
-            keyframe=res.keyframe)
+            keyframe=res.keyframe,
+            features_px=None if res.inliers_uv_px is None else frozen_array(res.inliers_uv_px))
 
         def emit(c: Context) -> None:
             if pose is not None:

@@ -80,6 +80,8 @@ class FrameResult:
     centre_cov: F64 | None = None
     keyframe: bool = False
     relocalised: bool = False
+    inliers_uv_px: F64 | None = None
+    """Image positions (n, 2) px of the pose's inlier features (for display)."""
 
 
 class Tracker:
@@ -306,4 +308,5 @@ class Tracker:
         g[:, 3:] = -rot.T
         rms = float(np.sqrt(np.mean(np.sum(res * res, axis=1))))
         return FrameResult(TRACKING, n_features, n, rms, rot, np.asarray(tvec, float), centre,
-                           g @ cov6 @ g.T, keyframe, relocalised)
+                           g @ cov6 @ g.T, keyframe, relocalised,
+                           np.asarray(uv, dtype=np.float64).reshape(-1, 2))

@@ -35,6 +35,11 @@ from hil.messages import (
 )
 
 GROUP = "continuum_hil.drawings"
+PATH_RADIUS = -2.5
+"""Line radius of the reference path in UI points (negative: rerun's screen-size radius), so
+it is seen at any scene scale."""
+BACKBONE_RADIUS = -3.0
+"""Line radius of the true backbone, UI points."""
 
 
 @dataclass(frozen=True)
@@ -53,17 +58,30 @@ class Canvas:
     drawer may place its data on the robot (the fiber's gratings on the backbone).
     """
 
-    def __init__(self, rec: rr.RecordingStream, batch_rows: int = 512) -> None:
+    def __init__(self, rec: rr.RecordingStream, batch_rows: int = 512,
+                 flush_every_s: float = 1.0) -> None:
         self.rec = rec
         self.latest: dict[str, Message] = {}
         self.state: dict[str, Any] = {}
         """Per-drawer memory (a baseline wavelength, a colour map), keyed by the drawer."""
         self._batch_rows = batch_rows
+        self._flush_every_s = flush_every_s
+        self._flushed_s = 0.0
         self._times: tuple[int, float, float | None] = (0, 0.0, None)
         self._series: dict[str, tuple[list[int], list[float], list[float], list[float]]] = {}
+        self._styled: set[str] = set()
+        self._due_s: dict[str, float] = {}
+        self.scene_points: list[np.ndarray] = []
+        """Static geometry (n, 3) mm that the 3D eye should frame (a phantom's wall)."""
 
     def set_time(self, step: int, sim_time_s: float, wall_time_s: float | None) -> None:
-        """The time of what is drawn next: control step, simulated s, wall clock s (or None)."""
+        """The time of what is drawn next: control step, simulated s, wall clock s (or None).
+
+        Every ``flush_every_s`` of simulated time the batched series are sent, so a live plot
+        lags by about that much, not by a whole batch."""
+        if sim_time_s - self._flushed_s >= self._flush_every_s:
+            self._flushed_s = sim_time_s
+            self.flush()
         self._times = (step, sim_time_s, wall_time_s)
         self.rec.set_time("step", sequence=step)
         self.rec.set_time("sim_time", duration=sim_time_s)
@@ -73,8 +91,33 @@ class Canvas:
     def log(self, entity: str, archetype: Any, static: bool = False) -> None:
         self.rec.log(entity, archetype, static=static)
 
+    @property
+    def sim_time_s(self) -> float:
+        return self._times[1]
+
+    def due(self, key: str, rate_hz: float) -> bool:
+        """True at most ``rate_hz`` times per simulated second per ``key`` (decimation of a
+        drawing inside a drawer whose message is drawn at full rate)."""
+        now = self._times[1]
+        due = self._due_s.get(key)
+        if due is not None and now < due - 1e-9:
+            return False
+        self._due_s[key] = now + 1.0 / rate_hz if rate_hz > 0 else now
+        return True
+
+    def style(self, entity: str, name: str | None = None,
+              colour: tuple[int, int, int] | None = None) -> None:
+        """The legend name and colour of the series ``entity`` (static, once per entity)."""
+        if entity in self._styled:
+            return
+        self._styled.add(entity)
+        self.rec.log(entity, rr.SeriesLines(names=[name or series_name(entity)],
+                                            colors=None if colour is None else [colour]),
+                     static=True)
+
     def scalar(self, entity: str, value: float) -> None:
         """One sample of the time series ``entity`` at the current time (sent in batches)."""
+        self.style(entity)
         steps, sims, walls, values = self._series.setdefault(entity, ([], [], [], []))
         step, sim, wall = self._times
         steps.append(step)
@@ -167,6 +210,25 @@ def index_suffix(port: str) -> str:
     return f"{head}_{port[len(head):]}" if head != port and head else port
 
 
+SERIES_PREFIXES = ("metrics/estimate_error_mm/", "metrics/actuator/", "metrics/")
+
+
+def series_name(entity: str) -> str:
+    """A legend name for a series path: ``metrics/estimate_error_mm/slam`` -> ``slam``,
+    ``metrics/actuator/0/command`` -> ``0 command``, ``fbg/wavelength_nm/3`` -> ``FBG 3``,
+    ``metrics/tracking_error_mm`` -> ``tracking error (mm)``."""
+    head, _, k = entity.rpartition("/wavelength_nm/")
+    if head and k:
+        return f"{head.upper()} {k}"
+    rest = next((entity.removeprefix(p) for p in SERIES_PREFIXES if entity.startswith(p)),
+                entity)
+    words = rest.replace("/", " ").replace("_", " ")
+    for unit in ("mm", "nm", "n", "px", "s"):
+        if words.endswith(f" {unit}"):
+            return f"{words[:-len(unit) - 1]} ({'N' if unit == 'n' else unit})"
+    return words
+
+
 def covariance_ellipsoid(cov_mm2: np.ndarray, frame: np.ndarray | None = None,
                          sigmas: float = 2.0) -> tuple[np.ndarray, np.ndarray] | None:
     """Half sizes (3,) mm and rotation (xyzw quaternion) of the ``sigmas`` ellipsoid.
@@ -216,16 +278,18 @@ def path_deviation_mm(path_mm: np.ndarray, point_mm: np.ndarray) -> float:
 
 # ------------------------------------------------------------------ the core's drawers
 
-ESTIMATE_COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40),
-                    (148, 103, 189), (140, 86, 75), (227, 119, 194), (23, 190, 207)]
+ESTIMATE_COLOURS = [(255, 127, 14), (44, 200, 44), (180, 110, 230), (23, 210, 220),
+                    (240, 220, 40), (227, 119, 194), (160, 110, 75), (130, 200, 120)]
+"""Estimate colours (3D marker, ellipsoid and error series alike): none blue (the reference),
+red (the targets) or grey (the robot)."""
 
 
 def draw_plant_state(canvas: Canvas, tap: Tap, msg: PlantState) -> None:
     """Ground truth: backbone polyline, tip frame, the actuators' true positions."""
     canvas.latest["gt"] = msg
     if msg.backbone_mm.ndim == 2 and len(msg.backbone_mm) > 1:
-        canvas.log("world/robot/backbone", rr.LineStrips3D([msg.backbone_mm],
-                                                           colors=[(200, 200, 200)]))
+        canvas.log("world/robot/backbone", rr.LineStrips3D(
+            [msg.backbone_mm], colors=[(200, 200, 200)], radii=BACKBONE_RADIUS))
     canvas.log("world/robot/tip", rr.Transform3D(translation=msg.tip_position_mm,
                                                  mat3x3=msg.tip_rotation))
     if not canvas.state.get("tip_marker"):  # static child: drawn wherever the tip frame is
@@ -265,21 +329,29 @@ def estimate_entity(tap: Tap) -> str:
 
 
 def draw_pose_estimate(canvas: Canvas, tap: Tap, msg: TipPose) -> None:
-    """A pose estimate: its frame, a marker and its 2-sigma covariance ellipsoid (one call),
+    """A pose estimate: its frame, a labelled marker and its 2-sigma covariance ellipsoid
+    (one call; none while larger than ``state["ellipsoid_max_mm"]``, a quarter of the scene),
     and its error against the latest truth."""
     entity = estimate_entity(tap)
     colours = canvas.state.setdefault("estimate_colours", {})
     colour = colours.setdefault(entity, ESTIMATE_COLOURS[len(colours) % len(ESTIMATE_COLOURS)])
-    parts: list[Any] = [rr.Points3D([[0.0, 0.0, 0.0]], radii=0.6, colors=[colour])]
+    name = entity.removeprefix("world/estimates/")
+    parts: list[Any] = [rr.Points3D([[0.0, 0.0, 0.0]], radii=1.0, colors=[colour],
+                                    labels=[name])]
     ell = covariance_ellipsoid(msg.position_cov_mm2, msg.rotation) \
         if isinstance(msg, PoseEstimate) else None
-    if ell is not None:
-        parts.append(rr.Ellipsoids3D(half_sizes=[ell[0]], quaternions=[ell[1]], colors=[colour]))
+    if ell is not None and np.max(ell[0]) <= canvas.state.get("ellipsoid_max_mm", np.inf):
+        parts.append(rr.Ellipsoids3D(half_sizes=[ell[0]], quaternions=[ell[1]], colors=[colour],
+                                     fill_mode="MajorWireframe", line_radii=-1.0))
+    else:  # an uninformative (prior) covariance would hide the scene: no ellipsoid
+        parts.append(rr.Ellipsoids3D.cleared())
     canvas.rec.log(entity, rr.Transform3D(translation=msg.position_mm, mat3x3=msg.rotation),
                    *parts)
     gt = canvas.latest.get("gt")
     if isinstance(gt, PlantState):
-        canvas.scalar(f"metrics/estimate_error_mm/{tap.component}",
+        series = f"metrics/estimate_error_mm/{tap.component}"
+        canvas.style(series, name, colour)
+        canvas.scalar(series,
                       float(np.linalg.norm(msg.position_mm - gt.tip_position_mm)))
 
 

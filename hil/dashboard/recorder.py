@@ -22,9 +22,10 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from hil.dashboard.draw import Canvas, Drawings, Tap, load_drawings
+from hil.dashboard.blueprint import Eye, blueprint, scene_eye
+from hil.dashboard.draw import PATH_RADIUS, Canvas, Drawings, Tap, load_drawings
 from hil.graph import GraphBuilder
-from hil.messages import ActuatorCommand, Message, PlantState
+from hil.messages import ActuatorCommand, Message, PlantState, TipPose
 from hil.node import Context, Node
 
 NODE = "dashboard"
@@ -184,12 +185,12 @@ class Recorder:
                                       "target": Tap("target", "task", "target"),
                                       "cmd": Tap("cmd", "controller", "command")}
         self.unknown_types: set[str] = set()
+        self.eye: Eye | None = None
+        """The 3D eye of the blueprint (set by `attach`)."""
 
     # -- before the run ----------------------------------------------------------------
     def attach(self, assembly: Any, scenario: Any = None) -> Any:
         """The assembly with the dashboard tap added to its graph (a rebuilt, checked graph)."""
-        from hil.dashboard.blueprint import blueprint
-
         graph = assembly.graph
         b = GraphBuilder()
         for node in graph.nodes.values():
@@ -229,10 +230,28 @@ class Recorder:
         for prefix in taps:
             b.connect(sources[trace.taps[prefix]], f"{NODE}.{node.port(prefix)}")  # type: ignore[attr-defined]
         self.canvas.state["path_mm"] = np.asarray(assembly.path_mm, dtype=float)
-        self.rec.send_blueprint(blueprint())
         self._draw_static(assembly, scenario)
+        camera = any(self.drawings.is_video(t) for _, t, _ in taps.values())
+        estimates = any(p.startswith("est.") and issubclass(t, TipPose)
+                        for p, (_, t, _) in taps.items())
+        scene = self._scene_points(scenario)
+        self.eye = scene_eye(scene)
+        self.canvas.state["ellipsoid_max_mm"] = max(
+            0.25 * float(np.linalg.norm(np.ptp(scene, axis=0))), 5.0)
+        self.rec.send_blueprint(blueprint(self.eye, camera=camera, estimates=estimates))
         self.queue.start()
         return replace(assembly, graph=b.build())
+
+    def _scene_points(self, scenario: Any) -> np.ndarray:
+        """What the 3D eye frames (mm): the reference path, the robot from its base along
+        +z to its length (a plant's ``length_mm``) and the static geometry drawn."""
+        points = [np.asarray(self.canvas.state["path_mm"], dtype=float).reshape(-1, 3),
+                  np.zeros((1, 3)), *self.canvas.scene_points]
+        length = getattr(getattr(getattr(scenario, "plant", None), "params", None),
+                         "length_mm", None)
+        if isinstance(length, int | float) and np.isfinite(length) and length > 0:
+            points.append(np.array([[0.0, 0.0, float(length)]]))
+        return np.vstack(points)
 
     def _draw_static(self, assembly: Any, scenario: Any) -> None:
         path = np.asarray(assembly.path_mm, dtype=float)
@@ -240,8 +259,8 @@ class Recorder:
         if len(path):
             closed = bool(getattr(assembly, "closed", False))
             strip = np.vstack([path, path[:1]]) if closed else path
-            self.rec.log("world/reference/path", rr.LineStrips3D([strip], colors=[(90, 160, 255)],
-                                                                  radii=0.4), static=True)
+            self.rec.log("world/reference/path", rr.LineStrips3D(
+                [strip], colors=[(90, 160, 255)], radii=PATH_RADIUS), static=True)
         if scenario is None:
             return
         components = [(scenario.plant.key, "plant", scenario.plant)]

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
@@ -22,8 +23,9 @@ from hil.scenario.assemble import assemble
 SCENARIO = Path(__file__).parents[2] / "scenarios" / "ch3-cc-circle.toml"
 
 
-def read_entities(path: Path) -> dict[str, pa.Table]:
-    """Every entity of a .rrd as one table (its chunks concatenated, sorted by step)."""
+def read_entities(path: Path, static: bool = False) -> dict[str, pa.Table]:
+    """Every entity of a .rrd as one table (its chunks concatenated, sorted by step): its
+    temporal rows, or with ``static`` its static rows (a series' legend name, the path)."""
     batches: dict[str, list[pa.RecordBatch]] = defaultdict(list)
     for chunk in RrdReader(str(path)).stream().collect().stream().to_chunks():
         batch = chunk.to_record_batch()
@@ -33,7 +35,13 @@ def read_entities(path: Path) -> dict[str, pa.Table]:
         table = pa.Table.from_batches(parts, schema=parts[0].schema) if len(
             {p.schema for p in parts}) == 1 else pa.concat_tables(
                 [pa.Table.from_batches([p]) for p in parts], promote_options="permissive")
-        out[entity] = table.sort_by("step") if "step" in table.column_names else table
+        if "step" in table.column_names:
+            valid = pc.is_valid(table["step"])
+            table = table.filter(pc.invert(valid) if static else valid).sort_by("step")
+        elif not static:  # no time column: all static
+            continue
+        if table.num_rows:
+            out[entity] = table
     return out
 
 
@@ -67,8 +75,9 @@ def test_entities_and_row_counts(recorded: tuple[Path, dict, dict]) -> None:
     for entity in per_step:
         assert entities[f"/{entity}"].num_rows == steps, entity
         assert entities[f"/{entity}"]["step"].to_pylist() == list(range(steps)), entity
-    assert entities["/world/reference/path"].num_rows == 1  # static, logged once
-    path = np.asarray(entities["/world/reference/path"]["LineStrips3D:strips"][0].as_py()[0])
+    statics = read_entities(rrd, static=True)
+    assert statics["/world/reference/path"].num_rows == 1  # static, logged once
+    path = np.asarray(statics["/world/reference/path"]["LineStrips3D:strips"][0].as_py()[0])
     assert path.shape == (401, 3)  # the 400-point circle, closed
     sim = np.asarray(entities["/world/robot/tip"]["sim_time"].cast(pa.int64()).to_pylist())
     np.testing.assert_array_equal(sim, np.round(table["t_s"] * 1e9).astype(np.int64))
