@@ -210,12 +210,12 @@ def index_suffix(port: str) -> str:
     return f"{head}_{port[len(head):]}" if head != port and head else port
 
 
-SERIES_PREFIXES = ("metrics/estimate_error_mm/", "metrics/actuator/", "metrics/")
+SERIES_PREFIXES = ("metrics/estimate_error_mm/", "metrics/")
 
 
 def series_name(entity: str) -> str:
     """A legend name for a series path: ``metrics/estimate_error_mm/slam`` -> ``slam``,
-    ``metrics/actuator/0/command`` -> ``0 command``, ``fbg/wavelength_nm/3`` -> ``FBG 3``,
+    ``metrics/actuator/0/command`` -> ``actuator 0 command``, ``fbg/wavelength_nm/3`` -> ``FBG 3``,
     ``metrics/tracking_error_mm`` -> ``tracking error (mm)``."""
     head, _, k = entity.rpartition("/wavelength_nm/")
     if head and k:

@@ -6,6 +6,7 @@ import threading
 from collections import defaultdict
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -14,7 +15,8 @@ import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
 
-from hil.dashboard.draw import load_drawings
+from hil.dashboard.blueprint import EYE_FOV_DEG
+from hil.dashboard.draw import Canvas, Tap, load_drawings
 from hil.dashboard.recorder import LogQueue, Recorder
 from hil.run import run_scenario
 from hil.scenario import load
@@ -45,15 +47,24 @@ def read_entities(path: Path, static: bool = False) -> dict[str, pa.Table]:
     return out
 
 
-@pytest.fixture(scope="module")
-def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict, dict]:
-    sc = replace(load(str(SCENARIO), ["duration_s=4"]), variants={})
-    plain = run_scenario(sc)
-    rrd = tmp_path_factory.mktemp("rrd") / "run.rrd"
+def record(scenario: Path, overrides: list[str], rrd: Path) -> tuple[Any, Recorder]:
+    sc = replace(load(str(scenario), overrides), variants={})
     rec = Recorder([rr.FileSink(str(rrd))], realtime=False)
     result = run_scenario(sc, assembly=rec.attach(assemble(sc), sc))
     assert rec.close() == 0
+    return result, rec
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict, dict]:
+    plain = run_scenario(replace(load(str(SCENARIO), ["duration_s=4"]), variants={}))
+    rrd = tmp_path_factory.mktemp("rrd") / "run.rrd"
+    result, rec = record(SCENARIO, ["duration_s=4"], rrd)
+    RECORDERS[rrd] = rec
     return rrd, plain.table, result.table
+
+
+RECORDERS: dict[Path, Recorder] = {}
 
 
 def test_recording_changes_nothing_in_the_run(recorded: tuple[Path, dict, dict]) -> None:
@@ -95,6 +106,79 @@ def test_tip_pose_equals_the_trace_ground_truth(recorded: tuple[Path, dict, dict
     col_major = gt_rot.reshape(-1, 3, 3).transpose(0, 2, 1).reshape(-1, 9)
     np.testing.assert_array_equal(rotation, col_major.astype(np.float32))
     assert np.ptp(gt_pos[:, 0]) > 1.0  # the tip moved: the comparison is not of constants
+
+
+def test_the_3d_eye_frames_the_reference_path_and_the_robot(
+        recorded: tuple[Path, dict, dict]) -> None:
+    rrd, table, _ = recorded
+    eye = RECORDERS[rrd].eye
+    assert eye is not None
+    path = np.asarray(read_entities(rrd, static=True)["/world/reference/path"][
+        "LineStrips3D:strips"][0].as_py()[0])
+    scene = np.vstack([path, [[0.0, 0.0, 0.0]],  # the base and the true tip at every step
+                       np.column_stack([table[f"gt.tip_position_mm[{i}]"] for i in range(3)])])
+    axis = np.subtract(eye.look_target_mm, eye.position_mm)
+    rays = scene - np.asarray(eye.position_mm)
+    cos = rays @ axis / (np.linalg.norm(rays, axis=1) * np.linalg.norm(axis))
+    assert np.degrees(np.arccos(cos.min())) < EYE_FOV_DEG / 2  # all inside the view cone
+    assert np.min(rays @ axis) > 0  # in front of the eye, not behind
+
+
+def test_series_have_readable_legend_names(recorded: tuple[Path, dict, dict]) -> None:
+    statics = read_entities(recorded[0], static=True)
+    names = {e: t["SeriesLines:names"][0].as_py()[0] for e, t in statics.items()
+             if "SeriesLines:names" in t.column_names}
+    assert names["/metrics/tracking_error_mm"] == "tracking error (mm)"
+    assert names["/metrics/path_deviation_mm"] == "path deviation (mm)"
+    assert names["/metrics/actuator/0/command"] == "actuator 0 command"
+
+
+def test_slam_features_and_em_sensor_on_a_camera_run(tmp_path: Path) -> None:
+    rrd = tmp_path / "slam.rrd"
+    result, _ = record(SCENARIO.parent / "ch6-slam.toml", ["duration_s=2"], rrd)
+    entities = read_entities(rrd)
+    features = entities["/camera/features/slam"]
+    inliers = entities["/metrics/slam/slam/inliers"]
+    count_at = dict(zip(inliers["sim_time"].cast(pa.int64()).to_pylist(),
+                        [v[0] for v in inliers["Scalars:scalars"].to_pylist()], strict=True))
+    drawn = [(t, np.asarray(p)) for t, p in zip(features["sim_time"].cast(pa.int64()).to_pylist(),
+                                                 features["Points2D:positions"].to_pylist(),
+                                                 strict=True) if p]
+    assert len(drawn) >= 3  # tracking from ~0.8 s, drawn at the 5 Hz video rate
+    for t, uv in drawn:  # the inliers of that frame, on the 400 x 400 image
+        assert len(uv) == count_at[t] and np.all((uv >= 0) & (uv < 400))
+    # the EM sensor is drawn in the robot base frame: 5 mm behind the true tip (plus noise),
+    # not in the field generator's frame (300 mm away)
+    em = entities["/world/em/sensor_0"]
+    em_pos = np.array([r[0] for r in em["Transform3D:translation"].to_pylist()])
+    gt = np.column_stack([result.table[f"gt.tip_position_mm[{i}]"] for i in range(3)])
+    gap = np.linalg.norm(em_pos - gt[np.asarray(em["step"].to_pylist())], axis=1)
+    assert len(em_pos) >= 30 and np.median(gap) < 8.0, np.median(gap)  # 40 Hz drawn at 20
+
+
+def test_template_box_and_motion_arrow(tmp_path: Path) -> None:
+    from fusion.rerun_draw import draw_motion
+    from fusion.template_motion import Motion2dEstimate
+
+    rrd = tmp_path / "box.rrd"
+    stream = rr.RecordingStream("test-box", send_properties=False)
+    stream.set_sinks(rr.FileSink(str(rrd)))
+    canvas = Canvas(stream)
+    canvas.state["camera_shape"] = (400, 400)
+    tap = Tap("est.template.motion", "template", "motion")
+    eye2 = np.eye(2)
+    for step, box in enumerate([(10.0, 20.0, 100.0, 100.0), None]):
+        canvas.set_time(step, 0.1 * step, None)
+        draw_motion(canvas, tap, Motion2dEstimate(
+            t_sample_s=0.1 * step, t_previous_s=0.0, dz_px=np.array([2.0, -1.0]), beta=0.99,
+            z_px=np.zeros(2), cov_px2=eye2, box_px=None if box is None else np.array(box)))
+    stream.flush()
+    stream.disconnect()
+    t = read_entities(rrd)["/camera/template/template"]
+    assert t["Boxes2D:centers"][0].as_py() == [[60.0, 70.0]]  # box top-left + half its size
+    assert t["Boxes2D:half_sizes"][0].as_py() == [[50.0, 50.0]]
+    assert t["Arrows2D:origins"].to_pylist() == [[[60.0, 70.0]], [[200.0, 200.0]]]
+    assert t["Arrows2D:vectors"][1].as_py() == [[10.0, -5.0]]  # dz x 5
 
 
 def test_drop_counter_when_the_queue_is_full() -> None:
