@@ -17,8 +17,10 @@ import rerun.blueprint as rrb
 EYE_DIRECTION = np.array([1.0, -1.3, 1.1])
 """From the look target towards the eye (base frame, z up): front-right and above, so a path
 in a horizontal plane is seen as an ellipse, not edge-on."""
-EYE_FOV_DEG = 50.0
-"""A conservative view cone (the viewer's default is wider), so the scene fits with margin."""
+EYE_FOV_DEG = 55.0
+"""The viewer's vertical view angle (rerun's default eye, as measured on its screenshots)."""
+EYE_FILL = 0.85
+"""Share of the view's half-height (and of as much width) that the scene may fill."""
 
 
 @dataclass(frozen=True)
@@ -29,19 +31,31 @@ class Eye:
     look_target_mm: tuple[float, float, float]
 
 
-def scene_eye(points_mm: np.ndarray, margin: float = 1.15) -> Eye | None:
-    """The eye that frames every point of ``points_mm`` (n, 3): its bounding sphere in a
-    `EYE_FOV_DEG` cone, seen from `EYE_DIRECTION`; None without a finite point."""
+def eye_axes(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unit vectors (towards the eye, screen right, screen up) of an eye with +z up."""
+    d = np.asarray(direction, dtype=float) / np.linalg.norm(direction)
+    right = np.cross([0.0, 0.0, 1.0], d)
+    right /= np.linalg.norm(right)
+    return d, right, np.cross(d, right)
+
+
+def scene_eye(points_mm: np.ndarray) -> Eye | None:
+    """The eye that frames every point of ``points_mm`` (n, 3), seen from `EYE_DIRECTION`
+    towards the centre of their bounding box: the nearest distance at which each point is
+    within `EYE_FILL` of the half view angle, vertically and horizontally (the view is at least
+    as wide as high); None without a finite point."""
     pts = np.asarray(points_mm, dtype=float).reshape(-1, 3)
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     if not len(pts):
         return None
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    centre = 0.5 * (lo + hi)
-    radius = max(0.5 * float(np.linalg.norm(hi - lo)), 5.0)
-    distance = margin * radius / math.sin(math.radians(EYE_FOV_DEG) / 2)
-    direction = EYE_DIRECTION / np.linalg.norm(EYE_DIRECTION)
-    position = centre + distance * direction
+    centre = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+    d, right, up = eye_axes(EYE_DIRECTION)
+    q = pts - centre
+    slope = EYE_FILL * math.tan(math.radians(EYE_FOV_DEG) / 2)
+    # depth of a point = D - q.d; it fits when |q.up| <= slope * depth (and the same for right)
+    need = q @ d + np.maximum(np.abs(q @ up), np.abs(q @ right)) / slope
+    distance = max(float(need.max()), 20.0)
+    position = centre + distance * d
     return Eye(tuple(float(v) for v in position), tuple(float(v) for v in centre))
 
 

@@ -278,8 +278,8 @@ def path_deviation_mm(path_mm: np.ndarray, point_mm: np.ndarray) -> float:
 
 # ------------------------------------------------------------------ the core's drawers
 
-ESTIMATE_COLOURS = [(255, 127, 14), (44, 200, 44), (180, 110, 230), (23, 210, 220),
-                    (240, 220, 40), (227, 119, 194), (160, 110, 75), (130, 200, 120)]
+ESTIMATE_COLOURS = [(255, 127, 14), (40, 190, 40), (150, 70, 230), (0, 200, 220),
+                    (140, 86, 40), (30, 30, 30), (240, 210, 0), (255, 0, 255)]
 """Estimate colours (3D marker, ellipsoid and error series alike): none blue (the reference),
 red (the targets) or grey (the robot)."""
 

@@ -15,7 +15,7 @@ import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
 
-from hil.dashboard.blueprint import EYE_FOV_DEG
+from hil.dashboard.blueprint import EYE_FOV_DEG, eye_axes
 from hil.dashboard.draw import Canvas, Tap, load_drawings
 from hil.dashboard.recorder import LogQueue, Recorder
 from hil.run import run_scenario
@@ -117,11 +117,15 @@ def test_the_3d_eye_frames_the_reference_path_and_the_robot(
         "LineStrips3D:strips"][0].as_py()[0])
     scene = np.vstack([path, [[0.0, 0.0, 0.0]],  # the base and the true tip at every step
                        np.column_stack([table[f"gt.tip_position_mm[{i}]"] for i in range(3)])])
-    axis = np.subtract(eye.look_target_mm, eye.position_mm)
+    back, right, up = eye_axes(np.subtract(eye.position_mm, eye.look_target_mm))
     rays = scene - np.asarray(eye.position_mm)
-    cos = rays @ axis / (np.linalg.norm(rays, axis=1) * np.linalg.norm(axis))
-    assert np.degrees(np.arccos(cos.min())) < EYE_FOV_DEG / 2  # all inside the view cone
-    assert np.min(rays @ axis) > 0  # in front of the eye, not behind
+    depth = -rays @ back
+    assert np.all(depth > 0)  # in front of the eye, not behind
+    half_view = np.tan(np.radians(EYE_FOV_DEG / 2))
+    for axis in (right, up):  # inside the view, up-down and left-right (view >= as wide)
+        assert np.max(np.abs(rays @ axis) / depth) < half_view
+    # and not lost in it: the scene fills most of the view's height or width
+    assert max(np.ptp(rays @ a / depth) for a in (right, up)) > 1.2 * half_view
 
 
 def test_series_have_readable_legend_names(recorded: tuple[Path, dict, dict]) -> None:
