@@ -40,21 +40,27 @@ def eye_axes(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 def scene_eye(points_mm: np.ndarray) -> Eye | None:
-    """The eye that frames every point of ``points_mm`` (n, 3), seen from `EYE_DIRECTION`
-    towards the centre of their bounding box: the nearest distance at which each point is
-    within `EYE_FILL` of the half view angle, vertically and horizontally (the view is at least
-    as wide as high); None without a finite point."""
+    """The eye that frames every point of ``points_mm`` (n, 3), seen from `EYE_DIRECTION`: the
+    nearest distance at which each point is within `EYE_FILL` of the half view angle,
+    vertically and horizontally (the view is at least as wide as high), looking at the point
+    that centres their projection on the screen; None without a finite point."""
     pts = np.asarray(points_mm, dtype=float).reshape(-1, 3)
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     if not len(pts):
         return None
     centre = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
     d, right, up = eye_axes(EYE_DIRECTION)
-    q = pts - centre
     slope = EYE_FILL * math.tan(math.radians(EYE_FOV_DEG) / 2)
     # depth of a point = D - q.d; it fits when |q.up| <= slope * depth (and the same for right)
-    need = q @ d + np.maximum(np.abs(q @ up), np.abs(q @ right)) / slope
-    distance = max(float(need.max()), 20.0)
+    distance = 20.0
+    for _ in range(3):  # fit, then centre the projected extent on the screen and fit again
+        q = pts - centre
+        distance = max(float(np.max(q @ d + np.maximum(np.abs(q @ up), np.abs(q @ right))
+                                    / slope)), 20.0)
+        depth = distance - q @ d
+        for axis in (right, up):
+            seen = (q @ axis) / depth
+            centre = centre + 0.5 * (seen.min() + seen.max()) * distance * axis
     position = centre + distance * d
     return Eye(tuple(float(v) for v in position), tuple(float(v) for v in centre))
 
