@@ -29,14 +29,13 @@ from typing import Any
 
 import numpy as np
 
-from hil.cc_models import CatheterCCModel
+from hil.cc_models import CATHETER_ACTUATORS, CatheterCCModel, require_actuators
 from hil.components import AssemblyContext, Controller
-from hil.errors import HilError
 from hil.messages import ActuatorCommand, Target, TipPose
 from hil.node import Context, Node
 from hil.tasks import ABLATING, RESET
 
-ACTUATORS = ("knob_rad", "rotation_rad", "insertion_mm")
+ACTUATORS = CATHETER_ACTUATORS
 
 
 @dataclass(frozen=True)
@@ -162,10 +161,7 @@ class CatheterTargetingController(Controller):
 
     @classmethod
     def create(cls, name: str, params: Any, ctx: AssemblyContext) -> Node:
-        if ctx.plant is None or tuple(ctx.plant.actuator_names) != ACTUATORS:
-            got = ", ".join(ctx.plant.actuator_names) if ctx.plant else "no plant"
-            raise HilError(f"the catheter_targeting controller drives {', '.join(ACTUATORS)} "
-                           f"(the ep_catheter plant), got {got}")
+        require_actuators(ctx.plant, ACTUATORS, f"controller {name!r} (catheter_targeting)")
         return CatheterTargetingNode(name, params, np.array(ctx.plant.initial_position),
                                      np.array(ctx.plant.lower_limits),
                                      np.array(ctx.plant.upper_limits))

@@ -20,7 +20,13 @@ from typing import Any, Literal
 
 import numpy as np
 
-from hil.cc_models import CatheterCCModel, ChamberCCModel, KinematicModel, TendonCCModel
+from hil.cc_models import (
+    CATHETER_ACTUATORS,
+    CatheterCCModel,
+    ChamberCCModel,
+    KinematicModel,
+    TendonCCModel,
+)
 from hil.components import AssemblyContext, Controller
 from hil.errors import HilError
 from hil.messages import ActuatorCommand, ActuatorState, Target, TipPose
@@ -30,7 +36,7 @@ from hil.node import Context, Node
 MODEL_ACTUATORS = {
     "tendon_planar": ("insertion_mm", "rotation_rad", "tendon_mm"),
     "pneumatic_3ch": ("stepper1_steps", "stepper2_steps", "stepper3_steps"),
-    "catheter_cc": ("knob_rad", "rotation_rad", "insertion_mm"),
+    "catheter_cc": CATHETER_ACTUATORS,
 }
 #: Actuator spaces of our plants; a plant named otherwise (e.g. an FMU's inputs) is trusted.
 KNOWN_SPACES = set(MODEL_ACTUATORS.values())

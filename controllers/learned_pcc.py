@@ -32,12 +32,13 @@ import numpy as np
 from controllers.cc_model import bounded_step
 from controllers.model_free_jacobian import damped_pinv
 from controllers.pcc_model import BendBranches, FloatArray, LearnedPccModel
+from hil.cc_models import CATHETER_ACTUATORS, require_actuators
 from hil.components import AssemblyContext, Controller
 from hil.errors import HilError
 from hil.messages import ActuatorCommand, ActuatorState, Target, TipPose, frozen_array
 from hil.node import Context, Node
 
-ACTUATORS = ("knob_rad", "rotation_rad", "insertion_mm")
+ACTUATORS = CATHETER_ACTUATORS
 
 
 @dataclass(frozen=True)
@@ -159,10 +160,7 @@ class LearnedPccController(Controller):
 
     @classmethod
     def create(cls, name: str, params: Any, ctx: AssemblyContext) -> Node:
-        if ctx.plant is None or tuple(ctx.plant.actuator_names) != ACTUATORS:
-            have = ", ".join(ctx.plant.actuator_names) if ctx.plant else "no plant"
-            raise HilError(f"controller {name!r} (learned_pcc) drives the catheter's "
-                           f"{', '.join(ACTUATORS)}; the plant has {have}")
+        require_actuators(ctx.plant, ACTUATORS, f"controller {name!r} (learned_pcc)")
         if params.max_step and len(params.max_step) != 3:
             raise HilError(f"controller.max_step: expected 3 values ({', '.join(ACTUATORS)}), "
                            f"got {len(params.max_step)}")
