@@ -14,6 +14,7 @@ a camera's scene) from the component's validated parameters, once, before the ru
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
@@ -59,14 +60,14 @@ class Canvas:
     """
 
     def __init__(self, rec: rr.RecordingStream, batch_rows: int = 512,
-                 flush_every_s: float = 1.0) -> None:
+                 flush_every_s: float = 2.0) -> None:
         self.rec = rec
         self.latest: dict[str, Message] = {}
         self.state: dict[str, Any] = {}
         """Per-drawer memory (a baseline wavelength, a colour map), keyed by the drawer."""
         self._batch_rows = batch_rows
         self._flush_every_s = flush_every_s
-        self._flushed_s = 0.0
+        self._flushed_s = time.monotonic()
         self._times: tuple[int, float, float | None] = (0, 0.0, None)
         self._series: dict[str, tuple[list[int], list[float], list[float], list[float]]] = {}
         self._styled: set[str] = set()
@@ -77,10 +78,11 @@ class Canvas:
     def set_time(self, step: int, sim_time_s: float, wall_time_s: float | None) -> None:
         """The time of what is drawn next: control step, simulated s, wall clock s (or None).
 
-        Every ``flush_every_s`` of simulated time the batched series are sent, so a live plot
-        lags by about that much, not by a whole batch."""
-        if sim_time_s - self._flushed_s >= self._flush_every_s:
-            self._flushed_s = sim_time_s
+        Every ``flush_every_s`` of wall-clock time the batched series are sent, so a live plot
+        lags by about that much, not by a whole batch (and a fast run pays for few sends)."""
+        now = time.monotonic()
+        if now - self._flushed_s >= self._flush_every_s:
+            self._flushed_s = now
             self.flush()
         self._times = (step, sim_time_s, wall_time_s)
         self.rec.set_time("step", sequence=step)
@@ -334,19 +336,23 @@ def draw_pose_estimate(canvas: Canvas, tap: Tap, msg: TipPose) -> None:
     and its error against the latest truth."""
     entity = estimate_entity(tap)
     colours = canvas.state.setdefault("estimate_colours", {})
-    colour = colours.setdefault(entity, ESTIMATE_COLOURS[len(colours) % len(ESTIMATE_COLOURS)])
     name = entity.removeprefix("world/estimates/")
-    parts: list[Any] = [rr.Points3D([[0.0, 0.0, 0.0]], radii=1.0, colors=[colour],
-                                    labels=[name])]
+    colour = colours.get(entity)
+    if colour is None:  # what does not change is logged once, static: marker, label, style
+        colour = colours[entity] = ESTIMATE_COLOURS[len(colours) % len(ESTIMATE_COLOURS)]
+        canvas.log(entity, rr.Points3D([[0.0, 0.0, 0.0]], radii=1.0, colors=[colour],
+                                       labels=[name]), static=True)
+        canvas.log(entity, rr.Ellipsoids3D.from_fields(
+            colors=[colour], fill_mode="MajorWireframe", line_radii=-1.0), static=True)
     ell = covariance_ellipsoid(msg.position_cov_mm2, msg.rotation) \
         if isinstance(msg, PoseEstimate) else None
     if ell is not None and np.max(ell[0]) <= canvas.state.get("ellipsoid_max_mm", np.inf):
-        parts.append(rr.Ellipsoids3D(half_sizes=[ell[0]], quaternions=[ell[1]], colors=[colour],
-                                     fill_mode="MajorWireframe", line_radii=-1.0))
-    else:  # an uninformative (prior) covariance would hide the scene: no ellipsoid
-        parts.append(rr.Ellipsoids3D.cleared())
+        shape = rr.Ellipsoids3D.from_fields(half_sizes=[ell[0]], quaternions=[ell[1]])
+    else:  # none, or an uninformative (prior) covariance that would hide the scene
+        shape = rr.Ellipsoids3D.from_fields(half_sizes=np.zeros((0, 3)),
+                                            quaternions=np.zeros((0, 4)))
     canvas.rec.log(entity, rr.Transform3D(translation=msg.position_mm, mat3x3=msg.rotation),
-                   *parts)
+                   shape)
     gt = canvas.latest.get("gt")
     if isinstance(gt, PlantState):
         series = f"metrics/estimate_error_mm/{tap.component}"
