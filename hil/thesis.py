@@ -319,7 +319,8 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--claims", default=DEFAULT_CLAIMS, help="claims file (TOML)")
     ap.add_argument("--quick", action="store_true",
                     help="smoke run: each scenario with its [quick] overrides")
-    ap.add_argument("--only", nargs="+", metavar="SCENARIO", help="run only these scenarios")
+    ap.add_argument("--only", nargs="+", metavar="SCENARIO", help="run only these scenarios "
+                    "(the table takes the others from their JSON in --out, if there)")
     ap.add_argument("--out", default="", help="folder for the table and PNGs (default "
                     "docs/thesis, or out/thesis-quick with --quick)")
     ap.add_argument("--readme", default="", metavar="FILE",
@@ -356,6 +357,11 @@ def main(argv: list[str]) -> int:
                 docs[name] = str(exc).splitlines()[0]
                 console.print(f"[yellow]{name}: not run:[/] {exc}", highlight=False)
             bar.advance(task)
+    if args.only:  # the other rows: from this folder's JSON of an earlier full run, if any
+        for name in dict.fromkeys(c.scenario for c in claims.claims):
+            earlier = out / f"{name}.json"
+            if name not in docs and earlier.exists():
+                docs[name] = json.loads(earlier.read_text())
     md = table_markdown(claims, docs, args.quick)
     out.mkdir(parents=True, exist_ok=True)
     (out / "thesis.md").write_text(
