@@ -11,7 +11,7 @@ from controllers.catheter_targeting import (
     targeting_step,
 )
 from hil.messages import TissueContact
-from hil.tasks import (
+from hil.tasks.lesions import (
     ABLATING,
     APPROACH,
     RESET,
