@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from hil.cc_models import CATHETER_ACTUATORS, CatheterCCModel, require_actuators
+from hil.cc_models import CATHETER_ACTUATORS, CatheterCCModel
 from hil.components import AssemblyContext, Controller
 from hil.messages import ActuatorCommand, Target, TipPose
 from hil.node import Context, Node
@@ -161,7 +161,6 @@ class CatheterTargetingController(Controller):
 
     @classmethod
     def create(cls, name: str, params: Any, ctx: AssemblyContext) -> Node:
-        require_actuators(ctx.plant, ACTUATORS, f"controller {name!r} (catheter_targeting)")
-        return CatheterTargetingNode(name, params, np.array(ctx.plant.initial_position),
-                                     np.array(ctx.plant.lower_limits),
-                                     np.array(ctx.plant.upper_limits))
+        plant = cls.require_plant(ctx, f"controller {name!r} (catheter_targeting)", ACTUATORS)
+        return CatheterTargetingNode(name, params, np.array(plant.initial_position),
+                                     np.array(plant.lower_limits), np.array(plant.upper_limits))

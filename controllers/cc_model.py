@@ -159,9 +159,6 @@ class CCModelController(Controller):
             raise HilError(f"controller.model {params.model!r} drives the actuators "
                            f"{', '.join(expected)}, but the plant has "
                            f"{', '.join(ctx.plant.actuator_names)}: choose the model of this plant")
-        n = len(ctx.plant.actuator_names)
-        if params.max_step and len(params.max_step) != n:
-            raise HilError(f"controller.max_step: expected {n} values (one per actuator: "
-                           f"{', '.join(ctx.plant.actuator_names)}), got {len(params.max_step)}")
+        cls.check_per_actuator(params.max_step, ctx.plant, "controller.max_step")
         return CCModelNode(name, params, np.array(ctx.plant.initial_position),
                            np.array(ctx.plant.lower_limits), np.array(ctx.plant.upper_limits))

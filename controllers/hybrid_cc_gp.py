@@ -50,7 +50,6 @@ from controllers.cc_model import MODEL_ACTUATORS, bounded_step, cc_step
 from hil import kinematics
 from hil.cc_models import ChamberCCModel, KinematicModel
 from hil.components import AssemblyContext, Controller
-from hil.errors import HilError
 from hil.messages import ActuatorCommand, ActuatorState, Target, TipPose
 from hil.node import Context, Node
 
@@ -339,18 +338,12 @@ class HybridCCGPController(Controller):
 
     @classmethod
     def create(cls, name: str, params: Any, ctx: AssemblyContext) -> Node:
-        if ctx.plant is None:
-            raise HilError("the hybrid_cc_gp controller needs a plant")
-        expected = MODEL_ACTUATORS["pneumatic_3ch"]
-        if ctx.plant.actuator_names != expected:
-            raise HilError(f"controller hybrid_cc_gp drives the actuators {', '.join(expected)}, "
-                           f"but the plant has {', '.join(ctx.plant.actuator_names)}")
-        if params.max_step and len(params.max_step) != 3:
-            raise HilError(f"controller.max_step: expected 3 values (one per stepper), got "
-                           f"{len(params.max_step)}")
-        return HybridNode(name, params, np.array(ctx.plant.initial_position, dtype=float),
-                          np.array(ctx.plant.lower_limits, dtype=float),
-                          np.array(ctx.plant.upper_limits, dtype=float))
+        plant = cls.require_plant(ctx, f"controller {name!r} (hybrid_cc_gp)",
+                                  MODEL_ACTUATORS["pneumatic_3ch"])
+        cls.check_per_actuator(params.max_step, plant, "controller.max_step")
+        return HybridNode(name, params, np.array(plant.initial_position, dtype=float),
+                          np.array(plant.lower_limits, dtype=float),
+                          np.array(plant.upper_limits, dtype=float))
 
 
 # ------------------------------------------- Tables 6.1 / 6.2 (``hil bench thesis.ch6-hybrid``)

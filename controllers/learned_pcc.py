@@ -32,7 +32,7 @@ import numpy as np
 from controllers.cc_model import bounded_step
 from controllers.model_free_jacobian import damped_pinv
 from controllers.pcc_model import BendBranches, FloatArray, LearnedPccModel
-from hil.cc_models import CATHETER_ACTUATORS, require_actuators
+from hil.cc_models import CATHETER_ACTUATORS
 from hil.components import AssemblyContext, Controller
 from hil.errors import HilError
 from hil.messages import ActuatorCommand, ActuatorState, Target, TipPose, frozen_array
@@ -160,10 +160,8 @@ class LearnedPccController(Controller):
 
     @classmethod
     def create(cls, name: str, params: Any, ctx: AssemblyContext) -> Node:
-        require_actuators(ctx.plant, ACTUATORS, f"controller {name!r} (learned_pcc)")
-        if params.max_step and len(params.max_step) != 3:
-            raise HilError(f"controller.max_step: expected 3 values ({', '.join(ACTUATORS)}), "
-                           f"got {len(params.max_step)}")
+        plant = cls.require_plant(ctx, f"controller {name!r} (learned_pcc)", ACTUATORS)
+        cls.check_per_actuator(params.max_step, plant, "controller.max_step")
         path = Path(ctx.scenario_dir) / params.model_file
         try:
             model = LearnedPccModel.load(path)

@@ -237,12 +237,9 @@ class LgprController(Controller):
 
     @classmethod
     def create(cls, name: str, params: Any, ctx: AssemblyContext) -> Node:
-        if ctx.plant is None:
-            raise HilError("the lgpr controller needs a plant")
-        n = len(ctx.plant.actuator_names)
-        if params.max_step and len(params.max_step) != n:
-            raise HilError(f"controller.max_step: expected {n} values (one per actuator: "
-                           f"{', '.join(ctx.plant.actuator_names)}), got {len(params.max_step)}")
+        plant = cls.require_plant(ctx, f"controller {name!r} (lgpr)")
+        cls.check_per_actuator(params.max_step, plant, "controller.max_step")
+        n = len(plant.actuator_names)
         lgpr = None
         if params.mode == "servo":
             if not params.pretrain:
@@ -257,9 +254,9 @@ class LgprController(Controller):
             keep = nonredundant_mask(x[:, :n], params.zero_tol_steps)  # Eq. 4.12
             lgpr = Lgpr.fit(x[keep], y[keep], params.config(n),
                             np.random.default_rng(ctx.seed))
-        return LgprNode(name, params, lgpr, np.array(ctx.plant.initial_position, float),
-                        np.array(ctx.plant.lower_limits, float),
-                        np.array(ctx.plant.upper_limits, float))
+        return LgprNode(name, params, lgpr, np.array(plant.initial_position, float),
+                        np.array(plant.lower_limits, float),
+                        np.array(plant.upper_limits, float))
 
 
 def explore_main(argv: list[str]) -> int:

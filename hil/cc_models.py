@@ -8,13 +8,12 @@ to the tip position (3,) mm and gives the analytic Jacobian dp/dq (3, n).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Literal, Protocol
+from typing import Literal, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from hil import kinematics
-from hil.errors import HilError
 
 FloatArray = NDArray[np.float64]
 
@@ -161,12 +160,3 @@ class NominalModelParams:
 
 #: The EP catheter's actuators (plant ``ep_catheter``), in the order every catheter model uses.
 CATHETER_ACTUATORS = ("knob_rad", "rotation_rad", "insertion_mm")
-
-
-def require_actuators(plant: Any, expected: tuple[str, ...], what: str) -> None:
-    """Refuse a plant whose actuators are not ``expected`` (``what``: the controller, for the
-    message), before a model written in one actuator space drives another with garbage."""
-    have = tuple(plant.actuator_names) if plant is not None else ()
-    if have != expected:
-        raise HilError(f"{what} drives {', '.join(expected)}; the plant has "
-                       f"{', '.join(have) or 'no plant'}")

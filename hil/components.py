@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar
 
+from hil.errors import HilError
 from hil.graph import GraphBuilder
 from hil.node import Node
 
@@ -158,3 +159,24 @@ class Controller(Component):
     def create(cls, name: str, params: Any, ctx: AssemblyContext) -> Node:
         """Build the controller node (ports: feedback, target -> command)."""
         raise NotImplementedError
+
+    @staticmethod
+    def require_plant(ctx: AssemblyContext, what: str,
+                      actuators: tuple[str, ...] | None = None) -> PlantInfo:
+        """The plant the controller drives. A clear error (``what``: the controller, for the
+        message) when there is none, or, with ``actuators``, when the plant's actuators are not
+        the ones the controller's model is written in (it would drive them with garbage)."""
+        if ctx.plant is None:
+            raise HilError(f"{what} needs a plant")
+        if actuators is not None and tuple(ctx.plant.actuator_names) != actuators:
+            raise HilError(f"{what} drives {', '.join(actuators)}; the plant has "
+                           f"{', '.join(ctx.plant.actuator_names)}")
+        return ctx.plant
+
+    @staticmethod
+    def check_per_actuator(values: tuple[float, ...] | None, plant: PlantInfo, key: str) -> None:
+        """``values`` (e.g. ``max_step``; empty = unset) must have one entry per actuator."""
+        n = len(plant.actuator_names)
+        if values and len(values) != n:
+            raise HilError(f"{key}: expected {n} values (one per actuator: "
+                           f"{', '.join(plant.actuator_names)}), got {len(values)}")
