@@ -17,10 +17,15 @@ the feedback alone, no kinematic model:
   i.e. the J satisfying the secant condition exactly with the least ``|dJ W^-1|_F``.
   The update is skipped when ``|W du| < min_update_motion`` (task units): the expected
   motion is then comparable to the measurement noise (whole-pixel template matching) and the
-  secant direction is ill-conditioned.
+  secant direction is ill-conditioned. With ``secant_tolerance`` > 0 the equality becomes
+  ``|dz - J' du| <= tolerance`` (the measured secant's noise): the least change is the same
+  rank-one step shortened by ``tolerance / |r|``, none when the residual is within the noise,
+  so noise and play on direction change do not walk J towards singularity (ch5-teleop).
 * **Command** (Eq. 6.11 / 5.9): ``du = J^+ dz*`` with ``dz* = kp (z* - z)``, clipped to
   ``max_task_step`` (the template must stay inside its search window); J^+ is the damped
-  least-squares inverse ``J^T (J J^T + lambda^2 I)^-1`` with ``lambda = damping * sigma_max(J)``;
+  least-squares inverse ``J^T (J J^T + lambda^2 I)^-1`` with ``lambda = damping * sigma_max(J)``
+  (``weighted_inverse``: of ``J W^-1``, then ``du = W^-1 ...`` as Eq. 5.9 writes it, so the
+  damping does not depend on the actuators' units);
   optionally a null-space pull ``beta (I - J^+ J)(u0 - u)`` (the term of Eq. 6.39, for the
   redundant 3-DoF / 2-D case). ``du`` is scaled down as a whole (direction kept) to respect
   ``max_step`` per actuator, then u is clamped to the plant's limits.
@@ -70,17 +75,23 @@ def weighting(jac: FloatArray) -> FloatArray:
 
 
 def secant_update(jac: FloatArray, du: FloatArray, dz: FloatArray,
-                  w: FloatArray | None = None) -> FloatArray:
+                  w: FloatArray | None = None, tolerance: float = 0.0) -> FloatArray:
     """Eq. 6.10 / 5.8 in closed form: the J' with ``J' du = dz`` closest to J in |(J'-J) W^-1|_F.
 
     ``w`` is the diagonal of W (None: identity, the plain Frobenius norm of Eq. 6.10).
+    ``tolerance`` > 0 relaxes the constraint to ``|dz - J' du| <= tolerance``: the least change
+    is then the same rank-one step shortened by ``tolerance / |r|`` (none when |r| is within it).
     """
     jac, du, dz = (np.asarray(a, dtype=float) for a in (jac, du, dz))
     w2 = np.ones_like(du) if w is None else np.asarray(w, dtype=float) ** 2
     denom = float(du @ (w2 * du))
     if not denom > 0:
         raise ValueError("secant update needs a non-zero du")
-    return jac + np.outer(dz - jac @ du, w2 * du) / denom
+    r = dz - jac @ du
+    if tolerance > 0:
+        r_norm = float(np.linalg.norm(r))
+        r = r * max(0.0, 1.0 - tolerance / r_norm) if r_norm > 0 else r
+    return jac + np.outer(r, w2 * du) / denom
 
 
 def damped_pinv(jac: FloatArray, damping: float) -> FloatArray:
@@ -135,6 +146,14 @@ class ModelFreeJacobianParams:
     accumulate_secant: bool = False
     """A skipped update (|W du| < ``min_update_motion``) keeps its reference point, so the
     next secant spans the motion since the last update (True) instead of one step."""
+    weighted_inverse: bool = False
+    """Invert in the weighted coordinates of Eq. 5.9, ``du = W^-1 (J W^-1)^+ dz*``, so that
+    ``damping`` acts on columns of one scale whatever the actuators' units (False: damp J
+    itself, where a column 100x smaller than another is damped away first)."""
+    secant_tolerance: float = 0.0
+    """Noise on a measured secant (task units): the update is the least ``|dJ_hat|_F`` that
+    brings ``|dz - J' du|`` within this of the measurement (Eq. 5.8 with the equality relaxed
+    to the noise), 0 = the exact secant condition."""
     feedback_origin: tuple[float, ...] = ()
     """Task-space position of a relative feedback's zero (image: the template's start pixel,
     the image centre (200, 200) px); empty = zeros."""
@@ -144,7 +163,7 @@ class ModelFreeJacobianParams:
             v = getattr(self, name)
             if not v > 0:
                 raise ValueError(f"{name} must be > 0, got {v}")
-        for name in ("damping", "min_update_motion", "beta"):
+        for name in ("damping", "min_update_motion", "beta", "secant_tolerance"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {v}")
@@ -290,7 +309,7 @@ class ModelFreeJacobianNode(Node):
                 s.z_prev, s.u_prev = z, u_now
             return
         s.z_prev, s.u_prev = z, u_now
-        s.jac = secant_update(s.jac, du, dz, s.w)
+        s.jac = secant_update(s.jac, du, dz, s.w, self.params.secant_tolerance)
         s.updates += 1
 
     def _servo(self, ctx: Context, s: _State, z: FloatArray, goal: FloatArray,
@@ -305,7 +324,10 @@ class ModelFreeJacobianNode(Node):
         norm = float(np.linalg.norm(dz_star))
         if norm > p.max_task_step:
             dz_star *= p.max_task_step / norm
-        j_pinv = damped_pinv(s.jac, p.damping)
+        if p.weighted_inverse and s.w is not None:
+            j_pinv = damped_pinv(s.jac / s.w, p.damping) / s.w[:, None]
+        else:
+            j_pinv = damped_pinv(s.jac, p.damping)
         du = j_pinv @ dz_star
         if p.beta > 0:
             du += (np.eye(len(u_now)) - j_pinv @ s.jac) @ (p.beta * (self.u0 - u_now))

@@ -28,6 +28,10 @@ class TeleopParams(LesionParams):
     """How hard the operator corrects the seen error (1/s): set-point speed = gain x error."""
     tremor_mm: float = 0.1
     """Hand tremor: Gaussian noise on each set-point increment (mm, 1 sigma)."""
+    max_lead_mm: float = math.inf
+    """How far the hand set-point may run ahead of the tip the view shows (mm): an operator
+    whose tip does not follow stops pushing rather than winding the hand up to the end of the
+    device's workspace (the Falcon's ~100 mm cube, §5.4.3). inf = no bound."""
     start_s: float = 0.0
     """The operator starts (and the first lesion's clock) at this time (s); before it the
     set-point is the measured tip (hold), so a controller can initialise (§5.4.2.2)."""
@@ -38,9 +42,9 @@ class TeleopParams(LesionParams):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {v}")
-        for name in ("hand_speed_mm_s", "gain_per_s"):
+        for name in ("hand_speed_mm_s", "gain_per_s", "max_lead_mm"):
             v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
+            if not v > 0 or math.isnan(v) or (math.isinf(v) and name != "max_lead_mm"):
                 raise ValueError(f"{name} must be finite and > 0, got {v}")
 
 
@@ -84,6 +88,10 @@ class TeleoperatorNode(LesionTargetsNode):
             if norm > p.hand_speed_mm_s * dt:
                 step *= p.hand_speed_mm_s * dt / norm
             op.setpoint = op.setpoint + step + ctx.rng.normal(0.0, p.tremor_mm, 3)
+            lead = op.setpoint - view
+            lead_norm = float(np.linalg.norm(lead))
+            if lead_norm > p.max_lead_mm:
+                op.setpoint = view + lead * (p.max_lead_mm / lead_norm)
         if op.setpoint is not None:
             ctx.emit("target", Target(t_sample_s=t, position_mm=frozen_array(op.setpoint),
                                       index=op.progress.index, cycle=0))

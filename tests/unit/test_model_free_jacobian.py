@@ -54,6 +54,50 @@ def test_secant_update_refuses_a_zero_step() -> None:
         secant_update(np.eye(2, 3), np.zeros(3), np.ones(2))
 
 
+def test_secant_tolerance_is_the_least_change_within_the_noise() -> None:
+    rng = np.random.default_rng(3)
+    w = np.array([100.0, 10.0, 0.5])  # columns of very different scales (mm/rad vs mm/mm)
+    for _ in range(20):
+        jac = rng.normal(size=(3, 3)) * w
+        du = rng.normal(size=3) / w
+        dz = rng.normal(size=3) * 3.0
+        r = np.linalg.norm(dz - jac @ du)
+        tol = 0.4 * r
+        new = secant_update(jac, du, dz, w, tolerance=tol)
+        # the relaxed constraint holds with equality (the least change stops on its boundary)
+        assert np.linalg.norm(dz - new @ du) == pytest.approx(tol, rel=1e-9)
+        # and the change is the exact update's, shortened by 1 - tol/|r| (same direction)
+        exact = secant_update(jac, du, dz, w)
+        np.testing.assert_allclose(new - jac, (exact - jac) * (1 - tol / r), atol=1e-10)
+        # a residual already within the noise changes nothing
+        np.testing.assert_array_equal(secant_update(jac, du, dz, w, tolerance=2 * r), jac)
+
+
+def test_weighted_inverse_is_independent_of_the_actuator_units() -> None:
+    """Eq. 5.9 inverted in the weighted coordinates: re-scaling an actuator's unit (its column
+    by c, its W entry by c) leaves the commanded physical motion the same, damped or not."""
+    jac = np.array([[150.0, 2.0, 0.3], [10.0, 12.0, -0.2], [5.0, -3.0, 0.9]])
+    c = np.array([0.01, 1.0, 40.0])  # new units: u' = u / c, so J' = J c
+    dz = np.array([1.0, -2.0, 0.5])
+    for damping in (0.0, 0.05):
+        params = ModelFreeJacobianParams(init_step=(1.0, 1.0, 1.0), weighted_inverse=True,
+                                         damping=damping)
+        moves = []
+        for scale in (np.ones(3), c):
+            j = jac * scale
+            node = ModelFreeJacobianNode("c", params, np.zeros(3), np.full(3, -1e9),
+                                         np.full(3, 1e9))
+            ctx = _Ctx(node.initial_state(np.random.default_rng(0)))
+            s = ctx.state
+            s.phase, s.jac, s.w, s.t_feedback_s = "servo", j, weighting(j), -1.0
+            node._servo(ctx, s, np.zeros(3), dz / params.kp, np.zeros(3))  # type: ignore
+            moves.append(ctx.sent[-1] * scale)  # the motion in the first units
+        np.testing.assert_allclose(moves[0], moves[1], rtol=1e-9)
+    # damping J itself is not: the small column is damped away in one unit system only
+    plain = [damped_pinv(jac * sc, 0.05) @ dz * sc for sc in (np.ones(3), c)]
+    assert not np.allclose(plain[0], plain[1], rtol=1e-3)
+
+
 def test_initialisation_recovers_a_known_linear_map() -> None:
     a = np.array([[0.6, -0.3, -0.3], [0.0, 0.52, -0.52]])  # px per step
     init = np.array([10.0, -20.0, 5.0])
