@@ -10,7 +10,10 @@ Metrics (from the trace, the truth for scoring only, like `hil.tasks.ImageTarget
 true image position of ``feature_mm`` (projected through the true tip pose with the true
 camera) against the current path point, RMSE / mean / max per cycle (thesis Fig. 6.8), and,
 when the feedback is a relative image motion (``est.feedback.z_px``), the error the controller
-sees (``origin_px + z`` against the path, Fig. 6.6a / 6.7a).
+sees (image centre + ``z``, where the template starts, against the path, Fig. 6.6a / 6.7a).
+With ``robot_mass_g`` > 0 the target carries the scenario's ``tip_mass`` schedule and the
+``load.*`` metrics of `hil.tasks.load` score the error against the load's rate (§4.3.3.4,
+ch4-load).
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from hil.metrics import Table
 from hil.node import Context, Node
 from hil.scenario.model import MetricsSpec
 from hil.tasks import FloatArray, ImageTarget, ImageTargetParams, Task, TaskSeries, pixel_series
+from hil.tasks.load import LoadedImageTarget, TipLoadSchedule, load_metrics
 
 
 @dataclass(frozen=True)
@@ -39,7 +43,8 @@ class ImagePathParams:
     """CSV of the path in pixels (columns ``u,v``), relative to the scenario's folder; a
     repeated last point (closed path) is dropped."""
     origin_px: tuple[float, float] = (200.0, 200.0)
-    """Added to the file's points (px): the image centre, where the template starts."""
+    """Added to the file's points (px): the image centre, where the template starts (or
+    elsewhere: ch4-load places its path off-centre)."""
     scale: float = 1.0
     """Multiplies the file's points before the origin is added."""
     step_s: float = 0.598
@@ -57,6 +62,13 @@ class ImagePathParams:
     height_px: int = 400
     fov_diag_deg: float = 90.0
     """Scoring only: pinhole model of the true tip camera (400 x 400, 90° diagonal)."""
+    robot_mass_g: float = 0.0
+    """> 0: score the error against the ``tip_mass`` schedule (`hil.tasks.load`), its rate in
+    % of this mass per second (§4.3.3.4: the 20 g robot); 0: no load metrics."""
+    load_rate_pct_s: float = 9.6
+    """Load metrics: the slow-loading rate bound (%/s; thesis 9.6 %/s)."""
+    load_bound_px: float = 12.0
+    """Load metrics: the error bound (px) for ``load.recovery_s`` (thesis 12 px)."""
 
     def __post_init__(self) -> None:
         if not self.path:
@@ -69,6 +81,10 @@ class ImagePathParams:
             raise ValueError(f"start_s must be finite and >= 0, got {self.start_s}")
         if self.cycles < 1:
             raise ValueError(f"cycles must be >= 1, got {self.cycles}")
+        for name in ("robot_mass_g", "load_rate_pct_s", "load_bound_px"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v}")
 
     def camera(self) -> ImageTargetParams:
         return ImageTargetParams(feature_mm=self.feature_mm, width_px=self.width_px,
@@ -96,17 +112,22 @@ def path_index(params: ImagePathParams, n: int, t_s: float) -> tuple[int, int]:
 class ImagePathNode(Node):
     """Publishes the current path point in pixels."""
 
-    def __init__(self, name: str, params: ImagePathParams, points_px: FloatArray) -> None:
+    def __init__(self, name: str, params: ImagePathParams, points_px: FloatArray,
+                 load: TipLoadSchedule | None = None) -> None:
         super().__init__(name)
-        self.params, self.points = params, points_px
+        self.params, self.points, self.load = params, points_px, load
         self.declare_output("target", ImageTarget)
         self.declare_periodic(1.0 / params.rate_hz, self._tick)
 
     def _tick(self, ctx: Context) -> None:
         k, cycle = path_index(self.params, len(self.points), ctx.time_s)
-        ctx.emit("target", ImageTarget(t_sample_s=ctx.time_s,
-                                       pixel_uv=frozen_array(self.points[k]), index=k,
-                                       cycle=cycle))
+        uv, t = frozen_array(self.points[k]), ctx.time_s
+        if self.load is None:
+            ctx.emit("target", ImageTarget(t_sample_s=t, pixel_uv=uv, index=k, cycle=cycle))
+        else:
+            ctx.emit("target", LoadedImageTarget(
+                t_sample_s=t, pixel_uv=uv, index=k, cycle=cycle,
+                tip_load_g=self.load.mass_g(t), load_rate_g_s=self.load.rate_g_s(t)))
 
 
 def _error_stats(prefix: str, err: FloatArray, cycle: FloatArray,
@@ -134,7 +155,10 @@ class ImagePathTask(Task):
 
     @classmethod
     def add(cls, name: str, params: Any, ctx: AssemblyContext) -> dict[str, str]:
-        ctx.builder.add(ImagePathNode(name, params, load_pixel_path(params, ctx.scenario_dir)))
+        load = (TipLoadSchedule.from_disturbances(ctx.disturbances)
+                if params.robot_mass_g > 0 else None)
+        ctx.builder.add(ImagePathNode(name, params, load_pixel_path(params, ctx.scenario_dir),
+                                      load))
         return {"target": f"{name}.target"}
 
     @classmethod
@@ -156,7 +180,12 @@ class ImagePathTask(Task):
         out |= _error_stats("pixel_error_", err, cycle[keep], params.cycles)
         if "est.feedback.z_px[0]" in table:  # what the controller believed (relative motion)
             z = np.column_stack([table["est.feedback.z_px[0]"], table["est.feedback.z_px[1]"]])
-            believed = z[keep] + np.asarray(params.origin_px, dtype=float)
+            centre = np.array([cam.width_px, cam.height_px], dtype=float) / 2  # template start
+            believed = z[keep] + centre
             out |= _error_stats("measured_error_", np.linalg.norm(believed - goal, axis=1),
                                 cycle[keep], params.cycles)
+        if params.robot_mass_g > 0 and "target.load_rate_g_s" in table:
+            out |= load_metrics(table["t_s"][keep], err, table["target.tip_load_g"][keep],
+                                table["target.load_rate_g_s"][keep], params.robot_mass_g,
+                                params.load_rate_pct_s, params.load_bound_px)
         return out

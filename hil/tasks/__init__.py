@@ -18,6 +18,8 @@ follows ``[reference]`` (the tracking tasks of §3.3, §6.6.3).
 * ``teleop``: a scripted operator (§5.4.4): it sees the measured tip ``reaction_s`` late, moves
   a hand-held set-point towards the current lesion at a bounded hand speed, with tremor, and
   holds it there for the dwell, as a subject does with the 3D input device.
+* ``hil.tasks.load``: a scenario's ``tip_mass`` schedule (load and rate, traced with an image
+  target) and the ``load.*`` metrics of an image path under a varying tip load (§4.3.3.4).
 * ``image_targets``: targets in pixels for eye-in-hand visual servoing (§4.3.3): the target is a
   pixel where a scene point must appear; scored by projecting the scene point through the true
   tip camera pose.
@@ -40,13 +42,15 @@ from hil.tasks.lesions import (
     step_ablation,
     tip_speed_metrics,
 )
+from hil.tasks.load import LoadedImageTarget, TipLoadSchedule, load_metrics
 from hil.tasks.path import PathTask, reference_polyline
 from hil.tasks.teleop import TeleoperatorNode, TeleopParams, TeleopTask
 
 __all__ = [
     "ABLATING", "APPROACH", "RESET", "AblationTargetsNode", "FloatArray", "ImageTarget",
     "ImageTargetParams", "ImageTargetTask", "ImageTargetsNode", "LesionParams", "LesionTarget",
-    "LesionTargetsNode", "LesionTask", "LesionTaskParams", "PathTask", "Task", "TaskSeries",
-    "TeleopParams", "TeleopTask", "TeleoperatorNode", "contact_ok", "lesion_metrics",
-    "pixel_series", "reference_polyline", "step_ablation", "tip_speed_metrics",
+    "LesionTargetsNode", "LesionTask", "LesionTaskParams", "LoadedImageTarget", "PathTask",
+    "Task", "TaskSeries", "TeleopParams", "TeleopTask", "TeleoperatorNode", "TipLoadSchedule",
+    "contact_ok", "lesion_metrics", "load_metrics", "pixel_series", "reference_polyline",
+    "step_ablation", "tip_speed_metrics",
 ]
