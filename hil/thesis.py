@@ -20,6 +20,9 @@ over time with the cycles marked). ``--readme`` replaces the table between the R
 ``<!-- thesis-table -->`` markers: it is regenerated, never edited by hand.
 ``--quick`` runs each scenario with its own ``[quick]`` overrides (``hil run --quick``; a smoke
 run: its figures are not the thesis comparison and never go into the README).
+A ``[[calibration]]`` entry (``name``, ``file``, ``scenarios``) names a ``hil calibrate NAME``
+that those scenarios load: when its file is missing (a fresh machine) the bench runs it first,
+in the file's order, unless ``--quick`` or ``--no-calibrate``.
 """
 
 from __future__ import annotations
@@ -66,11 +69,22 @@ class Claim:
 
 
 @dataclass(frozen=True)
+class Calibration:
+    """A ``hil calibrate`` run that writes ``file`` (relative to the working folder), which
+    ``scenarios`` load."""
+
+    name: str
+    file: str
+    scenarios: tuple[str, ...]
+
+
+@dataclass(frozen=True)
 class Claims:
     """The claims file's rows."""
 
     claims: tuple[Claim, ...]
     file: str
+    calibrations: tuple[Calibration, ...] = ()
 
 
 def load_claims(path: str | Path) -> Claims:
@@ -82,9 +96,10 @@ def load_claims(path: str | Path) -> Claims:
         raise HilError(f"{p}: cannot read the claims file ({exc.strerror})") from None
     except tomllib.TOMLDecodeError as exc:
         raise HilError(f"{p}: not valid TOML ({exc})") from None
-    unknown = set(data) - {"claim"}
+    unknown = set(data) - {"claim", "calibration"}
     if unknown:
-        raise HilError(f"{p}: unknown table(s) {sorted(unknown)}; expected [[claim]] only")
+        raise HilError(f"{p}: unknown table(s) {sorted(unknown)}; expected [[claim]] and "
+                       "[[calibration]] only")
     keys = set(Claim.__dataclass_fields__)
     rows = []
     for i, row in enumerate(data.get("claim", [])):
@@ -103,7 +118,43 @@ def load_claims(path: str | Path) -> Claims:
                            "'< N' or '> N'")
         _parse(claim.ours, where)
         rows.append(claim)
-    return Claims(tuple(rows), str(p))
+    return Claims(tuple(rows), str(p), _calibrations(data.get("calibration", []), p))
+
+
+def _calibrations(entries: Any, p: Path) -> tuple[Calibration, ...]:
+    """The ``[[calibration]]`` entries, checked."""
+    out = []
+    for i, row in enumerate(entries if isinstance(entries, list) else [entries]):
+        where = f"{p}: calibration {i + 1}"
+        if not isinstance(row, dict) or set(row) != {"name", "file", "scenarios"}:
+            raise HilError(f"{where}: expected a table with name, file and scenarios")
+        if not (isinstance(row["name"], str) and row["name"] and isinstance(row["file"], str)
+                and row["file"] and isinstance(row["scenarios"], list)
+                and all(isinstance(x, str) for x in row["scenarios"])):
+            raise HilError(f"{where}: name and file must be non-empty strings, scenarios a "
+                           "list of scenario names")
+        out.append(Calibration(row["name"], row["file"], tuple(row["scenarios"])))
+    return tuple(out)
+
+
+def run_missing_calibrations(calibrations: tuple[Calibration, ...], names: list[str],
+                             say: Callable[[str], None]) -> None:
+    """``hil calibrate NAME --out FILE`` for each calibration a selected scenario needs whose
+    file does not exist yet; a failure is said and left to the scenario's row."""
+    from hil import registry
+
+    for cal in calibrations:
+        if not set(cal.scenarios) & set(names) or Path(cal.file).exists():
+            continue
+        say(f"{cal.file} is missing: running hil calibrate {cal.name} first (for "
+            f"{', '.join(cal.scenarios)})")
+        try:
+            code = registry.load("calibrations", cal.name, what="hil calibrate target")(
+                ["--out", cal.file])
+        except HilError as exc:
+            code = str(exc)
+        if code:
+            say(f"hil calibrate {cal.name} failed ({code}): its scenarios will say so")
 
 
 # -- the expressions ---------------------------------------------------------------------------
@@ -325,6 +376,8 @@ def main(argv: list[str]) -> int:
                     "docs/thesis, or out/thesis-quick with --quick)")
     ap.add_argument("--readme", default="", metavar="FILE",
                     help="also put the table between the markers in FILE (not with --quick)")
+    ap.add_argument("--no-calibrate", action="store_true",
+                    help="do not run the [[calibration]]s whose file is missing")
     args = ap.parse_args(argv)
     console = Console()
     claims = load_claims(args.claims)
@@ -339,6 +392,9 @@ def main(argv: list[str]) -> int:
         if missing:
             raise HilError(f"--only: no claim on {missing}; known: {', '.join(names)}")
         names = [n for n in names if n in args.only]
+    if not (args.quick or args.no_calibrate):
+        run_missing_calibrations(claims.calibrations, names,
+                                 lambda text: console.print(text, highlight=False))
     out = Path(args.out or ("out/thesis-quick" if args.quick else "docs/thesis"))
     docs: dict[str, dict[str, Any] | str] = {}
     out.mkdir(parents=True, exist_ok=True)

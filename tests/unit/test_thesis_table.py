@@ -16,6 +16,7 @@ from hil.thesis import (
     load_claims,
     lookup,
     replace_between_markers,
+    run_missing_calibrations,
     table_markdown,
     verdict,
 )
@@ -57,6 +58,39 @@ def test_the_shipped_claims_file_is_valid_and_names_real_scenarios() -> None:
     assert len(claims.claims) >= 20
     shipped = {p.stem for p in (ROOT / "scenarios").glob("*.toml")}
     assert {c.scenario for c in claims.claims} <= shipped
+
+
+def test_the_shipped_calibrations_are_registered_and_named_by_their_scenarios() -> None:
+    from hil import registry
+
+    claims = load_claims(ROOT / DEFAULT_CLAIMS)
+    assert [c.name for c in claims.calibrations] == ["fbg-shape", "catheter-pcc"]  # in order
+    for cal in claims.calibrations:
+        assert cal.name in registry.names("calibrations")
+        # one of its scenarios loads that very file (ch5-infinity needs fbg-shape through
+        # catheter-pcc, which trains on its shapes)
+        assert any(Path(cal.file).name in (ROOT / "scenarios" / f"{name}.toml").read_text()
+                   for name in cal.scenarios)
+
+
+def test_a_calibration_runs_only_when_needed_and_a_failure_is_said(tmp_path: Path) -> None:
+    text = ('[[calibration]]\nname = "no-such-calibration"\nfile = "{f}"\n'
+            'scenarios = ["s1"]\n')
+    said: list[str] = []
+    made = tmp_path / "made.json"
+    made.write_text("{}")
+    for file, names, calls in ((made, ["s1"], 0), (tmp_path / "gone.json", ["s2"], 0),
+                               (tmp_path / "gone.json", ["s1"], 2)):
+        claims_file = tmp_path / "c.toml"
+        claims_file.write_text(text.format(f=file))
+        said.clear()
+        run_missing_calibrations(load_claims(claims_file).calibrations, names, said.append)
+        assert len(said) == calls  # "missing: running ..." then "failed ...", never raised
+    assert "no-such-calibration failed" in said[1]
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[calibration]]\nname = "x"\nfile = "f"\n')
+    with pytest.raises(HilError, match="calibration 1: expected a table with name, file"):
+        load_claims(bad)
 
 
 @pytest.mark.parametrize(("text", "message"), [
