@@ -16,3 +16,17 @@ from threadpoolctl import threadpool_limits
 def _single_thread_blas() -> Iterator[None]:
     with threadpool_limits(limits=1, user_api="blas"):
         yield
+
+
+_FIRST = ("tests/scenario/", "tests/integration/")
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Scenario and integration tests (the long ones, seconds each) first: under ``-n auto``
+    they then start at once on every worker and the short unit tests fill the gaps, instead of
+    one long test running alone at the end."""
+    def rank(item: pytest.Item) -> int:
+        path = item.nodeid
+        return next((i for i, prefix in enumerate(_FIRST) if path.startswith(prefix)),
+                    len(_FIRST))
+    items.sort(key=rank)  # stable: the files' own order within each group

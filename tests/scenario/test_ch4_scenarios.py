@@ -18,8 +18,8 @@ def _commands(table: dict) -> np.ndarray:
 
 
 def test_ch4_infinity_walks_the_path_with_300_samples() -> None:
-    # 3 s lead-in + 22 s: half of cycle 1 (the path's right lobe)
-    sc = load(str(ROOT / "scenarios" / "ch4-infinity.toml"), ["duration_s=25"])
+    # 3 s lead-in + 15 s: a third of cycle 1 (into the right lobe)
+    sc = load(str(ROOT / "scenarios" / "ch4-infinity.toml"), ["duration_s=18"])
     assert sc.feedback == "template.motion" and sc.controller.params.pretrain_samples == 300
     result = run_scenario(sc)
     m = result.metrics

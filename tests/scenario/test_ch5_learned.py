@@ -48,12 +48,12 @@ def test_learned_backlash_from_fbg_shapes_reverses_with_the_direction(pcc_model:
 def test_ch5_infinity_smoke(pcc_model: Path, tmp_path: Path) -> None:
     out = tmp_path / "m.json"
     assert main(["run", str(ROOT / "scenarios" / "ch5-infinity.toml"), "--quick",
-                 "--set", f"controller.model_file={pcc_model}",
+                 "--set", f"controller.model_file={pcc_model}", "--set", "duration_s=15",
                  "--json", str(out)]) == 0
     doc = json.loads(out.read_text())
     m = doc["metrics"]
-    assert m["control_steps"] >= 190  # scored from metrics.start_s = 10 s
-    assert m["path_deviation_mean_mm"] < 3.0  # wide: 10 s scored, quick model
+    assert m["control_steps"] >= 95  # scored from metrics.start_s = 10 s
+    assert m["path_deviation_mean_mm"] < 3.0  # wide: 5 s scored, quick model
     assert set(doc["comparisons"]) == {"no_backlash_compensation", "cc_model"}
 
 

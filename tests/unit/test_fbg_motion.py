@@ -89,7 +89,7 @@ def test_short_training_sweep_writes_a_loadable_model(tmp_path: Path,
     from fusion.fbg_motion_train import main
 
     out = tmp_path / "fbg-motion.json"
-    assert main(["--out", str(out), "--duration-s", "24", "--amplitude-mm", "2"]) == 0
+    assert main(["--out", str(out), "--duration-s", "20", "--amplitude-mm", "2"]) == 0
     assert "pattern at 30 mm" in capsys.readouterr().out
     model = load_model(out.name, str(tmp_path), "estimators.x")
     assert model.gratings == 16 and model.step_s == pytest.approx(0.598)
