@@ -4,7 +4,7 @@ Each control step k (triggered by a new target, 20 Hz in §6.6.3):
 
     dp*(k)   = p_target(k) - p(k)                                   desired displacement
     learn    x = [u(k-1), dz(k)],  y = dp_e(k) = dp*(k-1) - dp_r(k)  (Eq. 6.42, §6.5.2)
-    compensate (k > N_c):  dp~* = dp* + dp_e_hat * |dp*|            (Eq. 6.43)
+    compensate (k > N_c, t >= compensate_from_s):  dp~* = dp* + dp_e_hat * |dp*|  (Eq. 6.43)
     du       = J+ dp~* + (I - J+ J) beta (u0 - u(k))                (Eq. 6.39, ``cc_step``)
     u(k+1)   = u(k) + Kp du,  bounded by ``max_step`` and the limits (Eq. 6.40)
 
@@ -78,6 +78,9 @@ class HybridParams:
     """N_r^max: the GP keeps the newest n_max samples (the oldest is dropped)."""
     n_c: int = 100
     """N_c (<= n_max): samples collected under CC control before compensation starts."""
+    compensate_from_s: float = 0.0
+    """Compensation also waits until this simulated time (s): §6.6.4 runs the whole first cycle
+    under CC control while the GP collects data, and compensates from cycle 2 on."""
     refit_every: int = 100
     """Steps between marginal-likelihood fits of the kernel hyperparameters."""
     refit_max_iter: int = 30
@@ -105,6 +108,9 @@ class HybridParams:
             raise ValueError(f"n_max must be >= 2, got {self.n_max}")
         if not 1 <= self.n_c <= self.n_max:
             raise ValueError(f"n_c must be in [1, n_max={self.n_max}], got {self.n_c}")
+        if not (self.compensate_from_s >= 0 and math.isfinite(self.compensate_from_s)):
+            raise ValueError(f"compensate_from_s must be a time >= 0 s, got "
+                             f"{self.compensate_from_s}")
         if self.refit_every < 1 or self.refit_max_iter < 1:
             raise ValueError("refit_every and refit_max_iter must be >= 1")
         if self.error_gain < 0:
@@ -321,7 +327,8 @@ class HybridNode(Node):
         self._maybe_fit_spline(st, u, pos)
         st["last"] = (u.copy(), pos, dp_star)
         dp_cmd = dp_star
-        st["compensating"] = p.compensate and gp.n_added >= p.n_c
+        st["compensating"] = (p.compensate and gp.n_added >= p.n_c
+                              and ctx.time_s >= p.compensate_from_s)
         if st["compensating"]:  # Eq. 6.43, queried with the motion this step is to make
             dp_e = gp.predict(np.concatenate([u, p.kp * dp_star]))
             dp_cmd = dp_star + p.error_gain * dp_e * float(np.linalg.norm(dp_star))

@@ -1,4 +1,5 @@
-"""``hil bench sim``: how fast the simulator runs the ch3 scenarios, and where the time goes.
+"""``hil bench sim``: how fast the simulator runs the ch3 scenarios and ch6-elephant (every
+device, SLAM, the ELM, GTSAM and the hybrid controller in one loop), and where the time goes.
 
 For each scenario (and variant) it runs three times in simulated time with the scenario's seed:
 
@@ -11,8 +12,10 @@ For each scenario (and variant) it runs three times in simulated time with the s
 It then replays that log on a fresh plant with no other node (the plant model stepped alone,
 as in the run) and reports the overhead of the engine, devices and trace on top of it:
 ``(clean wall - plant alone - controller) / plant alone``. The controller is the algorithm
-under test, not overhead. Targets are for the users' reference machine (2-core 2.0 GHz);
-``--speed-ratio`` scales them to this machine (about 3.4 here, measured from `make demo`).
+under test, not overhead. For ch6-elephant, whose cost vision sets, it also prints camera
+rendering + VO against everything else (``VISION_NODES``). Targets are for the users'
+reference machine (2-core 2.0 GHz); ``--speed-ratio`` scales them to this machine (about 3.4
+here, measured from `make demo`).
 """
 
 from __future__ import annotations
@@ -45,7 +48,13 @@ RUNS: tuple[tuple[str, str, float], ...] = (
     ("ch3-cc-circle", "", 0.0),
     ("ch3-cc-circle", "realistic_plant", 10.0),
     ("ch3-cc-circle-drives", "", 5.0),
+    ("ch6-elephant", "", 2.0),
 )
+#: Scenarios whose cost is set by vision: the nodes that render the camera's frames (emulator:
+#: render + JPEG encode), receive them (driver: MJPEG decode) and run VO/SLAM on them. The
+#: bench prints their time against everything else, which may cost VISION_OVERHEAD_TARGET on top.
+VISION_NODES: dict[str, tuple[str, ...]] = {"ch6-elephant": ("camera_emulator", "camera", "slam")}
+VISION_OVERHEAD_TARGET = 0.30
 #: The engine, devices and trace may cost this fraction on top of the plant alone.
 OVERHEAD_TARGET = 0.30
 #: The rerun recording (``hil run --rrd``) may add this fraction to the run time ...
@@ -110,6 +119,14 @@ class SimFigures:
         (the profiler's own cost inflates every node alike, so shares are what carry over)."""
         total = self.profile.total_s()
         return self.cpu_s * self.profile.by_node().get(CONTROLLER, 0.0) / total if total else 0.0
+
+    def vision_s(self, nodes: tuple[str, ...]) -> tuple[float, float]:
+        """(camera rendering + VO, everything else) CPU s of the clean run, by the profiled
+        run's shares of ``nodes`` (as ``controller_s``)."""
+        by_node = self.profile.by_node()
+        total = sum(by_node.values())
+        share = sum(by_node.get(n, 0.0) for n in nodes) / total if total else 0.0
+        return self.cpu_s * share, self.cpu_s * (1.0 - share)
 
     @property
     def overhead(self) -> float:
@@ -290,9 +307,26 @@ def main(argv: list[str]) -> int:
                   "that is not shared gives; targets are judged on it). overhead = (CPU - plant "
                   "alone - controller) / plant alone: the engine, devices, task and trace on top "
                   "of the run's plant log replayed on a fresh plant with no other node.")
+    for f in figures:
+        _print_vision(console, f, args.speed_ratio)
     if args.recording_s > 0:
         _print_recording(console, args.recording_s, args.repeat)
     return 0
+
+
+def _print_vision(console: Console, f: SimFigures, speed_ratio: float) -> None:
+    """Camera rendering + VO vs the rest, for the scenarios of VISION_NODES."""
+    nodes = VISION_NODES.get(f.label.split(" [")[0])
+    if not nodes:
+        return
+    vision, rest = f.vision_s(nodes)
+    ratio = rest / max(vision, 1e-9)
+    ok = "ok" if ratio <= VISION_OVERHEAD_TARGET else f"> {VISION_OVERHEAD_TARGET:.0%}"
+    console.print(f"{escape(f.label)}: camera rendering + VO ({', '.join(nodes)}) "
+                  f"{vision:.2f} s CPU, alone {f.simulated_s / max(vision, 1e-9):.1f}x RT here "
+                  f"({f.simulated_s / max(vision, 1e-9) / speed_ratio:.1f}x on the reference); "
+                  f"everything else {rest:.2f} s = {ratio:.0%} on top ({ok}, target <= "
+                  f"{VISION_OVERHEAD_TARGET:.0%})")
 
 
 def _print_recording(console: Console, duration_s: float, repeat: int) -> None:

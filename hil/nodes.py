@@ -17,7 +17,8 @@ class ReferenceNode(Node):
     """Publishes the current target at ``rate_hz``: moving along the path, or waypoint by waypoint.
 
     Moving: the target advances at constant speed along the polyline's arc length, one cycle per
-    ``period_s``; after the last cycle it holds the end point. Waypoints: each point is held for
+    ``period_s``, after holding the first point for ``approach_s``; after the last cycle it holds
+    the end point. Waypoints: each point is held for
     ``dwell_s``.
     """
 
@@ -40,6 +41,7 @@ class ReferenceNode(Node):
         if spec.mode == "waypoints":
             k = min(int(t_s // spec.dwell_s), n * spec.cycles - 1)
             return self.path_mm[k % n], k % n, k // n
+        t_s = max(t_s - spec.approach_s, 0.0)  # the approach holds the first point, cycle 1
         cycle = int(t_s // spec.period_s)
         if cycle >= spec.cycles:
             return self._walk[-1], n - 1 if not self.closed else 0, spec.cycles - 1

@@ -86,6 +86,10 @@ class ReferenceSpec:
     """Time the target holds each point, mode waypoints (s)."""
     cycles: int = 1
     """Number of times the path is followed."""
+    approach_s: float = 0.0
+    """Mode moving: the target holds the path's first point this long before it starts to move
+    (s), so that the tip can reach the path; the hold counts as part of cycle 1 (§6.6.4: 200
+    steps more in the first cycle for the approach from the straight robot)."""
     rate_hz: float = 20.0
     """Rate the target is published at (Hz); each new target triggers a control step."""
 
@@ -100,6 +104,8 @@ class ReferenceSpec:
             raise ParamError("points", "an integer >= 2", self.points)
         if self.cycles < 1:
             raise ParamError("cycles", "an integer >= 1", self.cycles)
+        if not (self.approach_s >= 0 and math.isfinite(self.approach_s)):
+            raise ParamError("approach_s", "a time >= 0 s", self.approach_s)
 
 
 @dataclass(frozen=True)

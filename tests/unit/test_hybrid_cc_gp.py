@@ -170,3 +170,15 @@ def test_bad_parameters_are_refused() -> None:
         HybridParams(n_c=300, n_max=200)
     with pytest.raises(ValueError, match="kp"):
         HybridParams(kp=0.0)
+
+
+def test_compensation_waits_for_compensate_from_s() -> None:
+    """§6.6.4: the whole first cycle is CC even after N_c samples; compensation from then on."""
+    base = dict(kp=0.1, n_c=20, n_max=80, refit_every=40, max_step=(50.0,) * 3)
+    waiting = _close_loop(HybridParams(**base, compensate_from_s=2.5), 50)  # t = 2.45 s at the end
+    cc = _close_loop(HybridParams(**base, compensate=False), 50)
+    np.testing.assert_array_equal(np.array(waiting.commands), np.array(cc.commands))
+    assert not waiting.state["compensating"]
+    assert _close_loop(HybridParams(**base, compensate_from_s=2.5), 52).state["compensating"]
+    with pytest.raises(ValueError, match="compensate_from_s"):
+        HybridParams(compensate_from_s=-1.0)
