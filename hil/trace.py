@@ -27,12 +27,13 @@ class Recording:
     def __init__(self, prefixes: list[str]) -> None:
         self.prefixes = prefixes
         self.t_s: list[float] = []
-        self.rows: dict[str, list[Message | None]] = {p: [] for p in prefixes}
+        self.rows: dict[str, list[Message | _Traced | None]] = {p: [] for p in prefixes}
 
     def append(self, t_s: float, messages: list[Message | None]) -> None:
         self.t_s.append(t_s)
         for prefix, msg in zip(self.prefixes, messages, strict=True):
-            self.rows[prefix].append(msg)
+            self.rows[prefix].append(_Traced.of(msg) if msg is not None and
+                                     type(msg).trace_exclude else msg)
 
     def table(self) -> Table:
         """Columns ``t_s`` then each prefix's fields, in prefix order."""
@@ -42,7 +43,24 @@ class Recording:
         return out
 
 
-def _stack(prefix: str, msgs: list[Message | None]) -> Table:
+class _Traced:
+    """The traced fields of a message with excluded ones (a camera frame's image): a row must
+    not keep the excluded data alive (a 20 Hz camera would hold every frame, ~18 MB/s)."""
+
+    def __init__(self, msg_type: type[Message], fields: dict[str, object]) -> None:
+        self.msg_type = msg_type
+        self.__dict__.update(fields)
+
+    @classmethod
+    def of(cls, msg: Message) -> _Traced:
+        return cls(type(msg), {n: msg.__dict__.get(n) for n in traced_fields(type(msg))})
+
+
+def _msg_type(m: Message | _Traced) -> type[Message]:
+    return m.msg_type if isinstance(m, _Traced) else type(m)
+
+
+def _stack(prefix: str, msgs: list[Message | _Traced | None]) -> Table:
     """One prefix's columns over the rows, field by field (rows without a value are NaN).
 
     The common case, a field of one numeric shape in every message, is one ``np.stack``; a
@@ -50,7 +68,7 @@ def _stack(prefix: str, msgs: list[Message | None]) -> Table:
     """
     present = [i for i, m in enumerate(msgs) if m is not None]
     kept = [m for m in msgs if m is not None]
-    names = dict.fromkeys(n for t in dict.fromkeys(type(m) for m in kept)
+    names = dict.fromkeys(n for t in dict.fromkeys(_msg_type(m) for m in kept)
                           for n in traced_fields(t))
     cols: Table = {}
     for name in names:

@@ -133,3 +133,22 @@ def test_recording_keeps_fields_whose_shape_changes() -> None:
     np.testing.assert_array_equal(t["dev.position[0]"], [np.nan, 1.0, 3.0])
     np.testing.assert_array_equal(t["dev.position[2]"], [np.nan, np.nan, 5.0])
     np.testing.assert_array_equal(t["dev.t_sample_s"], [np.nan, 0.1, 0.2])
+
+
+def test_recording_does_not_keep_excluded_fields_alive() -> None:
+    """A camera frame's image is not traced, so the trace must not hold every frame."""
+    import gc
+    import weakref
+
+    from devices.camera.messages import CameraFrame
+    from hil.trace import Recording
+
+    rec = Recording(["dev"])
+    frame = CameraFrame(t_sample_s=0.05, image=np.zeros((48, 64, 3), np.uint8), frame_counter=7)
+    image = weakref.ref(frame.image)
+    rec.append(0.05, [frame])
+    del frame
+    gc.collect()
+    assert image() is None
+    t = rec.table()
+    assert t["dev.frame_counter"][0] == 7 and t["dev.t_sample_s"][0] == 0.05
