@@ -17,8 +17,8 @@ class ReferenceNode(Node):
     """Publishes the current target at ``rate_hz``: moving along the path, or waypoint by waypoint.
 
     Moving: the target advances at constant speed along the polyline's arc length, one cycle per
-    ``period_s``, after holding the first point for ``approach_s``; after the last cycle it holds
-    the end point. Waypoints: each point is held for
+    ``period_s`` (cycle 1 ``approach_s`` longer); after the last cycle it holds where it ended.
+    Waypoints: each point is held for
     ``dwell_s``.
     """
 
@@ -41,15 +41,25 @@ class ReferenceNode(Node):
         if spec.mode == "waypoints":
             k = min(int(t_s // spec.dwell_s), n * spec.cycles - 1)
             return self.path_mm[k % n], k % n, k // n
-        t_s = max(t_s - spec.approach_s, 0.0)  # the approach holds the first point, cycle 1
+        if spec.approach_s:  # the walk as below; cycle 1 holds the approach too
+            t_walk = min(t_s, spec.approach_s + spec.cycles * spec.period_s)
+            cycle = min(max(int((t_walk - spec.approach_s) // spec.period_s), 0),
+                        spec.cycles - 1)
+            s = (t_walk / spec.period_s - int(t_walk // spec.period_s)) * self._s[-1]
+            pos, index = self._point(s)
+            return pos, index, cycle
         cycle = int(t_s // spec.period_s)
         if cycle >= spec.cycles:
             return self._walk[-1], n - 1 if not self.closed else 0, spec.cycles - 1
         s = (t_s / spec.period_s - cycle) * self._s[-1]
+        pos, index = self._point(s)
+        return pos, index, cycle
+
+    def _point(self, s: float) -> tuple[NDArray[np.float64], int]:
+        """(position (3,) mm, path index) at arc length ``s`` mm along the walk."""
         i = int(np.clip(np.searchsorted(self._s, s, side="right") - 1, 0, len(self._s) - 2))
         f = (s - self._s[i]) / max(self._s[i + 1] - self._s[i], 1e-12)
-        pos = self._walk[i] * (1 - f) + self._walk[i + 1] * f
-        return pos, i % n, cycle
+        return self._walk[i] * (1 - f) + self._walk[i + 1] * f, i % len(self.path_mm)
 
     def _tick(self, ctx: Context) -> None:
         pos, index, cycle = self.target_at(ctx.time_s)

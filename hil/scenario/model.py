@@ -87,9 +87,10 @@ class ReferenceSpec:
     cycles: int = 1
     """Number of times the path is followed."""
     approach_s: float = 0.0
-    """Mode moving: the target holds the path's first point this long before it starts to move
-    (s), so that the tip can reach the path; the hold counts as part of cycle 1 (§6.6.4: 200
-    steps more in the first cycle for the approach from the straight robot)."""
+    """Mode moving: cycle 1 lasts this much longer (s), for the approach onto the path. The
+    target walks from t = 0 as always; cycles are counted from approach_s on, so each later
+    cycle is one full lap starting approach_s into the path, and the walk ends after
+    approach_s + cycles x period_s (§6.6.4: cycle 1 = 1500 path steps + 200 more)."""
     rate_hz: float = 20.0
     """Rate the target is published at (Hz); each new target triggers a control step."""
 
