@@ -86,6 +86,11 @@ class ReferenceSpec:
     """Time the target holds each point, mode waypoints (s)."""
     cycles: int = 1
     """Number of times the path is followed."""
+    approach_s: float = 0.0
+    """Mode moving: cycle 1 lasts this much longer (s), for the approach onto the path. The
+    target walks from t = 0 as always; cycles are counted from approach_s on, so each later
+    cycle is one full lap starting approach_s into the path, and the walk ends after
+    approach_s + cycles x period_s (§6.6.4: cycle 1 = 1500 path steps + 200 more)."""
     rate_hz: float = 20.0
     """Rate the target is published at (Hz); each new target triggers a control step."""
 
@@ -100,6 +105,8 @@ class ReferenceSpec:
             raise ParamError("points", "an integer >= 2", self.points)
         if self.cycles < 1:
             raise ParamError("cycles", "an integer >= 1", self.cycles)
+        if not (self.approach_s >= 0 and math.isfinite(self.approach_s)):
+            raise ParamError("approach_s", "a time >= 0 s", self.approach_s)
 
 
 @dataclass(frozen=True)
