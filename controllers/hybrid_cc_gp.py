@@ -32,7 +32,6 @@ are binned against that chamber's stepper position. No calibration file, no plan
 from __future__ import annotations
 
 import math
-import warnings
 from collections import deque
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -42,11 +41,9 @@ from numpy.typing import NDArray
 from scipy.interpolate import CubicSpline
 from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import minimize
-from sklearn.exceptions import ConvergenceWarning
-from sklearn.gaussian_process import GaussianProcessRegressor
-from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Kernel, WhiteKernel
 
 from controllers.cc_model import MODEL_ACTUATORS, bounded_step, cc_step
+from controllers.lgpr import Hyper, kernel, neg_log_marginal_likelihood, pair_sq_diffs
 from hil import kinematics
 from hil.cc_models import ChamberCCModel, KinematicModel
 from hil.components import AssemblyContext, Controller
@@ -124,10 +121,13 @@ class OnlineGP:
     """GP regression on a sliding window of the newest ``n_max`` samples (§6.5.2).
 
     The posterior is refactorised after every ``add`` (exact GP on the window, a Cholesky
-    factorisation when next asked to predict); the kernel
-    (signal variance x ARD RBF + white noise) is refitted by maximising the log marginal
-    likelihood every ``refit_every`` samples, with ``max_iter`` L-BFGS-B iterations at most.
-    Inputs are divided by ``input_scale`` so that the length-scale bounds fit every column.
+    factorisation when next asked to predict); the kernel (signal variance x ARD RBF + white
+    noise, one kernel for the 3 outputs, outputs standardised) is refitted by maximising the log
+    marginal likelihood every ``refit_every`` samples, warm-started from the last fit, with
+    ``max_iter`` L-BFGS-B iterations at most (analytic gradient, `lgpr.neg_log_marginal_
+    likelihood`). Inputs are divided by ``input_scale`` so that the length-scale bounds fit
+    every column. Bounds: signal variance 1e-3..1e3, lengths 1e-2..1e2, noise variance
+    1e-5..10 (standardised units).
     """
 
     def __init__(self, n_inputs: int, n_max: int, refit_every: int, max_iter: int,
@@ -136,8 +136,11 @@ class OnlineGP:
         self.input_scale = np.asarray(input_scale, dtype=float)
         self.x: deque[FloatArray] = deque(maxlen=n_max)
         self.y: deque[FloatArray] = deque(maxlen=n_max)
-        self.kernel: Kernel = ConstantKernel(1.0, (1e-3, 1e3)) * RBF(
-            np.ones(n_inputs), (1e-2, 1e2)) + WhiteKernel(0.1, (1e-5, 1e1))
+        # theta = log(signal std, lengths, noise std): variance 1, lengths 1, noise var 0.1
+        self.theta = Hyper(1.0, np.ones(n_inputs), math.sqrt(0.1)).theta()
+        self.bounds = ([(0.5 * math.log(1e-3), 0.5 * math.log(1e3))]
+                       + [(math.log(1e-2), math.log(1e2))] * n_inputs
+                       + [(0.5 * math.log(1e-5), 0.5 * math.log(1e1))])
         self.n_added = 0
         self.n_fits = 0
         self._posterior: tuple[FloatArray, FloatArray, FloatArray, FloatArray] | None = None
@@ -145,11 +148,10 @@ class OnlineGP:
     def __len__(self) -> int:
         return len(self.x)
 
-    def _optimizer(self, obj_func: Any, initial_theta: FloatArray,
-                   bounds: FloatArray) -> tuple[FloatArray, float]:
-        res = minimize(obj_func, initial_theta, jac=True, bounds=bounds, method="L-BFGS-B",
-                       options={"maxiter": self.max_iter})
-        return res.x, float(res.fun)
+    @property
+    def hyper(self) -> Hyper:
+        """The kernel's current hyperparameters (standardised outputs, scaled inputs)."""
+        return Hyper.from_theta(self.theta)
 
     def add(self, x: FloatArray, y: FloatArray) -> None:
         """Append one sample (the oldest beyond n_max is dropped); refit the kernel when due."""
@@ -158,21 +160,27 @@ class OnlineGP:
         self.n_added += 1
         self._posterior = None
         if len(self.x) >= 2 and (self.n_fits == 0 or self.n_added % self.refit_every == 0):
-            gp = GaussianProcessRegressor(self.kernel, optimizer=self._optimizer,
-                                          normalize_y=True)
-            with warnings.catch_warnings():  # a length scale at its bound = an irrelevant input
-                warnings.simplefilter("ignore", ConvergenceWarning)
-                gp.fit(np.array(self.x), np.array(self.y))
-            self.kernel = gp.kernel_
+            xs, ys = np.array(self.x), self._standardised()[0]
+            res = minimize(neg_log_marginal_likelihood, self.theta, args=(xs, ys,
+                           pair_sq_diffs(xs)), jac=True, method="L-BFGS-B", bounds=self.bounds,
+                           options={"maxiter": self.max_iter})
+            if np.all(np.isfinite(res.x)):
+                self.theta = np.asarray(res.x, dtype=float)
             self.n_fits += 1
 
-    def _factorise(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        """Window inputs, Cholesky-solved weights and the output mean / std (normalised y)."""
-        x, y = np.array(self.x), np.array(self.y)
+    def _standardised(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The window's outputs standardised per column, with their mean and std."""
+        y = np.array(self.y)
         mu, sd = y.mean(axis=0), y.std(axis=0)
         sd = np.where(sd > 0, sd, 1.0)
-        k = self.kernel(x) + 1e-10 * np.eye(len(x))
-        alpha = cho_solve(cho_factor(k, lower=True), (y - mu) / sd)
+        return (y - mu) / sd, mu, sd
+
+    def _factorise(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Window inputs, Cholesky-solved weights and the output mean / std."""
+        x, h = np.array(self.x), self.hyper
+        y, mu, sd = self._standardised()
+        k = kernel(x, x, h) + (h.noise_std ** 2 + 1e-10) * np.eye(len(x))
+        alpha = cho_solve(cho_factor(k, lower=True), y)
         return x, alpha, mu, sd
 
     def predict(self, x: FloatArray) -> FloatArray:
@@ -183,7 +191,7 @@ class OnlineGP:
         if self._posterior is None:
             self._posterior = self._factorise()
         xs, alpha, mu, sd = self._posterior
-        kq = self.kernel((np.asarray(x, dtype=float) / self.input_scale)[None], xs)
+        kq = kernel((np.asarray(x, dtype=float) / self.input_scale)[None], xs, self.hyper)
         return np.asarray(mu + sd * (kq @ alpha)[0])
 
 

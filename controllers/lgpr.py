@@ -82,6 +82,8 @@ def neg_log_marginal_likelihood(theta: FloatArray, x: FloatArray, y: FloatArray,
                                 sq_diffs: FloatArray | None = None) -> tuple[float, FloatArray]:
     """-log p(y | X, theta) and its gradient in theta = log(sigma_s, l_1..l_d, sigma_n).
 
+    ``y`` (n,) or (n, m): m outputs with the one kernel (their NLLs and gradients add up).
+
     ``sq_diffs`` is `pair_sq_diffs(x)`, passed in by the optimiser so each evaluation costs one
     matrix-vector product for the kernel, a Cholesky factor and its inverse (LAPACK potri).
     """
@@ -96,12 +98,14 @@ def neg_log_marginal_likelihood(theta: FloatArray, x: FloatArray, y: FloatArray,
     except np.linalg.LinAlgError:
         return 1e25, np.zeros_like(theta)
     alpha = cho_solve((chol, True), y)
-    nll = 0.5 * y @ alpha + np.log(np.diag(chol)).sum() + 0.5 * n * math.log(2 * math.pi)
+    m = 1 if y.ndim == 1 else y.shape[1]  # outputs sharing the kernel: their NLLs add up
+    data_fit = 0.5 * y @ alpha if y.ndim == 1 else 0.5 * float(np.sum(y * alpha))
+    nll = data_fit + m * np.log(np.diag(chol)).sum() + 0.5 * n * m * math.log(2 * math.pi)
     k_inv, info = dpotri(chol, lower=1)
     if info != 0:
         return 1e25, np.zeros_like(theta)
     k_inv = np.tril(k_inv) + np.tril(k_inv, -1).T  # potri fills the lower triangle only
-    w = np.outer(alpha, alpha) - k_inv
+    w = np.outer(alpha, alpha) - k_inv if y.ndim == 1 else alpha @ alpha.T - m * k_inv
     wk = w * kf
     grad = np.empty_like(theta)
     grad[0] = -np.sum(wk)

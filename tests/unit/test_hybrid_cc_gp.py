@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 import pytest
 from sklearn.gaussian_process import GaussianProcessRegressor
+from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 
 from controllers.hybrid_cc_gp import (
     HybridNode,
@@ -16,6 +17,7 @@ from controllers.hybrid_cc_gp import (
     fit_length_splines,
     tip_to_elongations,
 )
+from controllers.lgpr import neg_log_marginal_likelihood
 from hil import kinematics
 from hil.cc_models import ChamberCCModel
 from hil.messages import ActuatorCommand, Target, TipPose
@@ -23,9 +25,8 @@ from hil.messages import ActuatorCommand, Target, TipPose
 
 def _batch_mean(gp: OnlineGP, x: np.ndarray, y: np.ndarray, xq: np.ndarray) -> np.ndarray:
     """Posterior mean of a GP fitted in one batch on (x, y), written out: the reference."""
-    params = gp.kernel.get_params()
-    amp, ell = params["k1__k1__constant_value"], params["k1__k2__length_scale"]
-    noise = params["k2__noise_level"]
+    h = gp.hyper
+    amp, ell, noise = h.signal_std ** 2, h.lengths, h.noise_std ** 2
     xs, qs = x / gp.input_scale, xq / gp.input_scale
 
     def rbf(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -63,18 +64,34 @@ def test_online_gp_equals_a_batch_gp_on_its_window_and_drops_the_oldest() -> Non
     assert not np.allclose(_batch_mean(gp, x, y, xq), want, atol=1e-3)
 
 
-def test_hyperparameters_raise_the_marginal_likelihood() -> None:
+def test_hyperparameters_raise_the_marginal_likelihood_that_sklearn_computes() -> None:
+    """The fit maximises the log marginal likelihood of the 3 standardised outputs under one
+    kernel: the same function as scikit-learn's GaussianProcessRegressor (C x RBF(ARD) +
+    White, normalize_y), which serves as the reference here."""
     x, y = _data(100)
     gp = OnlineGP(6, n_max=200, refit_every=100, max_iter=30,
                   input_scale=np.array([1500.0] * 3 + [1.0] * 3))
-    initial = gp.kernel
+    initial = gp.theta.copy()
     for xi, yi in zip(x, y, strict=True):
         gp.add(xi, yi)
     assert gp.n_fits == 2  # at the first two samples, then at the 100th
-    fixed = GaussianProcessRegressor(initial, optimizer=None, normalize_y=True)
-    fixed.fit(np.array(gp.x), np.array(gp.y))
-    assert fixed.log_marginal_likelihood(gp.kernel.theta) > \
-        fixed.log_marginal_likelihood_value_ + 10
+    kern = ConstantKernel(1.0, (1e-3, 1e3)) * RBF(np.ones(6), (1e-2, 1e2)) + \
+        WhiteKernel(0.1, (1e-5, 1e1))
+    ref = GaussianProcessRegressor(kern, optimizer=None, normalize_y=True)
+    ref.fit(np.array(gp.x), np.array(gp.y))
+
+    def sk_theta(theta: np.ndarray) -> np.ndarray:  # log std -> sklearn's log variance
+        return np.concatenate([[2 * theta[0]], theta[1:-1], [2 * theta[-1]]])
+
+    ys = (np.array(gp.y) - np.array(gp.y).mean(0)) / np.array(gp.y).std(0)
+    for theta in (initial, gp.theta):
+        ours, grad = neg_log_marginal_likelihood(theta, np.array(gp.x), ys)
+        sk, sk_grad = ref.log_marginal_likelihood(sk_theta(theta), eval_gradient=True)
+        assert -ours == pytest.approx(sk, rel=1e-9)
+        chain = np.concatenate([[2.0], np.ones(6), [2.0]])  # d/dlog std = 2 d/dlog var
+        np.testing.assert_allclose(-grad, sk_grad * chain, rtol=1e-6, atol=1e-6)
+    assert ref.log_marginal_likelihood(sk_theta(gp.theta)) > \
+        ref.log_marginal_likelihood(sk_theta(initial)) + 10
 
 
 class _Ctx:
