@@ -30,6 +30,7 @@ from typing import Any
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
+from threadpoolctl import threadpool_limits
 
 from hil.clock import SimClock
 from hil.graph import GraphBuilder
@@ -281,8 +282,11 @@ def main(argv: list[str]) -> int:
         if args.only and args.only not in label:
             continue
         console.print(f"running {escape(label)} ...")
-        figures.append(measure(name, variant, target, args.overrides, eager=not args.no_eager,
-                               repeat=args.repeat))
+        # BLAS on one thread, as `hil run` (hil.run): OpenBLAS threads spinning on the small
+        # matrices of the GP controllers and fusers only burn a shared machine's cores
+        with threadpool_limits(limits=1, user_api="blas"):
+            figures.append(measure(name, variant, target, args.overrides,
+                                   eager=not args.no_eager, repeat=args.repeat))
     for f in figures:
         _breakdown(console, f)
     t = Table(title=f"simulator speed (targets x{args.speed_ratio:g} for this machine)")
@@ -310,7 +314,8 @@ def main(argv: list[str]) -> int:
     for f in figures:
         _print_vision(console, f, args.speed_ratio)
     if args.recording_s > 0:
-        _print_recording(console, args.recording_s, args.repeat)
+        with threadpool_limits(limits=1, user_api="blas"):
+            _print_recording(console, args.recording_s, args.repeat)
     return 0
 
 
