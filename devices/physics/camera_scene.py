@@ -38,8 +38,8 @@ black:
   lines are a short line kernel and a comb of whole-pixel shifted copies (step doubling); on
   the liver's coarse grid they rotate into a canvas sampled every 1.5 px along the motion,
   box-average, rotate back;
-* sensor noise: Gaussian, ``noise_std_dn`` (8-bit digital numbers): a window of a fixed noise
-  tile at an offset and sign drawn from the caller's rng.
+* sensor noise: Gaussian, ``noise_std_dn`` (8-bit digital numbers): a contiguous run of a fixed
+  flat noise tile at an offset and sign drawn from the caller's rng.
 
 Images are (H, W, 3) uint8 BGR (OpenCV order); the pipeline is uint8, so values saturate at 255
 before the blur (and before the hand's soft edge where the horizon is in view). Pure
@@ -50,7 +50,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import cache
+from functools import cache, lru_cache
 
 import cv2
 import numpy as np
@@ -69,6 +69,7 @@ SCENE_DISTANCE_MM: dict[str, float] = {"lego": 150.0, "liver": 30.0, "pattern": 
 EXPOSED_WHERE_PLACED = frozenset({"pattern"})
 #: Skin tone (BGR reflectance) of the occluding hand.
 SKIN_BGR = np.array((0.55, 0.68, 0.88), np.float32)
+SKIN_TUPLE = tuple(float(b) for b in SKIN_BGR)
 #: Colour (BGR) of the external LED: white-blue.
 LED_BGR = (1.0, 0.97, 0.92)
 #: Ambient light as a fraction of the tip LED at the nominal distance.
@@ -89,12 +90,16 @@ BLUR_SAMPLE_PX = 1.5
 #: Longest short line (px) a long (non-splat) blur is built from: the rest is a comb of
 #: whole-pixel shifted copies (about 5 filter2D taps plus one image add per doubling).
 COMB_SEGMENT_PX = 6.0
+#: Splatted line-kernel cells with less weight than this many of its samples are dropped.
+SPLAT_MIN_SAMPLES = 0.5
 #: Mip levels below the full-resolution texture.
 MIP_LEVELS = 4
 #: Step (px) of the coarse grid the smooth shading of flat textures is computed on.
 SHADING_STEP_PX = 4
-#: Extra rows / columns of the sensor-noise tile: the range of the per-frame offsets.
-NOISE_PAD_PX = 256
+#: Extra values of the flat sensor-noise tiles: the range of the per-frame offsets (with the
+#: sign, 262146 distinct noise frames: at 30 fps two frames within a second share their noise
+#: with probability 0.2 %, and then only as a shifted copy).
+NOISE_PAD = 1 << 17
 #: Rays with a smaller z component (per unit tip-frame z) never reach the plane: black.
 RAY_DZ_MIN = 1e-6
 
@@ -213,15 +218,16 @@ class _Grid:
 
 
 @cache
-def _noise_tiles(std_dn: float, height_px: int, width_px: int) -> tuple[Image, Image]:
+def _noise_tiles(std_dn: float, n_values: int) -> tuple[Image, Image]:
     """Rounded Gaussian sensor noise (std ``std_dn``) split as (positive part, negative part).
 
-    One tile (H + pad, W + pad, 3) from a fixed seed; a frame's noise is a window of it at an
-    offset (and sign) drawn from the caller's rng, so frames stay independent and seeded.
+    Two flat tiles of ``n_values + NOISE_PAD`` values (an image's worth plus the offset range)
+    from a fixed seed; a frame's noise is the contiguous run at an offset (and sign) drawn from
+    the caller's rng: ``2 * (NOISE_PAD + 1)`` distinct frames of independent per-pixel noise,
+    no float work and no strided reads per frame.
     """
     gen = np.random.default_rng(0x5EED)
-    shape = (height_px + NOISE_PAD_PX, width_px + NOISE_PAD_PX, 3)
-    noise = np.rint(std_dn * gen.standard_normal(shape, dtype=np.float32))
+    noise = np.rint(std_dn * gen.standard_normal(n_values + NOISE_PAD, dtype=np.float32))
     np.clip(noise, -255, 255, out=noise)
     return (np.maximum(noise, 0).astype(np.uint8), np.maximum(-noise, 0).astype(np.uint8))
 
@@ -258,15 +264,27 @@ class _HandLayers:
 
     alpha: F32
     """(h, w) coverage 0..1."""
-    colour: F32
-    """(h, w, 3) BGR colour premultiplied by alpha (DN)."""
+    weight: F32
+    """(h, w) skin brightness premultiplied by alpha (DN per unit of ``SKIN_BGR``)."""
 
     def on_grid(self, size: tuple[int, int]) -> tuple[F32, F32]:
-        """(alpha (h, w, 1)-broadcastable (h, w), colour (h, w, 3)) resampled to ``size``."""
+        """(alpha, weight), both (h, w), resampled to ``size`` (w, h)."""
         if (self.alpha.shape[1], self.alpha.shape[0]) == tuple(size):
-            return self.alpha, self.colour
+            return self.alpha, self.weight
         return (cv2.resize(self.alpha, size, interpolation=cv2.INTER_LINEAR),
-                cv2.resize(self.colour, size, interpolation=cv2.INTER_LINEAR))
+                cv2.resize(self.weight, size, interpolation=cv2.INTER_LINEAR))
+
+
+def _bgr_layer(grey: F32 | None, *tinted: tuple[F32, tuple[float, ...]]) -> F32:
+    """(h, w, 3) BGR layer (DN): ``grey`` on every channel plus each (h, w) layer times its BGR
+    colour (the hand's skin, the LED's white-blue): one merge, no 3-channel products."""
+    channels = []
+    for c in range(3):
+        ch = grey
+        for layer, bgr in tinted:
+            ch = layer * np.float32(bgr[c]) if ch is None else cv2.scaleAdd(layer, bgr[c], ch)
+        channels.append(ch)
+    return cv2.merge(channels)
 
 
 class CameraScene:
@@ -331,7 +349,7 @@ class CameraScene:
         self._grid(self.render_step if self.texture.has_relief else 1)
         self._grid(SHADING_STEP_PX)
         if noise_std_dn > 0:
-            _noise_tiles(float(noise_std_dn), self.camera.height_px, self.camera.width_px)
+            _noise_tiles(float(noise_std_dn), self.camera.height_px * self.camera.width_px * 3)
 
     # -- rendering ---------------------------------------------------------------------------
     def render(self, position_mm: ArrayLike, rotation: ArrayLike, conditions: Conditions,
@@ -355,13 +373,14 @@ class CameraScene:
         # and the blur are as smooth, so they are applied there, before the upsampling.
         on_grid = (self.render_step > 1 and (led is not None or blur)
                    and (led is None or led.radius_px >= 4 * self.render_step))
-        # A flat scene's smooth layers are on a 4x coarser grid: a wide LED goes in there too.
-        led_in = (led if led is not None and self.render_step == 1
-                  and led.radius_px >= 4 * SHADING_STEP_PX else None)
+        # A flat scene's smooth layers are on a 4x coarser grid: a wide LED goes in there too;
+        # a relief scene's goes into the additive layer of its render grid.
+        led_in = (led if led is not None and (on_grid if self.render_step > 1 else
+                                              led.radius_px >= 4 * SHADING_STEP_PX) else None)
         img, drawn = self._shade(c, rot, conditions.gain, hand, led_in, upsample=not on_grid)
         if img.shape[:2] != (self.camera.height_px, self.camera.width_px):
             to_pixel = self._grid(self.render_step).to_pixel
-            if led is not None:
+            if led is not None and led_in is None:
                 img = self._led(img, led, to_pixel)
             if blur and previous is not None:
                 img = self._motion_blur(img, c, rot, previous, conditions.exposure_fraction,
@@ -431,7 +450,8 @@ class CameraScene:
         distance_gain = (self.nominal_distance_mm / h_mm) ** 2  # falloff = this * cos² (<= 4)
         if tex.has_relief:
             img8 = self._shade_relief(albedo, self._normal_mips[level], homography, warp, grid,
-                                      rot, lit_gain, distance_gain, gain, dn_per_albedo, hand)
+                                      rot, lit_gain, distance_gain, gain, dn_per_albedo, hand,
+                                      led)
             if img8.shape[:2] != (out_h, out_w) and (upsample or partial):
                 img8 = cv2.resize(img8, (out_w, out_h), interpolation=cv2.INTER_LINEAR)
         else:
@@ -445,13 +465,14 @@ class CameraScene:
     def _shade_relief(self, albedo: Image, normal_mip: F32, homography: NDArray[np.float64],
                       warp: dict[str, object], grid: _Grid, rot: NDArray[np.float64],
                       lit_gain: float, distance_gain: float, gain: float, dn_per_albedo: float,
-                      hand: _HandLayers | None) -> Image:
+                      hand: _HandLayers | None, led: LedSpot | None = None) -> Image:
         """Texture with relief, on the render grid: ``albedo × diffuse + specular`` (uint8).
 
         ``n . v`` comes from the warped unit normals; the diffuse layer (DN per albedo step) is
         quantised to uint8 at its own scale and multiplied into the uint8 albedo, the specular
         layer (DN) is added: no float pass over the 3-channel image. A hand scales both layers
-        by ``1 - alpha`` and adds its colour to the additive one.
+        by ``1 - alpha`` and adds its colour to the additive one; so does an LED spot (``led``,
+        evaluated at the grid points).
         """
         tex = self.texture
         normal = cv2.warpPerspective(normal_mip, homography, **warp)
@@ -468,9 +489,9 @@ class CameraScene:
         spec_dn: F32 | None = None
         if tex.specular > 0:
             spec_dn = cv2.multiply(lit, _power(n_dot_v, tex.shininess), scale=255.0 * tex.specular)
-        colour: F32 | None = None
+        weight: F32 | None = None
         if hand is not None:  # the hand hides (1 - alpha) of both layers, adds its colour
-            alpha, colour = hand.on_grid(grid.size)
+            alpha, weight = hand.on_grid(grid.size)
             keep = 1.0 - alpha
             diffuse = cv2.multiply(diffuse, keep)
             if spec_dn is not None:
@@ -478,10 +499,13 @@ class CameraScene:
         q = max(float(diffuse.max()), 1e-9) / 255.0
         d8 = cv2.convertScaleAbs(diffuse, alpha=1.0 / q)
         img8 = cv2.multiply(albedo, cv2.cvtColor(d8, cv2.COLOR_GRAY2BGR), scale=q)
-        if colour is not None:
-            if spec_dn is not None:
-                colour = cv2.add(cv2.cvtColor(spec_dn, cv2.COLOR_GRAY2BGR), colour)
-            return cv2.add(img8, cv2.convertScaleAbs(colour))
+        tinted: list[tuple[F32, tuple[float, ...]]] = []
+        if weight is not None:
+            tinted.append((weight, SKIN_TUPLE))
+        if led is not None:
+            tinted.append((_led_grey(led, grid), LED_BGR))
+        if tinted:
+            return cv2.add(img8, cv2.convertScaleAbs(_bgr_layer(spec_dn, *tinted)))
         if spec_dn is not None:
             img8 = cv2.add(img8, cv2.cvtColor(cv2.convertScaleAbs(spec_dn), cv2.COLOR_GRAY2BGR))
         return img8
@@ -505,64 +529,37 @@ class CameraScene:
         diffuse += np.float32(dn_per_albedo * AMBIENT * gain)
         q = max(float(diffuse.max()), 1e-9) / 255.0
         size = (cam.width_px, cam.height_px)
-        alpha = colour = None
+        alpha = weight = None
         if hand is not None:
-            alpha, colour = hand.on_grid(coarse.size)
+            alpha, weight = hand.on_grid(coarse.size)
             diffuse = cv2.multiply(diffuse, 1.0 - alpha)
         d8 = cv2.resize(cv2.convertScaleAbs(diffuse, alpha=1.0 / q), size,
                         interpolation=cv2.INTER_LINEAR)  # grey: upsampled as one channel
         img8 = cv2.multiply(albedo, cv2.cvtColor(d8, cv2.COLOR_GRAY2BGR), scale=q)
-        extra: F32 | None = None  # the additive layer (DN): specular, hand colour
+        extra: F32 | None = None  # the additive layer (DN): specular, hand colour, LED
         if tex.specular > 0:
             spec = cv2.multiply(lit, _power(cos_inc, tex.shininess), scale=255.0 * tex.specular)
             if spec.max() >= 0.5:
-                extra = np.minimum(spec, 255.0).astype(np.float32)
-        if alpha is not None and colour is not None:
-            extra = colour if extra is None else cv2.merge([extra * (1.0 - alpha)] * 3) + colour
+                extra = np.minimum(spec, np.float32(255.0))
+        tinted: list[tuple[F32, tuple[float, ...]]] = []
+        if alpha is not None and weight is not None:
+            if extra is not None:
+                extra = cv2.multiply(extra, 1.0 - alpha)
+            tinted.append((weight, SKIN_TUPLE))
         if led is not None:
-            spot = _led_spot(*_led_profiles(led, coarse.size, coarse.to_pixel))
-            extra = spot if extra is None else cv2.add(
-                extra if extra.ndim == 3 else cv2.merge([extra] * 3), spot)
+            tinted.append((_led_grey(led, coarse), LED_BGR))
+        if tinted:
+            extra = _bgr_layer(extra, *tinted)
         if extra is not None:
             e8 = cv2.resize(cv2.convertScaleAbs(extra), size, interpolation=cv2.INTER_LINEAR)
             img8 = cv2.add(img8, e8 if e8.ndim == 3 else cv2.cvtColor(e8, cv2.COLOR_GRAY2BGR))
         return img8
 
     def _hand_layers(self, occ: Occluder, gain: float) -> _HandLayers:
-        """The hand on a 4x coarser grid: alpha covering exactly ``occ.coverage`` of the cells,
-        Gaussian-softened (the out-of-focus edge of a hand close to the lens, ~6 px), and its
-        colour premultiplied by alpha (DN): bright, smoothly shaded, untextured skin lit by
-        the LED right next to it."""
+        """The hand on a 4x coarser grid (see `_hand_layers_on`); cached per occluder."""
         cam = self.camera
-        h, w = max(cam.height_px // 4, 1), max(cam.width_px // 4, 1)
-        xx, yy = _hand_grid(h, w)
-        size = float(max(h, w))
-        ca, sa = math.cos(occ.angle_rad), math.sin(occ.angle_rad)
-        # s: depth into the image from the entry edge; p: position across the entry edge.
-        s = xx * np.float32(ca / size) + yy * np.float32(sa / size)
-        p = yy * np.float32(ca / size) - xx * np.float32(sa / size)
-        # Finger lobes: the boundary reaches further where the fingers are.
-        shift = 0.05 * math.sin(occ.phase)
-        score = s.copy()
-        for k in range(4):
-            z = (p - np.float32((k - 1.5) * 0.16 + shift)) * np.float32(1 / 0.05)
-            # (exp(-40) ~ 4e-18: capped so the far cells never reach slow float32 denormals)
-            score -= np.float32(0.18) * cv2.exp(-np.minimum(z * z, np.float32(40.0)))
-        if occ.coverage >= 1.0:
-            alpha = np.ones_like(score)
-        else:
-            k_cov = round(occ.coverage * score.size)
-            if k_cov > 0:
-                kth = np.partition(score, k_cov, axis=None)[k_cov]
-                alpha = (score < kth).astype(np.float32)
-            else:
-                alpha = np.zeros_like(s)
-            alpha = cv2.GaussianBlur(alpha, (0, 0), 1.5)
-        s_min = float(s.min())
-        shade = 0.9 - 0.25 * (s - s_min) / max(float(s.max()) - s_min, 1e-6)
-        weight = shade * alpha * np.float32(255.0 * occ.brightness * max(gain, 0.0))
-        colour = cv2.merge([weight * np.float32(b) for b in SKIN_BGR])
-        return _HandLayers(alpha, colour)
+        return _hand_layers_on(max(cam.height_px // 4, 1), max(cam.width_px // 4, 1), occ,
+                               float(gain))
 
     def _occlude(self, img: Image, hand: _HandLayers) -> Image:
         """Blend the hand into a finished image (where it could not go into the shading).
@@ -595,8 +592,8 @@ class CameraScene:
             roi = inner
         m8 = cv2.convertScaleAbs(cv2.resize(hand.alpha[cell], up, interpolation=cv2.INTER_LINEAR),
                                  alpha=255.0)[inner]
-        colour = cv2.resize(cv2.convertScaleAbs(hand.colour[cell]), up,
-                            interpolation=cv2.INTER_LINEAR)[inner]
+        colour = cv2.resize(cv2.convertScaleAbs(_bgr_layer(None, (hand.weight, SKIN_TUPLE))[cell]),
+                            up, interpolation=cv2.INTER_LINEAR)[inner]
         out = img.copy()
         out[roi] = cv2.add(cv2.multiply(img[roi], cv2.merge([255 - m8] * 3), scale=1 / 255),
                            colour)
@@ -636,12 +633,15 @@ class CameraScene:
         if axis[2] <= 1e-6:
             return img
         point = c + axis * (self.plane_z_mm - c[2]) / axis[2]
-        uv_prev = self.camera.project(point, previous.position_mm, previous.rotation)[0]
-        if not np.all(np.isfinite(uv_prev)):
+        # The point in the previous camera frame (CameraModel.project, inlined): its image
+        # motion to the centre, where it is now.
+        prev_cam = (point - np.asarray(previous.position_mm, float)) @ np.asarray(
+            previous.rotation, float)
+        if not prev_cam[2] > 1e-9:
             return img
-        centre = np.array(self.camera.principal_point_px)
-        motion = (centre - uv_prev) * exposure_fraction  # px during the exposure
-        length = float(np.hypot(*motion))
+        scale = -self.camera.focal_px * exposure_fraction / float(prev_cam[2])
+        motion = prev_cam[:2] * scale  # px during the exposure
+        length = math.hypot(float(motion[0]), float(motion[1]))
         if length < 1.0:
             return img
         k = int(min(MAX_BLUR_PX, 2 * math.ceil(length / 2) + 1))
@@ -653,37 +653,27 @@ class CameraScene:
         return _line_blur(img, motion / length, length, k, splat=True)
 
     def _add_noise(self, img: Image, std_dn: float, rng: np.random.Generator) -> Image:
-        """Add rounded Gaussian noise: a window of a fixed tile at an rng-drawn offset/sign."""
-        h, w = img.shape[:2]
-        pos, neg = _noise_tiles(float(std_dn), h, w)
-        pick = int(rng.integers(2 * (NOISE_PAD_PX + 1) ** 2))
-        sign, pick = divmod(pick, (NOISE_PAD_PX + 1) ** 2)
-        oy, ox = divmod(pick, NOISE_PAD_PX + 1)
+        """Add rounded Gaussian noise: a run of a fixed flat tile at an rng-drawn offset/sign."""
+        n = img.size
+        pos, neg = _noise_tiles(float(std_dn), n)
+        sign, offset = divmod(int(rng.integers(2 * (NOISE_PAD + 1))), NOISE_PAD + 1)
         if sign:
             pos, neg = neg, pos
-        win = (slice(oy, oy + h), slice(ox, ox + w))
-        return cv2.subtract(cv2.add(img, pos[win]), neg[win])
+        out = cv2.add(img, pos[offset:offset + n].reshape(img.shape))
+        return cv2.subtract(out, neg[offset:offset + n].reshape(img.shape), dst=out)
 
 
 _SUM3 = np.ones((1, 3), np.float32)
 
 
 def _power(x: F32, exponent: float) -> F32:
-    """``x ** exponent`` for x >= 0 (float32): repeated squaring for a whole exponent (several
-    times faster than ``cv2.pow`` / exp-log), exp-log otherwise."""
-    n = int(exponent)
-    if n != exponent or not 0 < n <= 1024:
-        with np.errstate(divide="ignore"):
-            return np.exp(np.float32(exponent) * np.log(x))
-    out: F32 | None = None
-    sq = x
-    while True:
-        if n & 1:
-            out = sq if out is None else cv2.multiply(out, sq)
-        n >>= 1
-        if not n:
-            return out if out is not None else np.ones_like(x)
-        sq = cv2.multiply(sq, sq)
+    """``x ** exponent`` for x in [0, 1] (float32) with ``cv2.pow`` (several times faster than
+    repeated squaring or exp-log at these sizes). Bases are floored where the power falls below
+    1e-33 (it never shows, and float32 denormals are ~100x slower)."""
+    if exponent <= 0:
+        return np.ones_like(x)
+    floor = np.float32(1e-33 ** (1.0 / exponent))
+    return cv2.pow(np.maximum(x, floor), exponent)
 
 
 @cache
@@ -691,6 +681,57 @@ def _hand_grid(h: int, w: int) -> tuple[F32, F32]:
     """Coarse-grid (x, y) cell coordinates about the image centre for the hand silhouette."""
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     return xx - np.float32((w - 1) / 2), yy - np.float32((h - 1) / 2)
+
+
+#: Finger lobes of the hand silhouette: centres across the entry edge (fraction of the image
+#: size, before the phase shift), half-width (same unit) and how far they reach in.
+_FINGER_CENTRES = ((np.arange(4) - 1.5) * 0.16).tolist()
+_FINGER_WIDTH = 0.05
+_FINGER_REACH = 0.18
+
+
+@lru_cache(maxsize=8)
+def _hand_layers_on(h: int, w: int, occ: Occluder, gain: float) -> _HandLayers:
+    """The hand on an (h, w) grid: alpha covering exactly ``occ.coverage`` of the cells,
+    Gaussian-softened (the out-of-focus edge of a hand close to the lens, ~6 px at 4 px per
+    cell), and its brightness premultiplied by alpha (DN, times ``SKIN_BGR`` for the colour):
+    bright, smoothly shaded, untextured skin lit by the LED right next to it. Cached (a still
+    hand costs nothing after its first frame); the arrays are read-only."""
+    xx, yy = _hand_grid(h, w)
+    size = float(max(h, w))
+    ca, sa = math.cos(occ.angle_rad), math.sin(occ.angle_rad)
+    # s: depth into the image from the entry edge; p: position across the entry edge.
+    s = cv2.addWeighted(xx, ca / size, yy, sa / size, 0.0)
+    p = cv2.addWeighted(yy, ca / size, xx, -sa / size, 0.0)
+    # Finger lobes: the boundary reaches further where the fingers are. All four Gaussians in
+    # one exp over a (4, h * w) array, in units of the lobe width.
+    shift = 0.05 * math.sin(occ.phase)
+    z = (p.reshape(1, -1) * np.float32(1 / _FINGER_WIDTH)
+         - np.array([[(c + shift) / _FINGER_WIDTH] for c in _FINGER_CENTRES], np.float32))
+    np.multiply(z, z, out=z)
+    # (exp(-40) ~ 4e-18: capped so the far cells never reach slow float32 denormals)
+    np.minimum(z, np.float32(40.0), out=z)
+    np.negative(z, out=z)
+    lobes = cv2.reduce(cv2.exp(z), 0, cv2.REDUCE_SUM).reshape(h, w)
+    score = s - np.float32(_FINGER_REACH) * lobes
+    if occ.coverage >= 1.0:
+        alpha = np.ones_like(score)
+    else:
+        k_cov = round(occ.coverage * score.size)
+        if k_cov > 0:
+            kth = np.partition(score, k_cov, axis=None)[k_cov]
+            alpha = (score < kth).astype(np.float32)
+        else:
+            alpha = np.zeros_like(s)
+        alpha = cv2.GaussianBlur(alpha, (0, 0), 1.5)
+    # Shade 0.9 at the entry edge down to 0.65 at the far side, times the skin's DN scale.
+    s_min, s_max = float(s.min()), float(s.max())
+    dn = 255.0 * occ.brightness * max(gain, 0.0)
+    slope = -0.25 * dn / max(s_max - s_min, 1e-6)
+    weight = (s * np.float32(slope) + np.float32(0.9 * dn - slope * s_min)) * alpha
+    alpha.flags.writeable = False
+    weight.flags.writeable = False
+    return _HandLayers(alpha, weight)
 
 
 def _led_profiles(led: LedSpot, size: tuple[int, int],
@@ -718,6 +759,12 @@ def _led_spot(rows: F32, cols: F32) -> F32:
     h, w = rows.shape[0], cols.shape[1]
     cols3 = (cols[:, :, None] * np.asarray(LED_BGR, np.float32)).reshape(2, 3 * w)
     return (rows @ cols3).reshape(h, w, 3)
+
+
+def _led_grey(led: LedSpot, grid: _Grid) -> F32:
+    """(h, w) LED spot (DN per unit of ``LED_BGR``) at the points of ``grid``."""
+    rows, cols = _led_profiles(led, grid.size, grid.to_pixel)
+    return rows[:, :1] * cols[:1] + rows[:, 1:] * cols[1:]
 
 
 def _tile_shift(homography: NDArray[np.float64], size: tuple[int, int],
@@ -758,19 +805,7 @@ def _line_blur(img: Image, direction: NDArray[np.float64], length_px: float, k: 
     if k > DIRECT_BLUR_PX and not splat:
         return _comb_line_blur(img, direction, length_px)
     if k <= DIRECT_BLUR_PX:
-        kernel = np.zeros((k, k), np.float32)
-        half = (k - 1) / 2
-        a = np.linspace(-0.5, 0.5, 4 * k)[:, None] * length_px * direction + half
-        if splat:
-            a0 = np.minimum(np.floor(a).astype(int), k - 2)
-            f = a - a0
-            for dy, dx in ((0, 0), (0, 1), (1, 0), (1, 1)):
-                wy = f[:, 1] if dy else 1.0 - f[:, 1]
-                wx = f[:, 0] if dx else 1.0 - f[:, 0]
-                np.add.at(kernel, (a0[:, 1] + dy, a0[:, 0] + dx), wy * wx)
-        else:
-            np.add.at(kernel, (np.rint(a[:, 1]).astype(int), np.rint(a[:, 0]).astype(int)), 1.0)
-        kernel /= kernel.sum()
+        kernel = _line_kernel(direction, length_px, k, splat)
         return cv2.filter2D(img, -1, kernel, borderType=cv2.BORDER_REFLECT)
     h, w = img.shape[:2]
     n = max(round(length_px) + 1, 1)  # box length (px)
@@ -795,6 +830,28 @@ def _line_blur(img: Image, direction: NDArray[np.float64], length_px: float, k: 
     return cv2.warpAffine(canvas, to_canvas, (w, h),
                           flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                           borderMode=cv2.BORDER_REPLICATE)
+
+
+def _line_kernel(direction: NDArray[np.float64], length_px: float, k: int,
+                 splat: bool = False) -> F32:
+    """k x k line kernel (sums to 1): 4k samples along ``length_px`` in ``direction``, each on
+    its nearest cell or (``splat``) spread bilinearly over its 4 cells. Splatted cells below
+    ``SPLAT_MIN_SAMPLES`` samples' worth (corner slivers, a few % of the weight in all) are
+    dropped: ``cv2.filter2D`` costs about one image pass per non-zero cell."""
+    n = 4 * k
+    a = np.linspace(-0.5, 0.5, n)[:, None] * length_px * direction + (k - 1) / 2
+    if not splat:
+        cells = np.rint(a[:, 1]).astype(int) * k + np.rint(a[:, 0]).astype(int)
+        kernel = np.bincount(cells, minlength=k * k).astype(np.float32)
+    else:
+        a0 = np.minimum(np.floor(a).astype(int), k - 2)
+        fx, fy = (a - a0).T
+        base = a0[:, 1] * k + a0[:, 0]
+        cells = np.concatenate([base, base + 1, base + k, base + k + 1])
+        weights = np.concatenate([(1 - fy) * (1 - fx), (1 - fy) * fx, fy * (1 - fx), fy * fx])
+        kernel = np.bincount(cells, weights, minlength=k * k).astype(np.float32)
+        kernel[kernel < SPLAT_MIN_SAMPLES] = 0.0
+    return (kernel / kernel.sum()).reshape(k, k)
 
 
 def _comb_line_blur(img: Image, direction: NDArray[np.float64], length_px: float) -> Image:
