@@ -269,10 +269,22 @@ class _HandLayers:
 
     def on_grid(self, size: tuple[int, int]) -> tuple[F32, F32]:
         """(alpha, weight), both (h, w), resampled to ``size`` (w, h)."""
-        if (self.alpha.shape[1], self.alpha.shape[0]) == tuple(size):
-            return self.alpha, self.weight
-        return (cv2.resize(self.alpha, size, interpolation=cv2.INTER_LINEAR),
-                cv2.resize(self.weight, size, interpolation=cv2.INTER_LINEAR))
+        return self.alpha_on(size), self.weight_on(size)
+
+    def alpha_on(self, size: tuple[int, int]) -> F32:
+        """alpha resampled to ``size`` (w, h)."""
+        return _resampled(self.alpha, size)
+
+    def weight_on(self, size: tuple[int, int]) -> F32:
+        """weight resampled to ``size`` (w, h)."""
+        return _resampled(self.weight, size)
+
+
+def _resampled(layer: F32, size: tuple[int, int]) -> F32:
+    """A smooth (h, w) layer bilinearly resampled to ``size`` (w, h) (itself if it fits)."""
+    if (layer.shape[1], layer.shape[0]) == tuple(size):
+        return layer
+    return cv2.resize(layer, size, interpolation=cv2.INTER_LINEAR)
 
 
 def _bgr_layer(grey: F32 | None, *tinted: tuple[F32, tuple[float, ...]]) -> F32:
@@ -373,10 +385,8 @@ class CameraScene:
         # and the blur are as smooth, so they are applied there, before the upsampling.
         on_grid = (self.render_step > 1 and (led is not None or blur)
                    and (led is None or led.radius_px >= 4 * self.render_step))
-        # A flat scene's smooth layers are on a 4x coarser grid: a wide LED goes in there too;
-        # a relief scene's goes into the additive layer of its render grid.
-        led_in = (led if led is not None and (on_grid if self.render_step > 1 else
-                                              led.radius_px >= 4 * SHADING_STEP_PX) else None)
+        # The smooth layers are on a 4x coarser grid: a wide LED goes in there too.
+        led_in = led if led is not None and led.radius_px >= 4 * SHADING_STEP_PX else None
         img, drawn = self._shade(c, rot, conditions.gain, hand, led_in, upsample=not on_grid)
         if img.shape[:2] != (self.camera.height_px, self.camera.width_px):
             to_pixel = self._grid(self.render_step).to_pixel
@@ -489,25 +499,29 @@ class CameraScene:
         spec_dn: F32 | None = None
         if tex.specular > 0:
             spec_dn = cv2.multiply(lit, _power(n_dot_v, tex.shininess), scale=255.0 * tex.specular)
-        weight: F32 | None = None
         if hand is not None:  # the hand hides (1 - alpha) of both layers, adds its colour
-            alpha, weight = hand.on_grid(grid.size)
-            keep = 1.0 - alpha
+            keep = 1.0 - hand.alpha_on(grid.size)
             diffuse = cv2.multiply(diffuse, keep)
             if spec_dn is not None:
                 spec_dn = cv2.multiply(spec_dn, keep)
         q = max(float(diffuse.max()), 1e-9) / 255.0
         d8 = cv2.convertScaleAbs(diffuse, alpha=1.0 / q)
         img8 = cv2.multiply(albedo, cv2.cvtColor(d8, cv2.COLOR_GRAY2BGR), scale=q)
-        tinted: list[tuple[F32, tuple[float, ...]]] = []
-        if weight is not None:
-            tinted.append((weight, SKIN_TUPLE))
-        if led is not None:
-            tinted.append((_led_grey(led, grid), LED_BGR))
-        if tinted:
-            return cv2.add(img8, cv2.convertScaleAbs(_bgr_layer(spec_dn, *tinted)))
         if spec_dn is not None:
             img8 = cv2.add(img8, cv2.cvtColor(cv2.convertScaleAbs(spec_dn), cv2.COLOR_GRAY2BGR))
+        # The hand's colour and the LED spot are as smooth as a flat texture's shading: made
+        # on its 4x coarser grid, upsampled to the render grid as uint8 and added.
+        coarse = self._grid(SHADING_STEP_PX)
+        tinted: list[tuple[F32, tuple[float, ...]]] = []
+        if hand is not None:
+            tinted.append((hand.weight_on(coarse.size), SKIN_TUPLE))
+        if led is not None:
+            tinted.append((_led_grey(led, coarse), LED_BGR))
+        if tinted:
+            t8 = cv2.convertScaleAbs(_bgr_layer(None, *tinted))
+            if coarse.size != grid.size:
+                t8 = cv2.resize(t8, grid.size, interpolation=cv2.INTER_LINEAR)
+            img8 = cv2.add(img8, t8)
         return img8
 
     def _shade_flat(self, albedo: Image, rot: NDArray[np.float64], lit_gain: float,
@@ -702,16 +716,15 @@ def _hand_layers_on(h: int, w: int, occ: Occluder, gain: float) -> _HandLayers:
     ca, sa = math.cos(occ.angle_rad), math.sin(occ.angle_rad)
     # s: depth into the image from the entry edge; p: position across the entry edge.
     s = cv2.addWeighted(xx, ca / size, yy, sa / size, 0.0)
-    p = cv2.addWeighted(yy, ca / size, xx, -sa / size, 0.0)
     # Finger lobes: the boundary reaches further where the fingers are. All four Gaussians in
-    # one exp over a (4, h * w) array, in units of the lobe width.
+    # one exp over a (4, h * w) array, across the edge in units of the lobe width.
+    p = cv2.addWeighted(yy, ca / (size * _FINGER_WIDTH), xx, -sa / (size * _FINGER_WIDTH), 0.0)
     shift = 0.05 * math.sin(occ.phase)
-    z = (p.reshape(1, -1) * np.float32(1 / _FINGER_WIDTH)
-         - np.array([[(c + shift) / _FINGER_WIDTH] for c in _FINGER_CENTRES], np.float32))
-    np.multiply(z, z, out=z)
+    z = p.reshape(1, -1) - np.array([[(c + shift) / _FINGER_WIDTH] for c in _FINGER_CENTRES],
+                                    np.float32)
+    z = cv2.multiply(z, z, scale=-1.0)
     # (exp(-40) ~ 4e-18: capped so the far cells never reach slow float32 denormals)
-    np.minimum(z, np.float32(40.0), out=z)
-    np.negative(z, out=z)
+    np.maximum(z, np.float32(-40.0), out=z)
     lobes = cv2.reduce(cv2.exp(z), 0, cv2.REDUCE_SUM).reshape(h, w)
     score = s - np.float32(_FINGER_REACH) * lobes
     if occ.coverage >= 1.0:
@@ -743,15 +756,13 @@ def _led_profiles(led: LedSpot, size: tuple[int, int],
     if to_pixel is not None:
         x = to_pixel[0, 0] * x + to_pixel[0, 2]
         y = to_pixel[1, 1] * y + to_pixel[1, 2]
-    x = (x - led.center_px[0]).astype(np.float32)
-    y = (y - led.center_px[1]).astype(np.float32)
+    r2 = np.square(np.concatenate([x - led.center_px[0], y - led.center_px[1]]))
     sigma2 = max(led.radius_px, 1.0) ** 2
-    core, halo = np.float32(-2 / sigma2), np.float32(-1 / (6 * sigma2))
-    x2, y2 = x * x, y * y
-    cols = np.stack([np.exp(x2 * core), np.exp(x2 * halo)])
-    rows = np.stack([np.exp(y2 * core), np.exp(y2 * halo)], 1)
-    rows *= np.float32(255.0 * led.intensity) * np.float32((1.0, 0.25))
-    return rows, cols
+    # One exp for both axes and both Gaussians: core exp(-2 r²/σ²), halo exp(-r²/(6σ²)).
+    g = np.exp(np.array([[-2 / sigma2], [-1 / (6 * sigma2)]]) * r2).astype(np.float32)
+    cols = g[:, :size[0]]
+    rows = g[:, size[0]:].T * np.float32(255.0 * led.intensity) * np.float32((1.0, 0.25))
+    return rows, np.ascontiguousarray(cols)
 
 
 def _led_spot(rows: F32, cols: F32) -> F32:
@@ -764,7 +775,7 @@ def _led_spot(rows: F32, cols: F32) -> F32:
 def _led_grey(led: LedSpot, grid: _Grid) -> F32:
     """(h, w) LED spot (DN per unit of ``LED_BGR``) at the points of ``grid``."""
     rows, cols = _led_profiles(led, grid.size, grid.to_pixel)
-    return rows[:, :1] * cols[:1] + rows[:, 1:] * cols[1:]
+    return rows @ cols
 
 
 def _tile_shift(homography: NDArray[np.float64], size: tuple[int, int],
@@ -856,7 +867,7 @@ def _line_kernel(direction: NDArray[np.float64], length_px: float, k: int,
 
 def _comb_line_blur(img: Image, direction: NDArray[np.float64], length_px: float) -> Image:
     """A long line average as a short line kernel (``cv2.filter2D``, <= ``COMB_SEGMENT_PX``)
-    convolved with a comb: each stage averages two copies of the image shifted by whole pixels
+    convolved with a comb: each stage sums two copies of the image shifted by whole pixels
     ``step`` apart along the motion (step doubling: 2**n segments in n stages). The comb shifts
     are integer views (no resampling, detail across the motion keeps full resolution); their
     rounding moves the centre by up to 0.5 px per stage, which the short kernel takes back.
@@ -881,17 +892,22 @@ def _comb_line_blur(img: Image, direction: NDArray[np.float64], length_px: float
     # Reflect-pad by all the line can reach, so the comb's views stay inside the image.
     pad = math.ceil(length_px / 2) + k // 2 + 2
     out = cv2.copyMakeBorder(img, pad, pad, pad, pad, cv2.BORDER_REFLECT)
-    out = cv2.filter2D(out, -1, kernel, borderType=cv2.BORDER_REFLECT)
+    # The comb sums whole int16 copies (exact, one rounding at the end instead of a float
+    # average per stage): the short line is filtered to int16 with 7 - stages bits of fraction,
+    # so the 2**stages-fold sum stays below 32767.
+    gain = 2.0 ** (7 - len(shifts))
+    out = cv2.filter2D(out, cv2.CV_16S, kernel * np.float32(gain), borderType=cv2.BORDER_REFLECT)
     oy = ox = 0  # padded-image coordinates of out[0, 0]
     for back, fwd in shifts:
         hy, wx = out.shape[:2]
         y0, y1 = oy + max(back[1], -fwd[1]), oy + hy + min(back[1], -fwd[1])
         x0, x1 = ox + max(back[0], -fwd[0]), ox + wx + min(back[0], -fwd[0])
-        out = cv2.addWeighted(
-            out[y0 - back[1] - oy:y1 - back[1] - oy, x0 - back[0] - ox:x1 - back[0] - ox], 0.5,
-            out[y0 + fwd[1] - oy:y1 + fwd[1] - oy, x0 + fwd[0] - ox:x1 + fwd[0] - ox], 0.5, 0.0)
+        out = cv2.add(
+            out[y0 - back[1] - oy:y1 - back[1] - oy, x0 - back[0] - ox:x1 - back[0] - ox],
+            out[y0 + fwd[1] - oy:y1 + fwd[1] - oy, x0 + fwd[0] - ox:x1 + fwd[0] - ox])
         oy, ox = y0, x0
-    return np.ascontiguousarray(out[pad - oy:pad - oy + h, pad - ox:pad - ox + w])
+    return cv2.convertScaleAbs(out[pad - oy:pad - oy + h, pad - ox:pad - ox + w],
+                               alpha=1.0 / (gain * 2 ** len(shifts)))
 
 
 def orb_feature_count(image: Image, n_features: int = 20000) -> int:
