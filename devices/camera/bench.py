@@ -34,7 +34,14 @@ from devices.camera.emulator import CameraConfig, CameraEmulator
 from devices.camera.messages import CameraFrame
 from devices.camera.nodes import CameraDriverNode
 from devices.camera.serve import DEFAULT_CV_THREADS, circular_pose
-from devices.physics.camera_scene import Conditions, LedSpot, Occluder, Pose, orb_feature_count
+from devices.physics.camera_scene import (
+    Conditions,
+    LedSpot,
+    Occluder,
+    Pose,
+    forget_cached_layers,
+    orb_feature_count,
+)
 from hil.clock import WallClock
 from hil.graph import GraphBuilder
 from hil.node import Context, Node
@@ -112,16 +119,19 @@ def render_figures(scene: str, n_frames: int) -> dict[str, float]:
         img = emu.scene.render(pos, rot, emu.conditions(t), rng, state.previous)
         t2 = time.perf_counter()
         jpeg = codec.encode_jpeg(img, emu.config.jpeg_quality)
+        forget_cached_layers()  # the hand moves every frame: no cache hit from an earlier render
         t3 = time.perf_counter()
         emu.scene.render(*fast, effects, rng, fast_prev)
         t4 = time.perf_counter()
+        forget_cached_layers()
+        t4_long = time.perf_counter()
         emu.scene.render(*fast, effects, rng, sideways_prev)
         t5 = time.perf_counter()
         state.previous = Pose(np.asarray(pos), np.asarray(rot))
         if k < 3:
             continue  # warm-up (texture mips, caches)
         for key, dt in (("plain", t1 - t0), ("emulator", t2 - t1), ("encode", t3 - t2),
-                        ("effects", t4 - t3), ("long", t5 - t4)):
+                        ("effects", t4 - t3), ("long", t5 - t4_long)):
             times[key].append(1e3 * dt)
         size_kb.append(len(jpeg) / 1024)
         if k % 10 == 0:

@@ -28,18 +28,20 @@ black:
   the texture's height slopes: the "wet" liver look, the highlights slide as the tip moves;
 * ``gain`` multiplies the tip lighting (dim light < 1, darkness = 0);
 * an external LED: a saturating bright spot with a halo, added in the image (a wide spot goes
-  into the additive shading layer on the coarse grid of a flat texture);
+  into the additive shading layer on the 4x coarse grid, as does the hand's colour: the two
+  tinted layers and the grey highlights make one BGR layer in one merge);
 * an occluder: a skin-coloured "hand" whose silhouette (palm edge with finger lobes) covers
   exactly the requested fraction of the image, entering from a given direction; its soft mask
   and colour are as smooth as the shading, so they are blended into the shading layers on the
-  coarse grid (into the image only where the horizon crosses it);
+  coarse grid (into the image only where the horizon crosses it); cached per occluder, so a
+  still hand is computed once;
 * motion blur: a line kernel along the image motion of the centre ray's scene point between the
   previous and current pose, times ``exposure_fraction`` (exposure time × frame rate); long
-  lines are a short line kernel and a comb of whole-pixel shifted copies (step doubling); on
-  the liver's coarse grid they rotate into a canvas sampled every 1.5 px along the motion,
-  box-average, rotate back;
-* sensor noise: Gaussian, ``noise_std_dn`` (8-bit digital numbers): a contiguous run of a fixed
-  flat noise tile at an offset and sign drawn from the caller's rng.
+  lines are a short line kernel and a comb of whole-pixel shifted copies (step doubling, summed
+  in int16); on the liver's coarse grid they rotate into a canvas sampled every 1.5 px along
+  the motion, box-average, rotate back;
+* sensor noise: Gaussian, ``noise_std_dn`` (8-bit digital numbers): a window of a fixed noise
+  tile at an offset and sign drawn from the caller's rng.
 
 Images are (H, W, 3) uint8 BGR (OpenCV order); the pipeline is uint8, so values saturate at 255
 before the blur (and before the hand's soft edge where the horizon is in view). Pure
@@ -96,10 +98,8 @@ SPLAT_MIN_SAMPLES = 0.5
 MIP_LEVELS = 4
 #: Step (px) of the coarse grid the smooth shading of flat textures is computed on.
 SHADING_STEP_PX = 4
-#: Extra values of the flat sensor-noise tiles: the range of the per-frame offsets (with the
-#: sign, 262146 distinct noise frames: at 30 fps two frames within a second share their noise
-#: with probability 0.2 %, and then only as a shifted copy).
-NOISE_PAD = 1 << 17
+#: Extra rows / columns of the sensor-noise tile: the range of the per-frame offsets.
+NOISE_PAD_PX = 256
 #: Rays with a smaller z component (per unit tip-frame z) never reach the plane: black.
 RAY_DZ_MIN = 1e-6
 
@@ -218,16 +218,15 @@ class _Grid:
 
 
 @cache
-def _noise_tiles(std_dn: float, n_values: int) -> tuple[Image, Image]:
+def _noise_tiles(std_dn: float, height_px: int, width_px: int) -> tuple[Image, Image]:
     """Rounded Gaussian sensor noise (std ``std_dn``) split as (positive part, negative part).
 
-    Two flat tiles of ``n_values + NOISE_PAD`` values (an image's worth plus the offset range)
-    from a fixed seed; a frame's noise is the contiguous run at an offset (and sign) drawn from
-    the caller's rng: ``2 * (NOISE_PAD + 1)`` distinct frames of independent per-pixel noise,
-    no float work and no strided reads per frame.
+    One tile (H + pad, W + pad, 3) from a fixed seed; a frame's noise is a window of it at an
+    offset (and sign) drawn from the caller's rng, so frames stay independent and seeded.
     """
     gen = np.random.default_rng(0x5EED)
-    noise = np.rint(std_dn * gen.standard_normal(n_values + NOISE_PAD, dtype=np.float32))
+    shape = (height_px + NOISE_PAD_PX, width_px + NOISE_PAD_PX, 3)
+    noise = np.rint(std_dn * gen.standard_normal(shape, dtype=np.float32))
     np.clip(noise, -255, 255, out=noise)
     return (np.maximum(noise, 0).astype(np.uint8), np.maximum(-noise, 0).astype(np.uint8))
 
@@ -361,7 +360,7 @@ class CameraScene:
         self._grid(self.render_step if self.texture.has_relief else 1)
         self._grid(SHADING_STEP_PX)
         if noise_std_dn > 0:
-            _noise_tiles(float(noise_std_dn), self.camera.height_px * self.camera.width_px * 3)
+            _noise_tiles(float(noise_std_dn), self.camera.height_px, self.camera.width_px)
 
     # -- rendering ---------------------------------------------------------------------------
     def render(self, position_mm: ArrayLike, rotation: ArrayLike, conditions: Conditions,
@@ -667,14 +666,16 @@ class CameraScene:
         return _line_blur(img, motion / length, length, k, splat=True)
 
     def _add_noise(self, img: Image, std_dn: float, rng: np.random.Generator) -> Image:
-        """Add rounded Gaussian noise: a run of a fixed flat tile at an rng-drawn offset/sign."""
-        n = img.size
-        pos, neg = _noise_tiles(float(std_dn), n)
-        sign, offset = divmod(int(rng.integers(2 * (NOISE_PAD + 1))), NOISE_PAD + 1)
+        """Add rounded Gaussian noise: a window of a fixed tile at an rng-drawn offset/sign."""
+        h, w = img.shape[:2]
+        pos, neg = _noise_tiles(float(std_dn), h, w)
+        pick = int(rng.integers(2 * (NOISE_PAD_PX + 1) ** 2))
+        sign, pick = divmod(pick, (NOISE_PAD_PX + 1) ** 2)
+        oy, ox = divmod(pick, NOISE_PAD_PX + 1)
         if sign:
             pos, neg = neg, pos
-        out = cv2.add(img, pos[offset:offset + n].reshape(img.shape))
-        return cv2.subtract(out, neg[offset:offset + n].reshape(img.shape), dst=out)
+        win = (slice(oy, oy + h), slice(ox, ox + w))
+        return cv2.subtract(cv2.add(img, pos[win]), neg[win])
 
 
 _SUM3 = np.ones((1, 3), np.float32)
@@ -908,6 +909,12 @@ def _comb_line_blur(img: Image, direction: NDArray[np.float64], length_px: float
         oy, ox = y0, x0
     return cv2.convertScaleAbs(out[pad - oy:pad - oy + h, pad - ox:pad - ox + w],
                                alpha=1.0 / (gain * 2 ** len(shifts)))
+
+
+def forget_cached_layers() -> None:
+    """Drop the per-conditions caches (the hand layers of recent occluders), so that a benchmark
+    rendering one frame several ways times the hand each time, as a moving hand costs."""
+    _hand_layers_on.cache_clear()
 
 
 def orb_feature_count(image: Image, n_features: int = 20000) -> int:

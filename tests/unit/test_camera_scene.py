@@ -18,6 +18,7 @@ from devices.physics.camera_scene import (
     Pose,
     _line_blur,
     _power,
+    forget_cached_layers,
     orb_feature_count,
 )
 from hil import kinematics as km
@@ -294,3 +295,33 @@ def test_pattern_block_matches_in_one_place_only(pattern: CameraScene) -> None:
     yy, xx = np.mgrid[0:response.shape[0], 0:response.shape[1]]
     far = np.hypot(xx - 150, yy - 150) > 10
     assert response[far].max() < 0.6
+
+
+def test_the_cached_hand_renders_as_a_fresh_one(lego: CameraScene) -> None:
+    """A still hand is computed once and reused: same frame as with the cache emptied, and the
+    cached layers cannot be changed by a caller."""
+    occ = Occluder(0.4, 0.3, 1.2)
+    pos, rot = _bent(8.0)
+    forget_cached_layers()
+    first = lego.render(pos, rot, Conditions(occluder=occ))
+    again = lego.render(pos, rot, Conditions(occluder=occ))
+    forget_cached_layers()
+    fresh = lego.render(pos, rot, Conditions(occluder=occ))
+    assert np.array_equal(first, again) and np.array_equal(first, fresh)
+    hand = lego._hand_layers(occ, 1.0)
+    assert hand is lego._hand_layers(Occluder(0.4, 0.3, 1.2), 1.0)
+    with pytest.raises(ValueError):
+        hand.alpha[0, 0] = 1.0
+
+
+def test_noise_is_unbiased_and_covers_bright_and_dark_pixels(lego: CameraScene) -> None:
+    """The noise runs keep the per-pixel sigma, zero mean and independent channels; saturation
+    only clips at 0 / 255."""
+    scene = CameraScene("lego", CameraModel(96, 64, 90.0))
+    rng = np.random.default_rng(3)
+    clean = scene.render(*STRAIGHT, Conditions(gain=0.5)).astype(float)
+    noise = np.stack([scene.render(*STRAIGHT, Conditions(gain=0.5, noise_std_dn=2.0), rng)
+                      .astype(float) - clean for _ in range(20)])
+    assert abs(noise.mean()) < 0.05 and noise.std() == pytest.approx(2.0, rel=0.05)
+    per_channel = noise.reshape(-1, 3)
+    assert np.abs(np.corrcoef(per_channel.T)[np.triu_indices(3, 1)]).max() < 0.05
