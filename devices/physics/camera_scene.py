@@ -280,7 +280,7 @@ class _HandLayers:
 
 
 def _resampled(layer: F32, size: tuple[int, int]) -> F32:
-    """A smooth (h, w) layer bilinearly resampled to ``size`` (w, h) (itself if it fits)."""
+    """A smooth (h, w[, c]) layer bilinearly resampled to ``size`` (w, h) (itself if it fits)."""
     if (layer.shape[1], layer.shape[0]) == tuple(size):
         return layer
     return cv2.resize(layer, size, interpolation=cv2.INTER_LINEAR)
@@ -509,18 +509,16 @@ class CameraScene:
         if spec_dn is not None:
             img8 = cv2.add(img8, cv2.cvtColor(cv2.convertScaleAbs(spec_dn), cv2.COLOR_GRAY2BGR))
         # The hand's colour and the LED spot are as smooth as a flat texture's shading: made
-        # on its 4x coarser grid, upsampled to the render grid as uint8 and added.
+        # on its 4x coarser grid, upsampled to the render grid and added.
         coarse = self._grid(SHADING_STEP_PX)
         tinted: list[tuple[F32, tuple[float, ...]]] = []
         if hand is not None:
             tinted.append((hand.weight_on(coarse.size), SKIN_TUPLE))
         if led is not None:
             tinted.append((_led_grey(led, coarse), LED_BGR))
-        if tinted:
-            t8 = cv2.convertScaleAbs(_bgr_layer(None, *tinted))
-            if coarse.size != grid.size:
-                t8 = cv2.resize(t8, grid.size, interpolation=cv2.INTER_LINEAR)
-            img8 = cv2.add(img8, t8)
+        if tinted:  # (a float 3-channel resize is ~2x faster than a uint8 one)
+            img8 = cv2.add(img8, cv2.convertScaleAbs(
+                _resampled(_bgr_layer(None, *tinted), grid.size)))
         return img8
 
     def _shade_flat(self, albedo: Image, rot: NDArray[np.float64], lit_gain: float,
