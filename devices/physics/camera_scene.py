@@ -16,10 +16,10 @@ thesis' set-ups (§6.3.2: the scene surface was 3 cm from the camera for the swi
 texture lookup is one ``cv2.warpPerspective`` (uint8, from a mip level matched to the footprint;
 the texture tiles the plane, so a strongly bent tip still sees the scene). Smooth shading is
 computed on a coarse grid and upsampled; textures without fine detail (liver) are shaded on a
-2x coarser grid, and their LED spot and motion blur are applied there too, before the one
-upsampling. Shading layers are quantised to uint8 and multiplied / added into the uint8 albedo
-(no float pass at full resolution). Rays that never reach the plane (looking away from it) are
-black:
+2x coarser grid, and their (small) LED spot and motion blur are applied there too, before the
+one upsampling. Shading layers are quantised to uint8 and multiplied / added into the uint8
+albedo (no float pass at full resolution). Rays that never reach the plane (looking away from
+it) are black:
 
 * illumination by the tip LED, co-located with the camera: inverse-square falloff from the
   nominal scene distance, Lambert ``cos`` of incidence, and a ``cos²`` beam pattern about the
@@ -480,8 +480,8 @@ class CameraScene:
         ``n . v`` comes from the warped unit normals; the diffuse layer (DN per albedo step) is
         quantised to uint8 at its own scale and multiplied into the uint8 albedo, the specular
         layer (DN) is added: no float pass over the 3-channel image. A hand scales both layers
-        by ``1 - alpha`` and adds its colour to the additive one; so does an LED spot (``led``,
-        evaluated at the grid points).
+        by ``1 - alpha`` and adds its colour to the additive one; that colour and an LED spot
+        (``led``) are made on the 4x coarser grid and upsampled.
         """
         tex = self.texture
         normal = cv2.warpPerspective(normal_mip, homography, **warp)
