@@ -41,29 +41,23 @@ class OrbExtractor:
         keypoints, descriptors = self.orb.detectAndCompute(grey, None)
         if descriptors is None or not keypoints:
             return Features(np.zeros((0, 2), np.float32), np.zeros((0, 32), np.uint8))
-        uv = np.array([k.pt for k in keypoints], np.float32)
-        return Features(uv, descriptors)
-
-
-_MATCHER = cv2.BFMatcher(cv2.NORM_HAMMING)
+        return Features(cv2.KeyPoint_convert(keypoints).reshape(-1, 2), descriptors)
 
 
 def match(query: NDArray[np.uint8], train: NDArray[np.uint8],
           ratio: float = 0.8) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """Indices (qi, ti) of query descriptors matched to train descriptors (ratio test).
 
-    A train descriptor claimed by several queries keeps only its best one.
+    A train descriptor claimed by several queries keeps only its best one. The two nearest
+    neighbours come from ``cv2.batchDistance`` (what ``BFMatcher.knnMatch`` runs inside) as
+    arrays, so no per-match Python objects are made.
     """
     if len(query) == 0 or len(train) < 2:
         return np.zeros(0, np.intp), np.zeros(0, np.intp)
-    pairs = _MATCHER.knnMatch(query, train, k=2)
-    qi, ti, dist = [], [], []
-    for p in pairs:
-        if len(p) == 2 and p[0].distance < ratio * p[1].distance and p[0].distance < MAX_HAMMING:
-            qi.append(p[0].queryIdx)
-            ti.append(p[0].trainIdx)
-            dist.append(p[0].distance)
-    q, t, d = np.array(qi, np.intp), np.array(ti, np.intp), np.array(dist)
+    dist, nidx = cv2.batchDistance(query, train, cv2.CV_32S, normType=cv2.NORM_HAMMING, K=2)
+    ok = (dist[:, 0] < ratio * dist[:, 1]) & (dist[:, 0] < MAX_HAMMING)
+    q = np.flatnonzero(ok).astype(np.intp)
+    t, d = nidx[q, 0].astype(np.intp), dist[q, 0]
     if len(t) == 0:
         return q, t
     order = np.lexsort((d, t))  # by train index, best distance first
