@@ -98,19 +98,24 @@ class MonoSlamParams:
     scene distance (the homography's |t|/d): a short baseline gives a tilted plane."""
     n_features: int = 800
     n_levels: int = 2
+    fast_threshold: int = 20
+    """ORB's FAST corner threshold (grey levels)."""
+    gate_px: float = 60.0
+    """A map point's match must lie this close (px) to its predicted projection."""
     min_inliers: int = 30
     max_rms_px: float = 2.0
     max_keyframes: int = 10
 
     def __post_init__(self) -> None:
-        for name in ("focal_px", "init_min_baseline", "align_duration_s",
+        for name in ("focal_px", "init_min_baseline", "align_duration_s", "gate_px",
                      "align_min_spread_mm", "reinit_after_s", "max_rms_px"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {v}")
         if not (math.isfinite(self.latency_s) and self.latency_s >= 0):
             raise ValueError(f"latency_s must be finite and >= 0, got {self.latency_s}")
-        for name in ("n_features", "n_levels", "min_inliers", "max_keyframes"):
+        for name in ("n_features", "n_levels", "fast_threshold", "min_inliers",
+                     "max_keyframes"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
@@ -121,6 +126,7 @@ class MonoSlamParams:
 
     def tracker_config(self) -> TrackerConfig:
         return TrackerConfig(n_features=self.n_features, n_levels=self.n_levels,
+                             fast_threshold=self.fast_threshold, gate_px=self.gate_px,
                              init_min_baseline=self.init_min_baseline,
                              min_inliers=self.min_inliers, max_rms_px=self.max_rms_px,
                              max_keyframes=self.max_keyframes)

@@ -12,6 +12,7 @@ from scipy.stats import chi2
 from devices.physics.camera_scene import CameraScene, Conditions
 from fusion.vo.align import fit_alignment, smooth_variance, umeyama
 from fusion.vo.bench import K_NOMINAL, circle_pose
+from fusion.vo.features import MAX_HAMMING, match
 from fusion.vo.tracker import LOST, TRACKING, Tracker
 
 ROBOT_LENGTH_MM = 90.0  # CameraScene's default: the plane 150 mm beyond the straight tip
@@ -45,6 +46,35 @@ def test_smooth_variance_separates_a_slow_error_from_white_noise() -> None:
     white = rng.normal(0.0, 0.7, (len(t), 3))
     assert smooth_variance(white) < 0.02  # white only: next to nothing is smooth
     assert smooth_variance(slow + white) == pytest.approx(np.mean(slow ** 2), rel=0.15)
+
+
+def _match_by_knn(query: np.ndarray, train: np.ndarray, ratio: float) -> set[tuple[int, int]]:
+    """The matching rule written plainly on BFMatcher.knnMatch: ratio test, distance cap,
+    one query per train descriptor (its best)."""
+    best: dict[int, tuple[float, int]] = {}
+    for p in cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(query, train, k=2):
+        m, second = p
+        if not (m.distance < ratio * second.distance and m.distance < MAX_HAMMING):
+            continue
+        if m.trainIdx not in best or m.distance < best[m.trainIdx][0]:
+            best[m.trainIdx] = (m.distance, m.queryIdx)
+    return {(q, t) for t, (_, q) in best.items()}
+
+
+def test_match_equals_the_knn_ratio_test_with_one_query_per_train() -> None:
+    rng = np.random.default_rng(4)
+    train = rng.integers(0, 256, (300, 32), dtype=np.uint8)
+    # near copies of train rows (a few flipped bits), ambiguous pairs of copies, and noise
+    flips = np.packbits(rng.random((200, 256)) < 0.04, axis=1)
+    query = np.vstack([train[:200] ^ flips, train[:50] ^ flips[50:100],
+                       rng.integers(0, 256, (100, 32), dtype=np.uint8)])
+    train[250:280] = train[:30] ^ np.packbits(rng.random((30, 256)) < 0.02, axis=1)
+    for ratio in (0.6, 0.8):
+        qi, ti = match(query, train, ratio)
+        assert set(zip(qi.tolist(), ti.tolist(), strict=True)) == _match_by_knn(
+            query, train, ratio)
+        assert len(np.unique(ti)) == len(ti)
+    assert len(match(query, train[:1])[0]) == 0  # no second neighbour: no ratio test
 
 
 def _frames(n: int, dark: range = range(0)) -> list[tuple[np.ndarray, np.ndarray]]:
