@@ -44,8 +44,9 @@ class TeleopParams(LesionParams):
                 raise ValueError(f"{name} must be finite and >= 0, got {v}")
         for name in ("hand_speed_mm_s", "gain_per_s", "max_lead_mm"):
             v = getattr(self, name)
-            if not v > 0 or math.isnan(v) or (math.isinf(v) and name != "max_lead_mm"):
-                raise ValueError(f"{name} must be finite and > 0, got {v}")
+            if not v > 0 or (math.isinf(v) and name != "max_lead_mm"):
+                bound = "> 0 (inf: no bound)" if name == "max_lead_mm" else "finite and > 0"
+                raise ValueError(f"{name} must be {bound}, got {v}")
 
 
 @dataclass
