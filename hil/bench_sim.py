@@ -114,20 +114,17 @@ class SimFigures:
     def rtf_cpu(self) -> float:
         return self.simulated_s / max(self.cpu_s, 1e-9)
 
-    @property
-    def controller_s(self) -> float:
-        """The controller's share of the profiled run, applied to the clean run's CPU time
-        (the profiler's own cost inflates every node alike, so shares are what carry over)."""
-        total = self.profile.total_s()
-        return self.cpu_s * self.profile.by_node().get(CONTROLLER, 0.0) / total if total else 0.0
-
-    def vision_s(self, nodes: tuple[str, ...]) -> tuple[float, float]:
-        """(camera rendering + VO, everything else) CPU s of the clean run, by the profiled
-        run's shares of ``nodes`` (as ``controller_s``)."""
+    def cpu_of(self, nodes: tuple[str, ...]) -> float:
+        """These nodes' share of the profiled run, applied to the clean run's CPU time (the
+        profiler's own cost inflates every node alike, so shares are what carry over)."""
         by_node = self.profile.by_node()
         total = sum(by_node.values())
-        share = sum(by_node.get(n, 0.0) for n in nodes) / total if total else 0.0
-        return self.cpu_s * share, self.cpu_s * (1.0 - share)
+        return self.cpu_s * sum(by_node.get(n, 0.0) for n in nodes) / total if total else 0.0
+
+    @property
+    def controller_s(self) -> float:
+        """The controller's CPU s in the clean run."""
+        return self.cpu_of((CONTROLLER,))
 
     @property
     def overhead(self) -> float:
@@ -275,6 +272,14 @@ def main(argv: list[str]) -> int:
                     help=f"simulated s of {RECORDING_SCENARIO} for the rerun recording's "
                     "overhead (0: skip; default 10)")
     args = ap.parse_args(argv)
+    # BLAS on one thread, as `hil run` (hil.run): OpenBLAS threads spinning on the small
+    # matrices of the GP controllers and fusers only burn a shared machine's cores
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _bench(args)
+
+
+def _bench(args: argparse.Namespace) -> int:
+    """The runs and their tables (``main`` after parsing)."""
     console = Console(width=max(Console().width, 170))  # the table is wide; never squash it
     figures = []
     for name, variant, target in RUNS:
@@ -282,11 +287,8 @@ def main(argv: list[str]) -> int:
         if args.only and args.only not in label:
             continue
         console.print(f"running {escape(label)} ...")
-        # BLAS on one thread, as `hil run` (hil.run): OpenBLAS threads spinning on the small
-        # matrices of the GP controllers and fusers only burn a shared machine's cores
-        with threadpool_limits(limits=1, user_api="blas"):
-            figures.append(measure(name, variant, target, args.overrides,
-                                   eager=not args.no_eager, repeat=args.repeat))
+        figures.append(measure(name, variant, target, args.overrides, eager=not args.no_eager,
+                               repeat=args.repeat))
     for f in figures:
         _breakdown(console, f)
     t = Table(title=f"simulator speed (targets x{args.speed_ratio:g} for this machine)")
@@ -314,8 +316,7 @@ def main(argv: list[str]) -> int:
     for f in figures:
         _print_vision(console, f, args.speed_ratio)
     if args.recording_s > 0:
-        with threadpool_limits(limits=1, user_api="blas"):
-            _print_recording(console, args.recording_s, args.repeat)
+        _print_recording(console, args.recording_s, args.repeat)
     return 0
 
 
@@ -324,7 +325,8 @@ def _print_vision(console: Console, f: SimFigures, speed_ratio: float) -> None:
     nodes = VISION_NODES.get(f.label.split(" [")[0])
     if not nodes:
         return
-    vision, rest = f.vision_s(nodes)
+    vision = f.cpu_of(nodes)
+    rest = f.cpu_s - vision
     ratio = rest / max(vision, 1e-9)
     ok = "ok" if ratio <= VISION_OVERHEAD_TARGET else f"> {VISION_OVERHEAD_TARGET:.0%}"
     console.print(f"{escape(f.label)}: camera rendering + VO ({', '.join(nodes)}) "

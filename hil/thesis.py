@@ -42,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from hil import registry
 from hil.errors import HilError
 
 DEFAULT_CLAIMS = "scenarios/data/thesis.toml"
@@ -141,8 +142,6 @@ def run_missing_calibrations(calibrations: tuple[Calibration, ...], names: list[
                              say: Callable[[str], None]) -> None:
     """``hil calibrate NAME --out FILE`` for each calibration a selected scenario needs whose
     file does not exist yet; a failure is said and left to the scenario's row."""
-    from hil import registry
-
     for cal in calibrations:
         if not set(cal.scenarios) & set(names) or Path(cal.file).exists():
             continue
