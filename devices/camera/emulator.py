@@ -35,7 +35,14 @@ from devices.physics.camera_scene import (
     Pose,
 )
 
-DISTURBANCE_KINDS = ("occlusion", "darkness", "lighting", "led")
+#: Parameters each kind takes besides start_s / end_s, with their defaults.
+KIND_FIELDS: dict[str, dict[str, Any]] = {
+    "occlusion": {"coverage": 1.0, "moving": False, "period_s": 4.0},
+    "darkness": {"gain": 0.0},
+    "lighting": {"gain": 0.3},
+    "led": {"intensity": 1.5, "radius_px": 30.0, "period_s": 4.0},
+}
+DISTURBANCE_KINDS = tuple(KIND_FIELDS)
 
 
 @dataclass(frozen=True)
@@ -82,8 +89,9 @@ class CameraFaults:
 class CameraDisturbance:
     """One scenario disturbance that changes the images, active for start_s <= t < end_s.
 
-    Fields read from the scenario entry (a table or an object with these attributes; missing
-    ones take the defaults): ``start_s`` (0), ``end_s`` (inf), and per kind
+    Fields read from the scenario entry (`parse_disturbances`: a table, or a scenario
+    ``Disturbance`` with the kind's fields in its ``params``; missing ones take the defaults,
+    unknown ones are an error): ``start_s`` (0), ``end_s`` (inf), and per kind
     occlusion: ``coverage`` (0..1, default 1), ``moving`` (bool, default false),
     ``period_s`` (motion period, default 4); darkness: ``gain`` (default 0 = absolute
     darkness); lighting: ``gain`` (default 0.3, dim light); led: ``intensity`` (default 1.5),
@@ -104,37 +112,48 @@ class CameraDisturbance:
         return self.start_s <= t_s < self.end_s
 
 
-def _field(entry: Any, key: str, default: Any) -> Any:
+def _fields(entry: Any, known: Mapping[str, Any]) -> dict[str, Any]:
+    """An entry's keys: a table, or an object with ``start_s`` / ``end_s`` (and the kind's
+    fields) as attributes and the others in ``params`` (`hil.scenario.model.Disturbance`)."""
     if isinstance(entry, Mapping):
-        return entry.get(key, default)
-    return getattr(entry, key, default)
+        return dict(entry)
+    out = {k: getattr(entry, k) for k in ("start_s", "end_s", *known) if hasattr(entry, k)}
+    out.update(getattr(entry, "params", None) or {})
+    return out
 
 
 def parse_disturbances(table: Mapping[str, Iterable[Any]] | None) -> tuple[CameraDisturbance, ...]:
     """Pick the camera kinds out of a scenario's disturbances (kind -> entries), defensively.
 
-    Unknown kinds are ignored (they are for other components); a bad field raises ValueError
-    naming the kind and field.
+    Unknown kinds are ignored (they are for other components); an unknown or bad field raises
+    ValueError naming the kind, the entry and the field.
     """
     out: list[CameraDisturbance] = []
     for kind, entries in (table or {}).items():
         if kind not in DISTURBANCE_KINDS:
             continue
+        known = KIND_FIELDS[kind]
         for i, e in enumerate(entries or ()):
             where = f"disturbance {kind}[{i}]"
+            fields = _fields(e, known)
+            fields.pop("kind", None)
+            unknown = sorted(set(fields) - set(known) - {"start_s", "end_s"})
+            if unknown:
+                raise ValueError(f"{where}: unknown parameter {unknown[0]!r}; known: start_s, "
+                                 f"end_s, {', '.join(known)}")
+            values = dict(known) | fields
+            moving = values.get("moving", False)
+            if not isinstance(moving, bool):
+                raise ValueError(f"{where}: moving must be true or false, got {moving!r}")
+            flags = [k for k, v in values.items() if k != "moving" and isinstance(v, bool)]
+            if flags:
+                raise ValueError(f"{where}: {flags[0]} must be a number, got {values[flags[0]]}")
             try:
                 d = CameraDisturbance(
-                    kind=kind,
-                    start_s=float(_field(e, "start_s", 0.0)),
-                    end_s=float(_field(e, "end_s", math.inf)),
-                    coverage=float(_field(e, "coverage", 1.0)),
-                    moving=bool(_field(e, "moving", False)),
-                    gain=float(_field(e, "gain", {"darkness": 0.0, "lighting": 0.3}.get(kind,
-                                                                                        1.0))),
-                    intensity=float(_field(e, "intensity", 1.5)),
-                    radius_px=float(_field(e, "radius_px", 30.0)),
-                    period_s=float(_field(e, "period_s", 4.0)),
-                )
+                    kind=kind, start_s=float(values.get("start_s", 0.0)),
+                    end_s=float(values.get("end_s", math.inf)), moving=moving,
+                    **{k: float(v) for k, v in values.items()
+                       if k in known and k != "moving"})
             except (TypeError, ValueError) as exc:
                 raise ValueError(f"{where}: {exc}") from None
             if not 0.0 <= d.coverage <= 1.0:

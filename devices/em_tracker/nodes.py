@@ -56,6 +56,10 @@ def windows_from(disturbances: dict[str, list[Any]]) -> tuple[EmWindow, ...]:
     out = []
     for kind in DISTURBANCE_KINDS:
         for d in disturbances.get(kind, []):
+            extra = sorted(set(getattr(d, "params", None) or {}) - {"port"})
+            if extra:
+                raise ValueError(f"disturbance {kind!r} (start_s = {_field(d, 'start_s', 0.0)}):"
+                                 f" unknown parameter {extra[0]!r}; known: port")
             out.append(EmWindow(kind, float(_field(d, "start_s", 0.0)),
                                 float(_field(d, "end_s", float("inf"))),
                                 int(_field(d, "port", 0))))

@@ -27,6 +27,8 @@ from hil.graph import GraphBuilder
 from hil.messages import PlantState
 from hil.node import Context, Node
 from hil.runtime import Runtime
+from hil.scenario.loader import load as load_scenario
+from hil.scenario.model import Disturbance
 
 LENGTH_MM = 90.0
 
@@ -182,6 +184,28 @@ def test_parse_disturbances_is_defensive() -> None:
         parse_disturbances({"occlusion": [{"coverage": 2.0}]})
     with pytest.raises(ValueError, match=r"darkness\[0\]"):
         parse_disturbances({"darkness": [{"start_s": "soon"}]})
+    with pytest.raises(ValueError, match=r"led\[0\]: unknown parameter 'radius'; known: "):
+        parse_disturbances({"led": [{"radius": 50.0}]})
+    with pytest.raises(ValueError, match=r"occlusion\[0\]: moving must be true or false"):
+        parse_disturbances({"occlusion": [{"moving": 1}]})
+
+
+def test_a_scenario_s_disturbance_parameters_reach_the_camera() -> None:
+    """The scenario loader keeps a disturbance's own keys in ``params``: the camera reads them
+    there (they were once silently replaced by the defaults: every hand covered the view)."""
+    sc = load_scenario("ch6-occlusion")
+    by_kind: dict[str, list[Disturbance]] = {}
+    for d in sc.disturbances:
+        by_kind.setdefault(d.kind, []).append(d)
+    got = parse_disturbances(by_kind)
+    assert [(d.coverage, d.moving, d.period_s) for d in got[:2]] == [(0.5, False, 4.0),
+                                                                      (0.8, True, 1.5)]
+    led = parse_disturbances({"led": [Disturbance("led", 1.0, 2.0, {"intensity": 2.0,
+                                                                     "radius_px": 50.0})]})
+    assert (led[0].intensity, led[0].radius_px) == (2.0, 50.0)
+    with pytest.raises(ValueError, match=r"occlusion\[0\]: unknown parameter 'coverge'"):
+        parse_disturbances({"occlusion": [Disturbance("occlusion", 0.0, 1.0,
+                                                      {"coverge": 0.5})]})
 
 
 def test_driver_survives_garbage_between_parts() -> None:

@@ -64,6 +64,9 @@ def test_windows_from_scenario_disturbances() -> None:
                        "occlusion": [Disturbance("occlusion", 0.0, 1.0)]})
     assert [(w.kind, w.start_s, w.end_s, w.port) for w in ws] == [
         ("em_out_of_volume", 3.0, float("inf"), 0), ("em_unplug", 1.0, 2.0, 1)]
+    with pytest.raises(ValueError, match=r"'em_unplug' \(start_s = 1.0\): unknown parameter "
+                       r"'prt'; known: port"):
+        windows_from({"em_unplug": [Disturbance("em_unplug", 1.0, 2.0, {"prt": 1})]})
 
 
 @settings(max_examples=300, deadline=None)
