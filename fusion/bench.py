@@ -33,7 +33,9 @@ def run(duration_s: float, lag_s: float, seed: int = 1, scale: bool = True) -> n
     """Seconds per update over ``duration_s`` of 50 Hz steps."""
     rng = np.random.default_rng(seed)
     rate = 50.0
-    g = FixedLagGraph(FactorGraphConfig(rate_hz=rate, lag_s=lag_s), _truth(0.0))
+    g = FixedLagGraph(FactorGraphConfig(rate_hz=rate, lag_s=lag_s,
+                                        motion_scale_error=0.2 if scale else 0.0,
+                                        motion_error_correlation_s=2.0), _truth(0.0))
     due = {name: 0.0 for name, *_ in STREAMS}
     times = []
     for k in range(int(duration_s * rate)):
@@ -46,8 +48,7 @@ def run(duration_s: float, lag_s: float, seed: int = 1, scale: bool = True) -> n
                 due[name] += 1.0 / hz
         t0 = time.perf_counter()
         motion = _truth(t) - _truth(t - 1 / rate) + rng.normal(0, 0.02, 3) if k else None
-        g.add_state(k, motion, np.eye(3) * 0.03 ** 2 if k else None,
-                    scale_sigma=0.2 if scale else 0.0, scale_tau_s=2.0)
+        g.add_state(k, motion, np.eye(3) * 0.03 ** 2 if k else None)
         for name, ts, z, sigma in arrived:
             g.add_position(ts, z, np.eye(3) * sigma ** 2, name)
         g.update()

@@ -11,9 +11,12 @@ its *sample* time, so a late measurement lands where its data were taken:
 * absolute positions (EM, FBG-ELM, FBG shape tip, aligned SLAM): ``PriorFactorPoint3`` on X(k);
 * relative motion (consecutive SLAM/VO poses, the kinematic model's predicted motion from the
   actuators): ``BetweenFactorPoint3``;
-* with a correlated model error, the motion as ``X(k) = X(k-1) + (1 + S(k)) ⊙ motion + w``
-  with a per-axis scale error ``S(k)`` (a Gauss-Markov state, `FixedLagGraph.add_state`);
-  both factors are linear, kept as ``LinearContainerFactor`` (exact).
+* with a correlated model error (``motion_scale_error``), each state is ``[x, s]`` (6,): the
+  position and the model motion's per-axis scale error, ``x(k) = x(k-1) + (1 + s(k)) ⊙ motion
+  + w`` and ``s(k) = φ s(k-1) + v``, a Gauss-Markov process discretised exactly per step (the
+  EKF's model). That factor is linear, kept as a ``LinearContainerFactor`` (exact); one key
+  per step keeps the graph a chain, as cheap to eliminate as the position-only one. Position
+  factors on such a state leave ``s`` free (`FREE_SIGMA`).
 
 Absolute factors carry a robust kernel (Huber or Cauchy) and are first gated on their
 innovation: a measurement whose Mahalanobis distance to the current estimate exceeds the
@@ -45,9 +48,9 @@ def X(k: int) -> int:  # noqa: N802 - GTSAM's symbol-key convention
 
 
 
-def S(k: int) -> int:  # noqa: N802 - GTSAM's symbol-key convention
-    """Symbol key of the model motion's per-axis scale error for the step into grid index k."""
-    return int(gtsam.symbol("s", k))
+#: 1-sigma (dimensionless) a position factor on an ``[x, s]`` state gives its scale part:
+#: information 1e-12 against the scale prior's ~25, so none in double precision terms.
+FREE_SIGMA = 1e6
 
 
 @dataclass(frozen=True)
@@ -70,19 +73,31 @@ class FactorGraphConfig:
     """Position random walk between states when no motion is known (mm/√s)."""
     initial_sigma_mm: float = 50.0
     """Prior on the first state, about the initial guess (mm, per axis)."""
-    relinearize_threshold_mm: float = 0.05
-    """iSAM2 relinearises a state that moved more than this (mm), checked at every update, so
-    the robust kernels' weights follow the estimate as a batch solution's would (to a few µm;
-    1e-3 mm gets within ~1 µm at 3-5x the cost)."""
+    motion_scale_error: float = 0.0
+    """Stationary 1-sigma of the model motion's per-axis scale error (dimensionless), a state
+    beside each position; 0 = no such state (position-only states)."""
+    motion_error_correlation_s: float = 1.0
+    """Correlation time of that scale error (s)."""
+    relinearize_threshold_mm: float = 0.25
+    """iSAM2 relinearises a state that moved more than this (mm), checked at every update.
+    Every factor but the robust kernels is linear, so relinearising only refreshes the
+    kernels' weights, which a move of half the finest sensor's sigma (~0.5 mm) barely changes:
+    on ch6-lighting 0.05 -> 1 mm moves the fused RMSE by 0.5 µm, while 0.05 mm re-eliminates
+    most of the window at every step (2x the mean update time, 4x the p99). The batch test
+    uses 1e-3 mm to match Levenberg-Marquardt to ~1 µm."""
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "lag_s", "kernel_k", "random_walk_mm_per_sqrt_s",
-                     "initial_sigma_mm"):
+                     "initial_sigma_mm", "motion_error_correlation_s",
+                     "relinearize_threshold_mm"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {v}")
         if not 0.5 < self.gate_probability < 1.0:
             raise ValueError(f"gate_probability must be in (0.5, 1), got {self.gate_probability}")
+        if not (math.isfinite(self.motion_scale_error) and self.motion_scale_error >= 0):
+            raise ValueError(f"motion_scale_error must be finite and >= 0, got "
+                             f"{self.motion_scale_error}")
         if self.lag_s * self.rate_hz < 2:
             raise ValueError(f"lag_s ({self.lag_s} s) must span at least 2 states at "
                              f"{self.rate_hz} Hz")
@@ -117,6 +132,9 @@ class FixedLagGraph:
         isam.relinearizeSkip = 1
         isam.setRelinearizeThreshold(config.relinearize_threshold_mm)
         self.smoother = gtsam.IncrementalFixedLagSmoother(config.lag_s, isam)
+        self.scaled = config.motion_scale_error > 0
+        self.state_dim = 6 if self.scaled else 3
+        """3: position states; 6: position and the motion's scale error."""
         self.k_latest = -1
         self.estimate = np.asarray(initial_mm, dtype=float).copy()
         self.cov = np.eye(3) * config.initial_sigma_mm ** 2
@@ -127,12 +145,8 @@ class FixedLagGraph:
         self._values = gtsam.Values()
         self._stamps: dict[int, float] = {}
         self.gate = InnovationGate(config.gate_probability, 3, config.relock_after)
-        self.scale_values: dict[int, FloatArray] = {}
-        """Each scale state's initial guess (key -> S), for the batch reference."""
-        self._scaled: set[int] = set()
-        self._scale_guess = np.zeros(3)
-        self.scale_key: int | None = None
-        """The newest scale-error state (motion_scale_error), None without."""
+        self.scale = np.zeros(3)
+        """The newest state's scale-error estimate (zeros without ``motion_scale_error``)."""
 
     # --------------------------------------------------------------------- grid
     def index(self, t_s: float) -> int:
@@ -144,85 +158,68 @@ class FixedLagGraph:
         return max(0, self.k_latest - int(self.config.lag_s * self.config.rate_hz) + 1)
 
     def add_state(self, k: int, motion_mm: FloatArray | None = None,
-                  motion_cov_mm2: FloatArray | None = None, scale_sigma: float = 0.0,
-                  scale_tau_s: float = 0.0) -> None:
+                  motion_cov_mm2: FloatArray | None = None) -> None:
         """Create X(k) = X(k-1) + motion (k = k_latest + 1), with the motion's covariance, or a
         random walk when ``motion_mm`` is None. The first state gets the initial prior.
 
-        ``scale_sigma > 0``: the motion has a per-axis scale error ``S(k)`` (dimensionless),
-        ``X(k) = X(k-1) + (1 + S(k)) ⊙ motion + w``, ``S`` a Gauss-Markov process with
-        stationary std ``scale_sigma`` and correlation time ``scale_tau_s``; ``motion_cov_mm2``
-        is then that of the white ``w`` only."""
-        if k > 0 and motion_mm is not None and scale_sigma > 0:
-            self._add_scaled_motion(k, np.asarray(motion_mm, float),
-                                    np.asarray(motion_cov_mm2, float), scale_sigma, scale_tau_s)
-            return
+        With ``motion_scale_error`` the motion is scaled by the state's ``1 + s`` and
+        ``motion_cov_mm2`` is that of the white error only."""
         if k != self.k_latest + 1:
             raise ValueError(f"states are added in order: expected {self.k_latest + 1}, got {k}")
+        c = self.config
+        if k > 0 and motion_mm is None:
+            sigma = c.random_walk_mm_per_sqrt_s * math.sqrt(self.dt_s)
+            motion_mm, motion_cov_mm2 = np.zeros(3), np.eye(3) * sigma ** 2
         if k == 0:
-            noise = gtsam.noiseModel.Isotropic.Sigma(3, self.config.initial_sigma_mm)
-            self._add(gtsam.PriorFactorPoint3(X(0), self.estimate, noise), (0,))
-            guess = self.estimate
+            sd = np.full(self.state_dim, c.initial_sigma_mm)
+            sd[3:] = c.motion_scale_error
+            guess = self._state(self.estimate, np.zeros(3))
+            noise = gtsam.noiseModel.Diagonal.Sigmas(sd)
+            prior = (gtsam.PriorFactorVector(X(0), guess, noise) if self.scaled
+                     else gtsam.PriorFactorPoint3(X(0), guess, noise))
+            self._add(prior, (0,))
         else:
-            if motion_mm is None:
-                sigma = self.config.random_walk_mm_per_sqrt_s * math.sqrt(self.dt_s)
-                motion_mm, motion_cov_mm2 = np.zeros(3), np.eye(3) * sigma ** 2
             assert motion_cov_mm2 is not None
-            noise = gtsam.noiseModel.Gaussian.Covariance(np.asarray(motion_cov_mm2, float))
-            motion = np.asarray(motion_mm, dtype=float)
-            self._add(gtsam.BetweenFactorPoint3(X(k - 1), X(k), motion, noise), (k - 1, k))
-            guess = self.estimate + motion
+            d = np.asarray(motion_mm, dtype=float)
+            cov = np.asarray(motion_cov_mm2, float)
+            if self.scaled:
+                self._add(self._scaled_motion(k, d, cov), (k - 1, k))
+                phi = math.exp(-self.dt_s / c.motion_error_correlation_s)
+                guess = self._state(self.estimate + (1 + phi * self.scale) * d, phi * self.scale)
+            else:
+                noise = gtsam.noiseModel.Gaussian.Covariance(cov)
+                self._add(gtsam.BetweenFactorPoint3(X(k - 1), X(k), d, noise), (k - 1, k))
+                guess = self.estimate + d
         self._values.insert(X(k), guess)
         self._stamps[X(k)] = k * self.dt_s
         self.k_latest = k
 
-    def _add_scaled_motion(self, k: int, d: FloatArray, cov: FloatArray, sigma: float,
-                           tau_s: float) -> None:
-        """X(k) - X(k-1) - diag(d) S = d + w (linear), S the scale state of k's block.
-
-        The scale is held over blocks of tau / 10 (its correlation across a block is 0.9), with
-        a Gauss-Markov factor between consecutive blocks (a state per step cost ~1.3x more)."""
-        if k != self.k_latest + 1:
-            raise ValueError(f"states are added in order: expected {self.k_latest + 1}, got {k}")
-        m = max(1, round(0.1 * tau_s / self.dt_s))
-        k0 = k - k % m
-        if k0 not in self._scaled:
-            self._new_scale_block(k0, k0 - m, m * self.dt_s, sigma, tau_s)
-        at = gtsam.Values()
-        for key in (X(k - 1), X(k), S(k0)):
-            at.insert(key, np.zeros(3))
+    def _scaled_motion(self, k: int, d: FloatArray, cov: FloatArray) -> gtsam.NonlinearFactor:
+        """[x, s](k-1) -> [x, s](k): x(k) - x(k-1) - diag(d) s(k) = d + w and
+        s(k) - φ s(k-1) = v (whitened rows), linear in both states."""
+        c = self.config
+        phi = math.exp(-self.dt_s / c.motion_error_correlation_s)
         w = np.linalg.inv(np.linalg.cholesky(cov))
-        lin = gtsam.JacobianFactor(X(k - 1), -w, X(k), w, S(k0), -w @ np.diag(d), w @ d,
-                                   gtsam.noiseModel.Unit.Create(3))
-        self._add(gtsam.LinearContainerFactor(lin, at), (k - 1, k))
-        self.scale_key = S(k0)
-        self._values.insert(X(k), self.estimate + (1 + self._scale_guess) * d)
-        self._stamps[X(k)] = k * self.dt_s
-        self.k_latest = k
+        ws = 1.0 / (c.motion_scale_error * math.sqrt(1.0 - phi ** 2))
+        a, b, rhs = np.zeros((6, 6)), np.zeros((6, 6)), np.zeros(6)
+        a[:3, :3], b[:3, :3], b[:3, 3:], rhs[:3] = -w, w, -w * d, w @ d
+        a[3:, 3:], b[3:, 3:] = -phi * ws * np.eye(3), ws * np.eye(3)
+        at = gtsam.Values()
+        at.insert(X(k - 1), np.zeros(6))
+        at.insert(X(k), np.zeros(6))
+        lin = gtsam.JacobianFactor(X(k - 1), a, X(k), b, rhs, gtsam.noiseModel.Unit.Create(6))
+        return gtsam.LinearContainerFactor(lin, at)
 
-    def _new_scale_block(self, k0: int, k_prev: int, block_s: float, sigma: float,
-                         tau_s: float) -> None:
-        """S(k0), chained to the previous block's state if it is still in the window, else
-        with the stationary prior N(0, sigma²)."""
-        if k_prev in self._scaled and k_prev >= self.oldest_alive():
-            phi = math.exp(-block_s / tau_s)
-            ws = np.eye(3) / (sigma * math.sqrt(1.0 - phi ** 2))
-            at = gtsam.Values()
-            at.insert(S(k_prev), np.zeros(3))
-            at.insert(S(k0), np.zeros(3))
-            gm = gtsam.JacobianFactor(S(k_prev), -phi * ws, S(k0), ws, np.zeros(3),
-                                      gtsam.noiseModel.Unit.Create(3))
-            self._add(gtsam.LinearContainerFactor(gm, at), (k_prev, k0))
-            guess = phi * self._scale_guess
-        else:
-            self._add(gtsam.PriorFactorPoint3(S(k0), np.zeros(3),
-                                              gtsam.noiseModel.Isotropic.Sigma(3, sigma)), (k0,))
-            guess = np.zeros(3)
-        self._scaled = {k0}
-        self._scale_guess = guess
-        self.scale_values[S(k0)] = guess
-        self._values.insert(S(k0), guess)
-        self._stamps[S(k0)] = k0 * self.dt_s
+    def _state(self, position: FloatArray, scale: FloatArray) -> FloatArray:
+        return np.concatenate([position, scale]) if self.scaled else np.asarray(position, float)
+
+    def _position_noise(self, cov_mm2: FloatArray) -> gtsam.noiseModel.Base:
+        """A position covariance as a state's noise (the scale part free)."""
+        if not self.scaled:
+            return gtsam.noiseModel.Gaussian.Covariance(cov_mm2)
+        full = np.eye(6) * FREE_SIGMA ** 2
+        full[:3, :3] = cov_mm2
+        return gtsam.noiseModel.Gaussian.Covariance(full)
 
     # -------------------------------------------------------------- measurements
     def _where(self, t_sample_s: float, source: str) -> int | None:
@@ -257,8 +254,10 @@ class FixedLagGraph:
         g_cov = cov if gate_cov_mm2 is None else np.asarray(gate_cov_mm2, dtype=float)
         if self.gate.rejects(float(innov @ np.linalg.solve(g_cov + self.cov, innov)), source):
             return False
-        noise = self._robust(gtsam.noiseModel.Gaussian.Covariance(cov))
-        self._add(gtsam.PriorFactorPoint3(X(k), z, noise), (k,))
+        noise = self._robust(self._position_noise(cov))
+        factor = (gtsam.PriorFactorVector(X(k), self._state(z, np.zeros(3)), noise) if self.scaled
+                  else gtsam.PriorFactorPoint3(X(k), z, noise))
+        self._add(factor, (k,))
         self.counters.bump(self.counters.accepted, source)
         self.last_absolute_s = max(self.last_absolute_s, t_sample_s)
         return True
@@ -269,9 +268,11 @@ class FixedLagGraph:
         k0, k1 = self._where(t0_s, source), self._where(t1_s, source)
         if k0 is None or k1 is None or k0 == k1:
             return False
-        noise = self._robust(gtsam.noiseModel.Gaussian.Covariance(np.asarray(cov_mm2, float)))
-        self._add(gtsam.BetweenFactorPoint3(X(k0), X(k1), np.asarray(motion_mm, float), noise),
-                  (k0, k1))
+        noise = self._robust(self._position_noise(np.asarray(cov_mm2, float)))
+        d = np.asarray(motion_mm, float)
+        factor = (gtsam.BetweenFactorVector(X(k0), X(k1), self._state(d, np.zeros(3)), noise)
+                  if self.scaled else gtsam.BetweenFactorPoint3(X(k0), X(k1), d, noise))
+        self._add(factor, (k0, k1))
         self.counters.bump(self.counters.accepted, source)
         return True
 
@@ -292,25 +293,38 @@ class FixedLagGraph:
         self._values = gtsam.Values()
         self._stamps = {}
         key = X(self.k_latest)
-        if self.scale_key is not None:
-            self._scale_guess = np.asarray(
-                self.smoother.calculateEstimatePoint3(self.scale_key), dtype=float)
-        self.estimate = np.asarray(self.smoother.calculateEstimatePoint3(key), dtype=float)
-        self.cov = np.asarray(self.smoother.marginalCovariance(key), dtype=float)
+        if self.scaled:
+            full = np.asarray(self.smoother.calculateEstimateVector(key), dtype=float)
+            self.estimate, self.scale = full[:3], full[3:]
+        else:
+            self.estimate = np.asarray(self.smoother.calculateEstimatePoint3(key), dtype=float)
+        self.cov = np.asarray(self.smoother.marginalCovariance(key), dtype=float)[:3, :3]
+
+    def position(self, k: int) -> FloatArray:
+        """The smoother's current estimate of state k's position (inside the window)."""
+        if self.scaled:
+            return np.asarray(self.smoother.calculateEstimateVector(X(k)), dtype=float)[:3]
+        return np.asarray(self.smoother.calculateEstimatePoint3(X(k)), dtype=float)
 
 
 def batch_solve(log: list[LoggedFactor], guesses: dict[int, FloatArray],
-                extra: dict[int, FloatArray] | None = None) -> gtsam.Values:
+                state_dim: int = 3) -> gtsam.Values:
     """Offline reference: Levenberg-Marquardt over every logged factor of the run
-    (``guesses``: grid index -> X; ``extra``: key -> S, `FixedLagGraph.scale_values`)."""
+    (``guesses``: grid index -> position; a 6-D state's scale part starts at zero)."""
     graph = gtsam.NonlinearFactorGraph()
     for f in log:
         graph.add(f.factor)
     values = gtsam.Values()
     for k, p in guesses.items():
-        values.insert(X(k), np.asarray(p, dtype=float))
-    for key, c in (extra or {}).items():
-        values.insert(key, np.asarray(c, dtype=float))
+        p = np.asarray(p, dtype=float)
+        values.insert(X(k), p if state_dim == 3 else np.concatenate([p, np.zeros(3)]))
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(50)
     return gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+
+
+def position_in(values: gtsam.Values, k: int, state_dim: int = 3) -> FloatArray:
+    """State k's position in a solution (`batch_solve`)."""
+    if state_dim == 3:
+        return np.asarray(values.atPoint3(X(k)), dtype=float)
+    return np.asarray(values.atVector(X(k)), dtype=float)[:3]

@@ -16,7 +16,7 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 
-from fusion.factor_graph import FactorGraphConfig, FixedLagGraph, X, batch_solve
+from fusion.factor_graph import FactorGraphConfig, FixedLagGraph, batch_solve, position_in
 from fusion.fuser_inputs import (
     FuserInputParams,
     FuserNode,
@@ -41,6 +41,9 @@ class GtsamFuserParams(FuserInputParams):
     kernel: Literal["huber", "cauchy", "none"] = "huber"
     kernel_k: float = 1.345
     """Robust kernel threshold on the whitened error (sigmas)."""
+    relinearize_threshold_mm: float = 0.25
+    """iSAM2 relinearises a state that moved more than this since its linearisation (mm);
+    see `FactorGraphConfig`."""
     batch_reference: bool = True
     """Also solve every factor of the run offline (LM) and report it beside the online result."""
     thesis: Literal["", "occlusion", "lighting"] = ""
@@ -56,7 +59,9 @@ class GtsamFuserParams(FuserInputParams):
             rate_hz=self.rate_hz, lag_s=self.lag_s, kernel=self.kernel, kernel_k=self.kernel_k,
             gate_probability=self.gate_probability,
             random_walk_mm_per_sqrt_s=self.random_walk_mm_per_sqrt_s,
-            initial_sigma_mm=self.initial_sigma_mm)
+            initial_sigma_mm=self.initial_sigma_mm, motion_scale_error=self.motion_scale_error,
+            motion_error_correlation_s=self.motion_error_correlation_s,
+            relinearize_threshold_mm=self.relinearize_threshold_mm)
 
 
 #: The thesis's own results, SLAM alone -> its Eq. 6.38 fusion (mm), §6.6.2.1 and §6.6.2.2.
@@ -94,11 +99,7 @@ class GtsamFuserNode(FuserNode):
         g, ins = st.graph, st.inputs
         k = g.k_latest + 1
         motion, cov = self.predicted_motion(ins) if k > 0 else (None, None)
-        pr = self.params
-        if pr.motion_scale_error > 0:
-            g.add_state(k, motion, cov, pr.motion_scale_error, pr.motion_error_correlation_s)
-        else:
-            g.add_state(k, motion, cov)
+        g.add_state(k, motion, cov)
         for p in self.take_pending(ins):
             m = p.msg
             if p.kind == "abs":
@@ -118,7 +119,7 @@ class GtsamFuserNode(FuserNode):
         st.filtered[k] = g.estimate.copy()
         oldest = g.oldest_alive()
         if oldest not in st.smoothed and oldest < k:
-            st.smoothed[oldest] = np.asarray(g.smoother.calculateEstimatePoint3(X(oldest)))
+            st.smoothed[oldest] = g.position(oldest)
         self.emit_pose(ctx, FusedPose(
             t_sample_s=k * g.dt_s, position_mm=frozen_array(g.estimate),
             rotation=frozen_array(ins.rotation), position_cov_mm2=frozen_array(g.cov),
@@ -156,7 +157,8 @@ def _batch_figures(st: FuserState, run: EstimateRun) -> dict[str, float]:
     """Offline LM over every factor, scored at the same grid times as the online output (the
     newest state at each step, what the controller gets) and as the fixed-lag smoothed one (each
     state when it leaves the window)."""
-    values = batch_solve(st.graph.log, st.filtered, st.graph.scale_values)
+    dim = st.graph.state_dim
+    values = batch_solve(st.graph.log, st.filtered, dim)
     ks = np.array(sorted(st.filtered))
     t = ks * st.graph.dt_s
     keep = (t >= run.start_s) & run.covered(t)
@@ -164,7 +166,7 @@ def _batch_figures(st: FuserState, run: EstimateRun) -> dict[str, float]:
         return {}
     ks, t = ks[keep], t[keep]
     truth, _ = run.truth_pose_at(t)
-    batch = np.stack([values.atPoint3(X(int(k))) for k in ks])
+    batch = np.stack([position_in(values, int(k), dim) for k in ks])
     online = np.stack([st.filtered[int(k)] for k in ks])
     rmse_b = _rmse(batch, truth)
     out = {"batch_rmse_mm": rmse_b,

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fusion.factor_graph import FactorGraphConfig, FixedLagGraph, X, batch_solve
+from fusion.factor_graph import FactorGraphConfig, FixedLagGraph, batch_solve, position_in
 
 RATE = 50.0
 
@@ -16,7 +16,7 @@ def _truth(t: float) -> np.ndarray:
 
 
 def _run(measurements: list[tuple[float, np.ndarray]], lag_s: float = 2.0,
-         sigma: float = 0.5, order: str = "in", relinearize_mm: float = 0.05
+         sigma: float = 0.5, order: str = "in", relinearize_mm: float = 0.25
          ) -> tuple[FixedLagGraph, dict[int, np.ndarray]]:
     config = FactorGraphConfig(rate_hz=RATE, lag_s=lag_s, relinearize_threshold_mm=relinearize_mm)
     g = FixedLagGraph(config, _truth(0.0))
@@ -84,9 +84,8 @@ def test_batch_equals_fixed_lag_when_the_window_covers_the_run() -> None:
     k = max(out)
     # iSAM2 takes one Gauss-Newton step per update (the Huber weights make it nonlinear), LM
     # iterates to convergence: equal to a few µm, against 500 µm of measurement noise
-    assert np.linalg.norm(batch.atPoint3(X(k)) - out[k]) < 5e-3
-    smoothed = g.smoother.calculateEstimatePoint3(X(100))
-    assert np.linalg.norm(batch.atPoint3(X(100)) - smoothed) < 5e-3
+    assert np.linalg.norm(position_in(batch, k) - out[k]) < 5e-3
+    assert np.linalg.norm(position_in(batch, 100) - g.position(100)) < 5e-3
 
 
 def test_config_errors_name_the_field() -> None:
@@ -95,18 +94,18 @@ def test_config_errors_name_the_field() -> None:
 
 
 
-def _scaled_run(lag_s: float, scale: float, relinearize_mm: float = 0.05
+def _scaled_run(lag_s: float, scale: float, relinearize_mm: float = 0.25
                 ) -> tuple[FixedLagGraph, dict[int, np.ndarray]]:
     """The model's motion 25 % short on x (a wrong gain), a 10 Hz sensor with 0.5 mm noise."""
     rng = np.random.default_rng(2)
-    config = FactorGraphConfig(rate_hz=RATE, lag_s=lag_s, relinearize_threshold_mm=relinearize_mm)
+    config = FactorGraphConfig(rate_hz=RATE, lag_s=lag_s, relinearize_threshold_mm=relinearize_mm,
+                               motion_scale_error=scale, motion_error_correlation_s=5.0)
     g = FixedLagGraph(config, _truth(0.0))
     out: dict[int, np.ndarray] = {}
     for k in range(int(6 * RATE)):
         t = k / RATE
         dp = (_truth(t) - _truth((k - 1) / RATE)) * [0.75, 1.0, 1.0]
-        g.add_state(k, dp if k else None, np.eye(3) * 0.02 ** 2 if k else None,
-                    scale_sigma=scale, scale_tau_s=5.0)
+        g.add_state(k, dp if k else None, np.eye(3) * 0.02 ** 2 if k else None)
         if k % 5 == 0:
             g.add_position(t, _truth(t) + rng.normal(0, 0.5, 3), np.eye(3) * 0.25, "em")
         g.update()
@@ -120,13 +119,13 @@ def test_a_correlated_motion_scale_error_is_estimated() -> None:
     err = [np.linalg.norm(out[k] - _truth(k / RATE)) for k in range(100, len(out))]
     err_white = [np.linalg.norm(white[k] - _truth(k / RATE)) for k in range(100, len(out))]
     assert np.sqrt(np.mean(np.square(err))) < 0.6 * np.sqrt(np.mean(np.square(err_white)))
-    assert g.scale_key is not None
-    s = np.asarray(g.smoother.calculateEstimatePoint3(g.scale_key))
-    assert abs(s[0] - 1 / 0.75 + 1) < 0.15  # the model's motion is 1/0.75 short
+    assert g.state_dim == 6
+    assert abs(g.scale[0] - 1 / 0.75 + 1) < 0.15  # the model's motion is 1/0.75 short
 
 
 def test_batch_equals_fixed_lag_with_scale_states() -> None:
     g, out = _scaled_run(10.0, 0.3, relinearize_mm=1e-3)  # as the white batch test
-    batch = batch_solve(g.log, out, g.scale_values)
+    batch = batch_solve(g.log, out, g.state_dim)
     k = max(out)
-    assert np.linalg.norm(batch.atPoint3(X(k)) - out[k]) < 5e-3
+    assert np.linalg.norm(position_in(batch, k, 6) - out[k]) < 5e-3
+    assert np.linalg.norm(position_in(batch, 100, 6) - g.position(100)) < 5e-3
