@@ -68,7 +68,12 @@ class RbfLayer:
         xs = x[None, :] if single else x
         if xs.ndim != 2 or xs.shape[1] != self.n_inputs:
             raise ValueError(f"expected inputs of shape (n, {self.n_inputs}), got {x.shape}")
-        d2 = ((xs[:, None, :] - self.centres[None, :, :]) ** 2).sum(axis=2)
+        if single:
+            d2 = ((xs[:, None, :] - self.centres[None, :, :]) ** 2).sum(axis=2)
+        else:  # |x|² + |a|² - 2 x·a: no (n, N, l) temporary for a batch
+            d2 = ((xs * xs).sum(axis=1)[:, None] + (self.centres ** 2).sum(axis=1)[None, :]
+                  - 2.0 * xs @ self.centres.T)
+            np.maximum(d2, 0.0, out=d2)
         phi = np.exp(-d2 / self.widths)
         return phi[0] if single else phi
 

@@ -12,7 +12,15 @@ or a SLAM pose, never ground truth):
   same affine shift as λ - λ0) and the initial output weights by batch least squares;
 * every later pair is one RLS step with forgetting weight ``w`` (Eq. 6.30-6.37), as long as
   ``train = "online"`` and its sample time is before ``train_until_s``; ``"frozen"`` keeps
-  the initial weights (a pure predictor).
+  the initial weights (a pure predictor);
+* the first N0 pairs span only the first ~11 s of motion. Where the robot then goes further
+  (a larger path, a load), its inputs lie many of those standard deviations out, where every
+  random RBF unit is ~0: the ELM holds the initial region's mean and RLS has nothing to learn
+  with (ch6-elephant: 18 mm RMSE after three cycles of EM references). So, online, once
+  ``refit_after`` training inputs since the last fit lay beyond ``refit_sigma`` normalised
+  units, the network is fitted again as at initialisation, on the last ``refit_pairs`` pairs:
+  their normalisation, a new random layer, batch least squares. The thesis does not say how it
+  normalises; this keeps its N0 start and RLS between refits.
 
 Predictions run on the FBG stream decimated to ``update_rate_hz`` (one scan per period), so
 the cost is bounded whatever the interrogator's rate. Each estimate has the scan's sample time
@@ -91,12 +99,24 @@ class FbgElmParams:
     """online: RLS on every reference after initialisation; frozen: initial weights only."""
     train_until_s: float = math.inf
     """No training on references sampled after this time (s); inf = never stop."""
+    refit_sigma: float = 4.0
+    """A training input with any grating beyond this many normalisation std of its mean is
+    outside the fitted range (inf = never refit)."""
+    refit_after: int = 40
+    """Refit once this many training inputs since the last fit were outside (~1 s of EM)."""
+    refit_pairs: int = 2000
+    """The most recent pairs kept for a refit (2000: the RLS memory 1 / (1 - w))."""
 
     def __post_init__(self) -> None:
         if self.n_hidden < 1:
             raise ValueError(f"n_hidden must be >= 1, got {self.n_hidden}")
         if self.n_init < 2:
             raise ValueError(f"n_init must be >= 2, got {self.n_init}")
+        if not self.refit_sigma > 0:  # inf allowed: never refit
+            raise ValueError(f"refit_sigma must be > 0 (or inf), got {self.refit_sigma}")
+        if self.refit_after < 1 or self.refit_pairs < self.n_init:
+            raise ValueError(f"refit_after must be >= 1 and refit_pairs >= n_init "
+                             f"({self.n_init}), got {self.refit_after}, {self.refit_pairs}")
         if not (0.0 < self.forgetting <= 1.0):
             raise ValueError(f"forgetting must be in (0, 1], got {self.forgetting}")
         if not (0.0 < self.residual_forgetting < 1.0):
@@ -127,8 +147,10 @@ class ElmState:
     hold: FloatArray | None = None
     next_update_s: float = -math.inf
     pending: deque[PoseEstimate] = field(default_factory=deque)
-    init_x: list[FloatArray] = field(default_factory=list)
-    init_z: list[FloatArray] = field(default_factory=list)
+    recent: deque[tuple[FloatArray, FloatArray]] = field(default_factory=deque)
+    """The latest training pairs (wavelengths, target), for the first fit and refits."""
+    outside: int = 0
+    refits: int = 0
     mean: FloatArray | None = None
     std: FloatArray | None = None
     z_mean: FloatArray | None = None
@@ -252,17 +274,25 @@ class FbgElmNode(Node):
             return
         z = self._target(s, msg)
         s.pairs += 1
+        training = self.p.train == "online" and msg.t_sample_s <= self.p.train_until_s
+        if s.elm is None or training:
+            s.recent.append((lam, z))
+            if len(s.recent) > self.p.refit_pairs:
+                s.recent.popleft()
         if s.elm is None:
-            s.init_x.append(lam)
-            s.init_z.append(z)
-            if len(s.init_x) >= self.p.n_init:
-                self._initialise(s)
+            if len(s.recent) >= self.p.n_init:
+                self._fit(s)
             return
-        if self.p.train == "frozen" or msg.t_sample_s > self.p.train_until_s:
-            phi = s.elm.layer((lam - s.mean) / s.std)
-            err = z - s.z_mean - s.elm.predict_phi(phi)
+        xn = (lam - s.mean) / s.std
+        if not training:
+            err = z - s.z_mean - s.elm.predict(xn)
         else:
-            err = s.elm.update((lam - s.mean) / s.std, z - s.z_mean)
+            s.outside += int(np.max(np.abs(xn)) > self.p.refit_sigma)
+            if s.outside >= self.p.refit_after:
+                self._fit(s)
+                s.refits += 1
+                return
+            err = s.elm.update(xn, z - s.z_mean)
         assert s.residual_cov is not None
         e = err[:3]
         dt = msg.t_sample_s - s.last_err_t_s
@@ -275,10 +305,11 @@ class FbgElmNode(Node):
         g = self.p.residual_forgetting
         s.residual_cov = g * s.residual_cov + (1 - g) * np.outer(s.smooth_err, s.smooth_err)
 
-    def _initialise(self, s: ElmState) -> None:
-        """Normalisation, random RBF layer and batch LS on the first N0 pairs (Eq. 6.25)."""
-        x = np.asarray(s.init_x)
-        z = np.asarray(s.init_z)
+    def _fit(self, s: ElmState) -> None:
+        """Normalisation, random RBF layer and batch LS (Eq. 6.25) on the kept pairs: the first
+        N0 at initialisation, the last ``refit_pairs`` at a refit."""
+        x = np.asarray([p[0] for p in s.recent])
+        z = np.asarray([p[1] for p in s.recent])
         s.mean = x.mean(axis=0)
         std = x.std(axis=0)
         s.std = np.where(std > 1e-9, std, 1.0)  # a grating that never moved: no information
@@ -295,7 +326,7 @@ class FbgElmNode(Node):
         h = np.einsum("ij,jk,ik->i", phi, s.elm.p, phi)
         e = (z[:, :3] - s.z_mean[:3] - phi @ s.elm.beta[:, :3]) / (1.0 - h)[:, None]
         s.residual_cov = e.T @ e / len(e)
-        s.init_x, s.init_z = [], []
+        s.outside = 0
 
 
 class FbgElm(Estimator):
@@ -315,7 +346,8 @@ class FbgElm(Estimator):
     @classmethod
     def metrics(cls, name: str, params: Any, run: EstimateRun) -> dict[str, Any]:
         """The default scores (vs truth, after init), plus: vs the reference, a trivial
-        baseline, the orientation error and when the ELM was initialised."""
+        baseline, the orientation error, when the ELM was initialised and how often it was
+        refitted."""
         out = dict(super().metrics(name, params, run))
         pose_path = run.ports.get(name, {}).get("pose", f"{name}.pose")
         ref_name, _, ref_port = params.reference.rpartition(".")
@@ -326,6 +358,9 @@ class FbgElm(Estimator):
         except KeyError:
             ref = []
         out |= score(est, ref, run, run.start_s)
+        st = run.states.get(name)
+        if isinstance(st, ElmState):
+            out["refits"] = float(st.refits)
         return out
 
 
