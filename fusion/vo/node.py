@@ -8,6 +8,19 @@ default) interpolated at the frame sample times, and the similarity transform of
 fitted (Umeyama). Only then are poses output; the reference is not used again (unless the map
 is lost for good and started anew, which needs a new alignment).
 
+Lost for good (``reinit_after_s`` without relocalising, e.g. a hand over the view) the node
+starts a new map but keeps the lost one with its Sim(3), as ORB-SLAM3's Atlas does, in small:
+while the new map has no alignment (initialising, tracking or lost), every frame's ORB features
+(extracted once) are also tried against the kept map, which relocalises against all its
+descriptors. When it does, the node switches back to it: poses flow at once through ITS
+alignment, the new unaligned map is dropped, and ``map_recoveries`` counts it. One map is kept,
+not more: a map is worth keeping only with its alignment, and the only aligned map besides the
+current one is the one lost before it; once a new map is aligned it covers the same scene with
+a fresh Sim(3), so the kept one is dropped (and with it the per-frame cost of trying it, one
+relocalisation attempt, skipped on frames with fewer than the tracker's ``min_features``).
+An unaligned map lost for good is not kept (it could give no pose). ``keep_lost_map = false``
+gives the plain restart.
+
 Intrinsics are the nominal datasheet ones (400 x 400 px, 90° diagonal FOV: f = 282.8 px,
 principal point at the centre), not the emulator's: ``focal_px`` with its stated error
 ``focal_error_px`` (a focal error scales the map, which the Sim(3) absorbs, and bends it
@@ -15,8 +28,9 @@ slightly, which shows in the errors). The camera frame is taken as the tip frame
 the tip axis, looking along it), so the camera centre is the tip position.
 
 ``metrics`` adds to the default scores (vs truth at the sample time): the fraction of frames
-tracked and with a pose, relocalisations, keyframes, mean inliers and reprojection RMS, and
-``vs_ref_*``, the same APE/RPE against the reference stream (the thesis's 0.998 mm is vs EM).
+tracked and with a pose, relocalisations, map recoveries, keyframes, mean inliers and
+reprojection RMS, and ``vs_ref_*``, the same APE/RPE against the reference stream (the
+thesis's 0.998 mm is vs EM).
 
 Covariance of a pose: the PnP one of the camera centre (``σ² (JᵀJ)⁻¹`` from the inlier
 reprojection residuals, `tracker`) mapped through the Sim(3) (``s² R Σ Rᵀ``), plus the map's
@@ -38,6 +52,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from devices.camera.messages import CameraFrame
 from fusion.vo.align import Alignment, fit_alignment, smooth_variance
+from fusion.vo.features import Features
 from fusion.vo.tracker import LOST, STATE_CODES, TRACKING, FrameResult, Tracker, TrackerConfig
 from hil.components import AssemblyContext, Estimator
 from hil.estimates import EstimateRun, trajectory_metrics
@@ -62,10 +77,17 @@ class SlamStatus(Message):
     keyframes: int
     map_points: int
     relocalisations: int
+    """Relocalisations within a map, plus the restarts with a new map."""
     keyframe: bool
     features_px: FloatArray | None = None
     """Image positions (n, 2) px of the tracked (inlier) features, for display; None when
     not tracking. Not a trace column."""
+
+    map_recoveries: int = 0
+    """Switches back to a kept (lost, aligned) map that relocalised while a new map had no
+    alignment yet."""
+    kept_maps: int = 0
+    """Lost maps kept with their alignment (0 or 1)."""
 
     trace_exclude: ClassVar[tuple[str, ...]] = ("features_px",)
 
@@ -92,7 +114,10 @@ class MonoSlamParams:
     """Least RMS spread (mm) of the reference positions along their 2nd principal axis: a
     motion along a line leaves the rotation about it undefined, so wait for more."""
     reinit_after_s: float = 5.0
-    """Lost this long without relocalising: drop the map, start (and align) anew."""
+    """Lost this long without relocalising: start a new map (and align it anew)."""
+    keep_lost_map: bool = True
+    """Keep the map lost for good with its alignment, and switch back to it if it relocalises
+    before the new map is aligned (Atlas, see the module docstring)."""
     init_min_baseline: float = 0.05
     """Least camera motion between the two views that start the map, as a fraction of the
     scene distance (the homography's |t|/d): a short baseline gives a tilted plane."""
@@ -132,6 +157,15 @@ class MonoSlamParams:
                              max_keyframes=self.max_keyframes)
 
 
+@dataclass(frozen=True)
+class _KeptMap:
+    """A map lost for good (its tracker, LOST) with the Sim(3) and map variance it had."""
+
+    tracker: Tracker
+    alignment: Alignment
+    map_var_mm2: float
+
+
 @dataclass
 class _State:
     tracker: Tracker
@@ -143,6 +177,9 @@ class _State:
     map_var_mm2: float = 0.0
     lost_since_s: float | None = None
     restarts: int = 0
+    relocalisations: int = 0
+    kept: _KeptMap | None = None
+    map_recoveries: int = 0
 
 
 class MonoSlamNode(Node):
@@ -174,7 +211,11 @@ class MonoSlamNode(Node):
     def _on_frame(self, ctx: Context, msg: Message) -> None:
         assert isinstance(msg, CameraFrame)
         st: _State = ctx.state
-        res = st.tracker.process(msg.image)
+        feats = st.tracker.extract(msg.image)
+        res = st.tracker.process_features(feats)
+        st.relocalisations += res.relocalised
+        if st.kept is not None and st.alignment is None:
+            res = self._try_kept(st, feats, res)
         t = msg.t_sample_s
         self._watch_loss(st, res, t)
         pose: PoseEstimate | None = None
@@ -191,8 +232,9 @@ class MonoSlamNode(Node):
             t_sample_s=t, state=res.state, state_code=STATE_CODES[res.state],
             aligned=st.alignment is not None, n_features=res.n_features, inliers=res.inliers,
             reprojection_rms_px=res.reprojection_rms_px, keyframes=tr.keyframes,
-            map_points=len(tr.map), relocalisations=tr.relocalisations + st.restarts,
-            keyframe=res.keyframe,
+            map_points=len(tr.map), relocalisations=st.relocalisations + st.restarts,
+            keyframe=res.keyframe, map_recoveries=st.map_recoveries,
+            kept_maps=int(st.kept is not None),
             features_px=None if res.inliers_uv_px is None else frozen_array(res.inliers_uv_px))
 
         def emit(c: Context) -> None:
@@ -202,14 +244,33 @@ class MonoSlamNode(Node):
 
         ctx.schedule(self.params.latency_s, emit)
 
+    def _try_kept(self, st: _State, feats: Features, res: FrameResult) -> FrameResult:
+        """Try the frame's features on the kept map; if it relocalises, make it current again
+        with its alignment (the new map is dropped) and return its result, else ``res``."""
+        kept = st.kept
+        assert kept is not None
+        old = kept.tracker.process_features(feats)
+        if old.state != TRACKING:
+            return res
+        st.tracker, st.alignment, st.map_var_mm2 = kept.tracker, kept.alignment, kept.map_var_mm2
+        st.kept = None
+        st.map_recoveries += 1
+        for buf in (st.slam_t_s, st.slam_centre, st.ref_t_s, st.ref_position_mm):
+            buf.clear()
+        return old
+
     def _watch_loss(self, st: _State, res: FrameResult, t: float) -> None:
-        """Start anew (map and alignment) after ``reinit_after_s`` lost."""
+        """Start a new map (to be aligned anew) after ``reinit_after_s`` lost; an aligned
+        map is kept aside (``keep_lost_map``), an unaligned one is dropped."""
         if res.state != LOST:
             st.lost_since_s = None
             return
         if st.lost_since_s is None:
             st.lost_since_s = t
         elif t - st.lost_since_s >= self.params.reinit_after_s:
+            if self.params.keep_lost_map and st.alignment is not None:
+                st.tracker.mark_lost()
+                st.kept = _KeptMap(st.tracker, st.alignment, st.map_var_mm2)
             st.tracker = self._new_tracker()
             st.alignment, st.lost_since_s = None, None
             st.slam_t_s.clear()
@@ -234,6 +295,7 @@ class MonoSlamNode(Node):
         source = np.array(st.slam_centre)[inside]
         st.alignment = fit_alignment(source, target)
         st.map_var_mm2 = smooth_variance(st.alignment.transform.apply(source) - target)
+        st.kept = None  # the new map covers the scene with a fresh Sim(3)
         st.ref_t_s.clear()
         st.ref_position_mm.clear()
 
@@ -280,6 +342,7 @@ class MonoSlam(Estimator):
                 "frames_tracked_fraction": len(tracked) / len(status),
                 "frames_with_pose_fraction": len(poses) / len(status),
                 "relocalisations": status[-1].relocalisations,
+                "map_recoveries": status[-1].map_recoveries,
                 "keyframes_made": sum(s.keyframe for s in status)}
         if tracked:
             out["inliers_mean"] = float(np.mean([s.inliers for s in tracked]))

@@ -109,7 +109,15 @@ class Tracker:
     # -- public ------------------------------------------------------------------------------
     def process(self, image: NDArray[np.uint8]) -> FrameResult:
         """Run one frame (H, W[, 3]) uint8 through the state machine."""
-        feats = self.orb(image)
+        return self.process_features(self.extract(image))
+
+    def extract(self, image: NDArray[np.uint8]) -> Features:
+        """The ORB features of a frame (H, W[, 3]) uint8, as `process_features` takes them."""
+        return self.orb(image)
+
+    def process_features(self, feats: Features) -> FrameResult:
+        """Run one frame's ORB features through the state machine (several trackers of the
+        same configuration can share one extraction: the node's kept maps)."""
         if self.state == INITIALISING:
             return self._initialise(feats)
         if len(feats) < self.cfg.min_features:
@@ -117,6 +125,12 @@ class Tracker:
         if self.state == TRACKING:
             return self._track(feats)
         return self._relocalise(feats)
+
+    def mark_lost(self) -> None:
+        """Forget the motion prior: the next frame relocalises against the whole map (a map
+        put aside has no valid constant-velocity prediction when it is tried again)."""
+        if self.state == TRACKING:
+            self.state = LOST
 
     @property
     def keyframes(self) -> int:

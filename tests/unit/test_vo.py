@@ -1,5 +1,6 @@
 """mono_slam maths: Umeyama Sim(3), VO on rendered frames of the lego plane against the known
-camera trajectory, loss of track on black frames and relocalisation."""
+camera trajectory, loss of track on black frames and relocalisation, and the node's kept map
+(lost for good, then relocalised with its own alignment)."""
 
 from __future__ import annotations
 
@@ -9,11 +10,18 @@ import pytest
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
+from devices.camera.messages import CameraFrame
 from devices.physics.camera_scene import CameraScene, Conditions
 from fusion.vo.align import fit_alignment, smooth_variance, umeyama
 from fusion.vo.bench import K_NOMINAL, circle_pose
 from fusion.vo.features import MAX_HAMMING, match
+from fusion.vo.node import MonoSlamNode, MonoSlamParams, SlamStatus
 from fusion.vo.tracker import LOST, TRACKING, Tracker
+from hil.clock import SimClock
+from hil.graph import GraphBuilder
+from hil.messages import PoseEstimate, frozen_array
+from hil.node import Context, Node
+from hil.runtime import Runtime
 
 ROBOT_LENGTH_MM = 90.0  # CameraScene's default: the plane 150 mm beyond the straight tip
 
@@ -134,3 +142,79 @@ def test_black_frames_lose_track_and_relocalise_afterwards() -> None:
     before, back = results[99].centre, after[0].centre
     assert before is not None and back is not None
     assert np.linalg.norm(back - before) < 0.05  # map units (~7.5 mm); the tip moved ~2 mm
+
+
+class _Playback(Node):
+    """Plays rendered frames at 30 Hz, with the true tip position as the reference stream."""
+
+    def __init__(self, frames: list[tuple[np.ndarray, np.ndarray]]) -> None:
+        super().__init__("playback")
+        self.frames = frames
+        self.declare_output("frames", CameraFrame)
+        self.declare_output("reference", PoseEstimate)
+        self.declare_periodic(1 / 30.0, self._step)
+
+    def _step(self, ctx: Context) -> None:
+        k = round(ctx.time_s * 30.0)
+        if k >= len(self.frames):
+            return
+        p, img = self.frames[k]
+        t = k / 30.0
+        ctx.emit("reference", PoseEstimate(t_sample_s=t, position_mm=frozen_array(p)))
+        ctx.emit("frames", CameraFrame(t_sample_s=t, image=img, frame_counter=k))
+
+
+class _Record(Node):
+    """Keeps what the SLAM node outputs."""
+
+    def __init__(self, name: str) -> None:
+        super().__init__(name)
+        self.declare_input("pose", PoseEstimate, on_message=lambda c, m: c.state[0].append(m))
+        self.declare_input("status", SlamStatus, on_message=lambda c, m: c.state[1].append(m))
+
+    def initial_state(self, rng: np.random.Generator
+                      ) -> tuple[list[PoseEstimate], list[SlamStatus]]:
+        return [], []
+
+
+def _run_slam(frames: list[tuple[np.ndarray, np.ndarray]], **variants: MonoSlamParams,
+              ) -> dict[str, tuple[list[PoseEstimate], list[SlamStatus]]]:
+    """Each variant of the node on the same frames, in one simulated-time run."""
+    b = GraphBuilder()
+    b.add(_Playback(frames))
+    for name, params in variants.items():
+        b.add(MonoSlamNode(name, params))
+        b.add(_Record(f"{name}_out"))
+        b.connect("playback.frames", f"{name}.frames")
+        b.connect("playback.reference", f"{name}.reference")
+        b.connect(f"{name}.pose", f"{name}_out.pose")
+        b.connect(f"{name}.status", f"{name}_out.status")
+    rt = Runtime(b.build(), SimClock(), 1)
+    rt.run(len(frames) / 30.0 + 0.2)
+    return {name: rt.contexts[f"{name}_out"].state for name in variants}
+
+
+def test_a_map_lost_for_good_is_kept_and_relocalises_with_its_alignment() -> None:
+    # 6-8 s black (a hand over the whole view): lost at 6 s, a new map started at 7 s; the
+    # view back at 8 s. The kept map relocalises at once and its poses flow through its own
+    # Sim(3); the plain restart would give none before 8 s + init + align_duration_s (> 10 s).
+    frames = _frames(300, dark=range(180, 240))
+    kw = {"align_duration_s": 3.0, "reinit_after_s": 1.0, "align_min_spread_mm": 1.0}
+    out = _run_slam(frames, atlas=MonoSlamParams(**kw),
+                    plain=MonoSlamParams(keep_lost_map=False, **kw))
+    for poses, status in out.values():  # the same run up to the restart
+        assert 0.0 < poses[0].t_sample_s < 5.0
+        assert not any(6.0 <= p.t_sample_s < 8.0 for p in poses)
+        assert any(s.state == "initialising" and 7.0 <= s.t_sample_s < 8.0 for s in status)
+    poses, status = out["atlas"]
+    assert any(s.kept_maps == 1 and s.t_sample_s < 8.0 for s in status)
+    back = [p for p in poses if p.t_sample_s >= 8.0]
+    assert back and back[0].t_sample_s <= 8.1, back[:1]
+    assert len(back) >= 0.9 * 60
+    assert status[-1].map_recoveries == 1 and status[-1].kept_maps == 0
+    assert status[-1].aligned and status[-1].relocalisations == 1  # the restart
+    err = [np.linalg.norm(p.position_mm - frames[round(p.t_sample_s * 30)][0]) for p in poses]
+    assert max(err) < 2.0, max(err)  # before and after the gap: the same (old) alignment
+    plain_poses, plain_status = out["plain"]
+    assert not any(p.t_sample_s >= 8.0 for p in plain_poses)
+    assert plain_status[-1].map_recoveries == 0 and not plain_status[-1].aligned
