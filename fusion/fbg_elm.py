@@ -48,6 +48,7 @@ from scipy.spatial.transform import Rotation
 
 from devices.fbg.messages import FbgPeaks
 from fusion.elm import FloatArray, RbfLayer, RlsElm
+from fusion.residual import RunningResidual
 from hil.components import AssemblyContext, Estimator
 from hil.estimates import EstimateRun
 from hil.messages import Message, PoseEstimate, frozen_array
@@ -155,9 +156,7 @@ class ElmState:
     std: FloatArray | None = None
     z_mean: FloatArray | None = None
     elm: RlsElm | None = None
-    residual_cov: FloatArray | None = None
-    smooth_err: FloatArray | None = None
-    last_err_t_s: float = -math.inf
+    residual: RunningResidual | None = None
     q_prev: FloatArray | None = None
     pairs: int = 0
     dropped_refs: int = 0
@@ -213,11 +212,11 @@ class FbgElmNode(Node):
                 self._predict(ctx, s, msg.t_sample_s, s.hold)
 
     def _predict(self, ctx: Context, s: ElmState, t_s: float, lam: FloatArray) -> None:
-        assert s.elm is not None and s.residual_cov is not None and s.z_mean is not None
+        assert s.elm is not None and s.residual is not None and s.z_mean is not None
         phi = s.elm.layer((lam - s.mean) / s.std)
         z = s.elm.predict_phi(phi) + s.z_mean
         floor = self.p.min_std_mm ** 2 * np.eye(3)
-        cov = (s.residual_cov + floor) * (1.0 + s.elm.leverage(phi))
+        cov = (s.residual.cov + floor) * (1.0 + s.elm.leverage(phi))
         if self.p.learn_orientation:
             q = z[3:7] / max(float(np.linalg.norm(z[3:7])), 1e-9)
             rot = Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()
@@ -293,17 +292,8 @@ class FbgElmNode(Node):
                 s.refits += 1
                 return
             err = s.elm.update(xn, z - s.z_mean)
-        assert s.residual_cov is not None
-        e = err[:3]
-        dt = msg.t_sample_s - s.last_err_t_s
-        if s.smooth_err is None or dt > self.p.max_white_gap_s:
-            s.smooth_err = e  # a gap in the reference: restart the smoothing
-        else:
-            a = math.exp(-dt / self.p.residual_smoothing_s) if dt > 0 else 1.0
-            s.smooth_err = a * s.smooth_err + (1 - a) * e
-        s.last_err_t_s = msg.t_sample_s
-        g = self.p.residual_forgetting
-        s.residual_cov = g * s.residual_cov + (1 - g) * np.outer(s.smooth_err, s.smooth_err)
+        assert s.residual is not None
+        s.residual.add(msg.t_sample_s, err[:3])
 
     def _fit(self, s: ElmState) -> None:
         """Normalisation, random RBF layer and batch LS (Eq. 6.25) on the kept pairs: the first
@@ -325,7 +315,11 @@ class FbgElmNode(Node):
         phi = layer(xn)
         h = np.einsum("ij,jk,ik->i", phi, s.elm.p, phi)
         e = (z[:, :3] - s.z_mean[:3] - phi @ s.elm.beta[:, :3]) / (1.0 - h)[:, None]
-        s.residual_cov = e.T @ e / len(e)
+        if s.residual is None:
+            s.residual = RunningResidual(e.T @ e / len(e), self.p.residual_smoothing_s,
+                                         self.p.residual_forgetting, self.p.max_white_gap_s)
+        else:  # a refit: the low-pass goes on
+            s.residual.cov = e.T @ e / len(e)
         s.outside = 0
 
 

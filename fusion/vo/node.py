@@ -34,8 +34,16 @@ thesis's 0.998 mm is vs EM).
 
 Covariance of a pose: the PnP one of the camera centre (``σ² (JᵀJ)⁻¹`` from the inlier
 reprojection residuals, `tracker`) mapped through the Sim(3) (``s² R Σ Rᵀ``), plus the map's
-own error, isotropic: the variance of the alignment residual less its white part (reference
-and PnP noise, estimated from the differences of consecutive residuals).
+error. The alignment gives a first figure: isotropic, the variance of its residual less its
+white part (reference and PnP noise, estimated from the differences of consecutive
+residuals), plus the Sim(3)'s own fit error at that point (`Alignment.position_cov`: it grows
+with the distance from where the alignment was fitted, as a rotation or scale error does).
+But a monocular map extended by new keyframes drifts, and 8 s of alignment see little of
+it (ch6-elephant: mean NEES 30 on that figure, 15 with the growth). So while the reference
+keeps coming (``calibrate_covariance``), each pose is paired with it, as the FBG ELM's are,
+and the running covariance of the residuals (`fusion.residual`) replaces that figure; after
+``residual_timeout_s`` without a pair the growth term is added to the last one. The reference
+only calibrates the covariance: the poses stay those of the one alignment.
 Lost frames give no pose, only a `SlamStatus`.
 Both outputs leave ``latency_s`` after the frame arrived (the declared processing time), with
 ``t_sample_s`` the frame's sample time.
@@ -44,6 +52,7 @@ Both outputs leave ``latency_s`` after the frame arrived (the declared processin
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -51,6 +60,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from devices.camera.messages import CameraFrame
+from fusion.residual import RunningResidual
 from fusion.vo.align import Alignment, fit_alignment, smooth_variance
 from fusion.vo.features import Features
 from fusion.vo.tracker import LOST, STATE_CODES, TRACKING, FrameResult, Tracker, TrackerConfig
@@ -118,6 +128,17 @@ class MonoSlamParams:
     keep_lost_map: bool = True
     """Keep the map lost for good with its alignment, and switch back to it if it relocalises
     before the new map is aligned (Atlas, see the module docstring)."""
+    calibrate_covariance: bool = True
+    """After the alignment, keep pairing the poses with the reference for their covariance's
+    map part (`fusion.residual`, as the FBG ELM does); False: the alignment's figures only."""
+    residual_smoothing_s: float = 0.15
+    """Low-pass time constant on the residuals against the reference (s): its white noise
+    (~0.4 mm per axis for an EM sensor) averages out, the map's error stays."""
+    residual_forgetting: float = 0.98
+    """Weight of the running residual covariance per pose (~50 poses, 1.7 s at 30 fps)."""
+    residual_timeout_s: float = 1.0
+    """Without a reference pair this long, the alignment's growth away from where it was
+    fitted is added to the last running figure (the reference may be gone)."""
     init_min_baseline: float = 0.05
     """Least camera motion between the two views that start the map, as a fraction of the
     scene distance (the homography's |t|/d): a short baseline gives a tilted plane."""
@@ -133,12 +154,16 @@ class MonoSlamParams:
 
     def __post_init__(self) -> None:
         for name in ("focal_px", "init_min_baseline", "align_duration_s", "gate_px",
-                     "align_min_spread_mm", "reinit_after_s", "max_rms_px"):
+                     "align_min_spread_mm", "reinit_after_s", "max_rms_px",
+                     "residual_smoothing_s", "residual_timeout_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {v}")
         if not (math.isfinite(self.latency_s) and self.latency_s >= 0):
             raise ValueError(f"latency_s must be finite and >= 0, got {self.latency_s}")
+        if not 0.0 < self.residual_forgetting < 1.0:
+            raise ValueError(f"residual_forgetting must be in (0, 1), got "
+                             f"{self.residual_forgetting}")
         for name in ("n_features", "n_levels", "fast_threshold", "min_inliers",
                      "max_keyframes"):
             if getattr(self, name) < 1:
@@ -164,6 +189,7 @@ class _KeptMap:
     tracker: Tracker
     alignment: Alignment
     map_var_mm2: float
+    residual: RunningResidual | None
 
 
 @dataclass
@@ -180,6 +206,11 @@ class _State:
     relocalisations: int = 0
     kept: _KeptMap | None = None
     map_recoveries: int = 0
+    residual: RunningResidual | None = None
+    """The map error's running covariance against the reference (``calibrate_covariance``)."""
+    unpaired: deque[tuple[float, np.ndarray]] = field(default_factory=deque)
+    """Poses (sample time, position) waiting for the reference after them."""
+    last_ref: tuple[float, np.ndarray] | None = None
 
 
 class MonoSlamNode(Node):
@@ -203,10 +234,24 @@ class MonoSlamNode(Node):
     def _on_reference(self, ctx: Context, msg: Message) -> None:
         assert isinstance(msg, PoseEstimate)
         st: _State = ctx.state
-        if st.alignment is not None:
-            return
-        st.ref_t_s.append(msg.t_sample_s)
-        st.ref_position_mm.append(np.asarray(msg.position_mm))
+        if st.alignment is None:
+            st.ref_t_s.append(msg.t_sample_s)
+            st.ref_position_mm.append(np.asarray(msg.position_mm))
+        elif st.residual is not None and np.all(np.isfinite(msg.position_mm)):
+            self._pair(st, msg.t_sample_s, np.asarray(msg.position_mm, float))
+
+    def _pair(self, st: _State, t_s: float, ref_mm: np.ndarray) -> None:
+        """Residuals of the poses between the previous reference and this one (the reference
+        interpolated at their sample times) into the running covariance."""
+        assert st.residual is not None
+        prev = st.last_ref
+        st.last_ref = (t_s, ref_mm)
+        while st.unpaired and st.unpaired[0][0] <= t_s:
+            t, pos = st.unpaired.popleft()
+            if prev is None or t < prev[0] or t_s - prev[0] > st.residual.max_gap_s:
+                continue
+            a = 0.0 if t_s == prev[0] else (t - prev[0]) / (t_s - prev[0])
+            st.residual.add(t, pos - ((1 - a) * prev[1] + a * ref_mm))
 
     def _on_frame(self, ctx: Context, msg: Message) -> None:
         assert isinstance(msg, CameraFrame)
@@ -253,6 +298,7 @@ class MonoSlamNode(Node):
         if old.state != TRACKING:
             return res
         st.tracker, st.alignment, st.map_var_mm2 = kept.tracker, kept.alignment, kept.map_var_mm2
+        st.residual = kept.residual
         st.kept = None
         st.map_recoveries += 1
         for buf in (st.slam_t_s, st.slam_centre, st.ref_t_s, st.ref_position_mm):
@@ -270,9 +316,10 @@ class MonoSlamNode(Node):
         elif t - st.lost_since_s >= self.params.reinit_after_s:
             if self.params.keep_lost_map and st.alignment is not None:
                 st.tracker.mark_lost()
-                st.kept = _KeptMap(st.tracker, st.alignment, st.map_var_mm2)
+                st.kept = _KeptMap(st.tracker, st.alignment, st.map_var_mm2, st.residual)
             st.tracker = self._new_tracker()
-            st.alignment, st.lost_since_s = None, None
+            st.alignment, st.lost_since_s, st.residual = None, None, None
+            st.unpaired.clear()
             st.slam_t_s.clear()
             st.slam_centre.clear()
             st.restarts += 1
@@ -296,6 +343,11 @@ class MonoSlamNode(Node):
         st.alignment = fit_alignment(source, target)
         st.map_var_mm2 = smooth_variance(st.alignment.transform.apply(source) - target)
         st.kept = None  # the new map covers the scene with a fresh Sim(3)
+        p = self.params
+        if p.calibrate_covariance:
+            st.residual = RunningResidual(np.eye(3) * st.map_var_mm2, p.residual_smoothing_s,
+                                          p.residual_forgetting, max_gap_s=0.1)
+            st.last_ref = None
         st.ref_t_s.clear()
         st.ref_position_mm.clear()
 
@@ -306,7 +358,15 @@ class MonoSlamNode(Node):
         position = sim.apply(res.centre)
         rotation = sim.rotation @ res.rotation_cw.T
         cov = sim.scale ** 2 * sim.rotation @ res.centre_cov @ sim.rotation.T
-        cov = cov + np.eye(3) * st.map_var_mm2
+        if st.residual is None:
+            cov = cov + np.eye(3) * st.map_var_mm2 + st.alignment.position_cov(position)
+        else:
+            cov = cov + st.residual.cov
+            if t - st.residual.last_t_s > self.params.residual_timeout_s:
+                cov = cov + st.alignment.position_cov(position)
+            st.unpaired.append((t, position))
+            if len(st.unpaired) > 64:
+                st.unpaired.popleft()
         return PoseEstimate(t_sample_s=t, position_mm=frozen_array(position),
                             rotation=frozen_array(rotation),
                             position_cov_mm2=frozen_array(0.5 * (cov + cov.T)))

@@ -119,7 +119,8 @@ def test_vo_recovers_the_trajectory_within_its_covariance() -> None:
     map_var = smooth_variance(sim.apply(centres[:90]) - truth[:90])
     err = sim.apply(centres[90:]) - truth[90:]
     cov = np.array([sim.scale ** 2 * sim.rotation @ c @ sim.rotation.T + np.eye(3) * map_var
-                    for c in covs[90:]])
+                    + fit.position_cov(p) for c, p in zip(covs[90:], sim.apply(centres[90:]),
+                                                           strict=True)])
     rmse = float(np.sqrt(np.mean(np.sum(err ** 2, axis=1))))
     assert rmse < 1.5, rmse
     nees = np.einsum("ni,nij,nj->n", err, np.linalg.inv(cov), err)
@@ -218,3 +219,26 @@ def test_a_map_lost_for_good_is_kept_and_relocalises_with_its_alignment() -> Non
     plain_poses, plain_status = out["plain"]
     assert not any(p.t_sample_s >= 8.0 for p in plain_poses)
     assert plain_status[-1].map_recoveries == 0 and not plain_status[-1].aligned
+
+
+def test_the_alignment_s_own_error_grows_away_from_where_it_was_fitted() -> None:
+    """Its parameter covariance from the residuals: the translation's is the mean's variance,
+    the rotation and scale part is nil at the centroid and grows with the distance, and all
+    is larger for a time-correlated residual than a white one of the same size (fewer
+    independent samples)."""
+    rng = np.random.default_rng(3)
+    t = np.linspace(0.0, 8.0, 240)
+    target = np.column_stack([5 * np.cos(t), 5 * np.sin(t), 0.1 * t]) + [0.0, 0.0, 100.0]
+    source = (target - [0.0, 0.0, 100.0]) / 150.0
+    white = fit_alignment(source, target + rng.normal(0, 0.3, target.shape))
+    slow = 0.3 * np.column_stack([np.sin(0.9 * t + k) for k in range(3)]) * np.sqrt(2)
+    correlated = fit_alignment(source, target + slow)
+    assert white.param_cov is not None and correlated.param_cov is not None
+    assert correlated.n_eff < 0.1 * white.n_eff
+    c = white.centroid
+    assert c is not None
+    assert np.trace(white.param_cov[:3, :3]) == pytest.approx(3 * 0.3 ** 2 / 240, rel=0.3)
+    assert np.trace(white.position_cov(c)) < 1e-12
+    at = [np.trace(white.position_cov(c + [d, 0.0, 0.0])) for d in (5.0, 25.0)]
+    assert at[1] == pytest.approx(25 * at[0], rel=0.05)  # the std grows linearly
+    assert np.trace(correlated.position_cov(c + [25.0, 0.0, 0.0])) > 10 * at[1]
