@@ -5,8 +5,9 @@ with a GTSAM local bundle adjustment, loss of track and relocalisation). The SLA
 metric scale and an arbitrary origin; during the first ``align_duration_s`` of tracking the
 camera centres are paired with a reference pose stream (``reference``, the EM tip estimate by
 default) interpolated at the frame sample times, and the similarity transform of Eq. 6.44 is
-fitted (Umeyama). Only then are poses output; the reference is not used again (unless the map
-is lost for good and started anew, which needs a new alignment).
+fitted (Umeyama). Only then are poses output; the reference does not move them again (unless
+the map is lost for good and started anew, which needs a new alignment), it only calibrates
+their covariance (below).
 
 Lost for good (``reinit_after_s`` without relocalising, e.g. a hand over the view) the node
 starts a new map but keeps the lost one with its Sim(3), as ORB-SLAM3's Atlas does, in small:
