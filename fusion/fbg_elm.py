@@ -20,7 +20,15 @@ or a SLAM pose, never ground truth):
   ``refit_after`` training inputs since the last fit lay beyond ``refit_sigma`` normalised
   units, the network is fitted again as at initialisation, on the last ``refit_pairs`` pairs:
   their normalisation, a new random layer, batch least squares. The thesis does not say how it
-  normalises; this keeps its N0 start and RLS between refits.
+  normalises; this keeps its N0 start and RLS between refits;
+* RBF units fade away from the data, so neither the running residual nor the RLS leverage
+  grows where the ELM extrapolates; a closed loop on a fused estimate can then drive the robot
+  off its trained path while the ELM says all is well (ch6-occlusion, EM out of its volume
+  for 5 s: 13 mm off at a stated 0.5 mm). So the covariance gets the novelty of the input:
+  its distance ``d`` (normalised units) to the nearest kept training input, times the
+  inputs' sensitivity ``g`` (mm of tip motion per normalised unit, the ratio of the kept
+  positions' spread to the kept inputs'): ``(g d)² / 3`` per axis, a move off the data the
+  ELM cannot vouch for. On the trained path ``d`` is the sampling and noise spacing.
 
 Predictions run on the FBG stream decimated to ``update_rate_hz`` (one scan per period), so
 the cost is bounded whatever the interrogator's rate. Each estimate has the scan's sample time
@@ -152,6 +160,11 @@ class ElmState:
     """The latest training pairs (wavelengths, target), for the first fit and refits."""
     outside: int = 0
     refits: int = 0
+    kept_xn: FloatArray | None = None
+    """The kept training inputs, normalised as now (ring of ``refit_pairs`` rows)."""
+    kept_n: int = 0
+    gain_mm: float = 0.0
+    """Sensitivity g: mm of tip position per normalised input unit (`_fit`)."""
     mean: FloatArray | None = None
     std: FloatArray | None = None
     z_mean: FloatArray | None = None
@@ -217,6 +230,7 @@ class FbgElmNode(Node):
         z = s.elm.predict_phi(phi) + s.z_mean
         floor = self.p.min_std_mm ** 2 * np.eye(3)
         cov = (s.residual.cov + floor) * (1.0 + s.elm.leverage(phi))
+        cov = cov + np.eye(3) * (s.gain_mm * self._novelty(s, (lam - s.mean) / s.std)) ** 2 / 3
         if self.p.learn_orientation:
             q = z[3:7] / max(float(np.linalg.norm(z[3:7])), 1e-9)
             rot = Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()
@@ -226,6 +240,18 @@ class FbgElmNode(Node):
                            rotation=frozen_array(rot),
                            position_cov_mm2=frozen_array(0.5 * (cov + cov.T)))
         ctx.schedule(self.p.latency_s, lambda c: c.emit("pose", est))
+
+    def _novelty(self, s: ElmState, xn: FloatArray) -> float:
+        """Distance (normalised units) of ``xn`` to the nearest kept training input."""
+        assert s.kept_xn is not None
+        kept = s.kept_xn[:min(s.kept_n, len(s.kept_xn))]
+        d = kept - xn
+        return float(np.sqrt(np.min(np.einsum("ij,ij->i", d, d))))
+
+    def _keep(self, s: ElmState, xn: FloatArray) -> None:
+        assert s.kept_xn is not None
+        s.kept_xn[s.kept_n % len(s.kept_xn)] = xn
+        s.kept_n += 1
 
     # -- reference poses -------------------------------------------------------------------
     def _on_reference(self, ctx: Context, msg: Message) -> None:
@@ -292,6 +318,7 @@ class FbgElmNode(Node):
                 s.refits += 1
                 return
             err = s.elm.update(xn, z - s.z_mean)
+            self._keep(s, xn)
         assert s.residual is not None
         s.residual.add(msg.t_sample_s, err[:3])
 
@@ -321,6 +348,12 @@ class FbgElmNode(Node):
         else:  # a refit: the low-pass goes on
             s.residual.cov = e.T @ e / len(e)
         s.outside = 0
+        s.kept_xn = np.zeros((self.p.refit_pairs, xn.shape[1]))
+        s.kept_xn[:len(xn)] = xn
+        s.kept_n = len(xn)
+        spread_x = float(np.sqrt(np.sum(np.var(xn, axis=0))))
+        spread_z = float(np.sqrt(np.sum(np.var(z[:, :3], axis=0))))
+        s.gain_mm = spread_z / max(spread_x, 1e-12)
 
 
 class FbgElm(Estimator):

@@ -77,16 +77,20 @@ class Sink(Node):
         ctx.state.append(msg)
 
 
-def _run(**params: Any) -> tuple[float, ElmState]:
-    """RMSE (mm) of the ELM over the last 8 s, and its final state."""
+def _graph(streams: Streams, **params: Any) -> Runtime:
     b = GraphBuilder()
-    b.add(Streams("src"))
+    b.add(streams)
     b.add(FbgElmNode("elm", FbgElmParams(learn_orientation=False, **params)))
     b.add(Sink("sink"))
     b.connect("src.peaks", "elm.peaks")
     b.connect("src.reference", "elm.reference")
     b.connect("elm.pose", "sink.pose")
-    rt = Runtime(b.build(), SimClock(), 1)
+    return Runtime(b.build(), SimClock(), 1)
+
+
+def _run(**params: Any) -> tuple[float, ElmState]:
+    """RMSE (mm) of the ELM over the last 8 s, and its final state."""
+    rt = _graph(Streams("src"), **params)
     rt.run(DURATION_S)
     late = [m for m in rt.contexts["sink"].state if m.t_sample_s > DURATION_S - 8.0]
     err = [np.linalg.norm(np.asarray(m.position_mm) - _tip_mm(m.t_sample_s)) for m in late]
@@ -99,3 +103,24 @@ def test_the_elm_refits_where_its_first_pairs_never_went() -> None:
     assert st.refits >= 1 and st_fixed.refits == 0
     assert rmse_fixed > 5.0  # ~the 12 mm radius: it holds the small circle's mean
     assert rmse < 0.1 * rmse_fixed
+
+
+def test_off_its_data_the_elm_says_it_does_not_know() -> None:
+    """Trained on the 2 mm circle only (no refit), then at 12 mm: the RBF units fade there, so
+    only the input's novelty can tell; the stated std must then cover the error, while on the
+    trained circle it stays small."""
+    rt = _graph(Streams("src"), refit_sigma=math.inf)
+    rt.run(DURATION_S)
+    poses = rt.contexts["sink"].state
+
+    def stated_and_actual(a: float, b: float) -> tuple[float, float]:
+        ms = [m for m in poses if a <= m.t_sample_s < b]
+        sd = np.median([np.sqrt(np.trace(np.asarray(m.position_cov_mm2))) for m in ms])
+        err = np.median([np.linalg.norm(np.asarray(m.position_mm) - _tip_mm(m.t_sample_s))
+                         for m in ms])
+        return float(sd), float(err)
+
+    sd_on, err_on = stated_and_actual(12.0, 14.0)
+    sd_off, err_off = stated_and_actual(20.0, DURATION_S)
+    assert err_on < 0.3 and sd_on < 1.0
+    assert err_off > 5.0 and sd_off > 0.5 * err_off
