@@ -1,7 +1,9 @@
-"""Hybrid CC + GP controller (§6.5): the online GP, its window, N_c, limits, the §6.6.4 spline."""
+"""Hybrid CC + GP controller (§6.5): the online GP, its window, N_c, limits, the §6.6.4 spline,
+and the §6.6.3 scenarios' compensator as Eq. 6.42-6.43 print it (dp_e in mm)."""
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -9,6 +11,7 @@ import pytest
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 
+from controllers.cc_model import cc_step
 from controllers.hybrid_cc_gp import (
     HybridNode,
     HybridParams,
@@ -21,6 +24,7 @@ from controllers.lgpr import neg_log_marginal_likelihood
 from hil import kinematics
 from hil.cc_models import ChamberCCModel
 from hil.messages import ActuatorCommand, Target, TipPose
+from hil.scenario.loader import load
 
 
 def _batch_mean(gp: OnlineGP, x: np.ndarray, y: np.ndarray, xq: np.ndarray) -> np.ndarray:
@@ -199,3 +203,35 @@ def test_compensation_waits_for_compensate_from_s() -> None:
     assert _close_loop(HybridParams(**base, compensate_from_s=2.5), 52).state["compensating"]
     with pytest.raises(ValueError, match="compensate_from_s"):
         HybridParams(compensate_from_s=-1.0)
+
+
+def _step_ratio(params: HybridParams, short_mm: float, steps: int = 30) -> float:
+    """|du| of the last step over the CC step from the same u, for a tip stuck ``short_mm``
+    from a held target: every sample says the step fell short by the whole dp* (Eq. 6.42,
+    dz = 0)."""
+    u0 = np.full(3, 600.0)
+    node = HybridNode("h", params, u0, np.zeros(3), np.full(3, 1500.0))
+    ctx = _Ctx(node)
+    tip = np.array([0.0, 0.0, 95.0])
+    target = tip + np.array([short_mm, 0.0, 0.0])
+    for k in range(steps):
+        ctx.time_s = 0.05 * k
+        ctx.inputs["feedback"] = TipPose(t_sample_s=ctx.time_s, position_mm=tip)
+        node._on_target(ctx, Target(t_sample_s=ctx.time_s, position_mm=target, index=k, cycle=0))
+    assert ctx.state["compensating"]
+    u = ctx.commands[-2]
+    du_cc = cc_step(ctx.state["model"], u, tip, target, u0, params.kp, params.beta) - u
+    return float(np.linalg.norm(ctx.commands[-1] - u) / np.linalg.norm(du_cc))
+
+
+@pytest.mark.parametrize("name", ["ch6-hybrid-pentagram", "ch6-hybrid-circle"])
+def test_compensation_grows_with_the_square_of_the_error(name: str) -> None:
+    """Eq. 6.43, dp~* = dp* + dp_e |dp*| with dp_e in mm: a tip 3 mm short (dp_e = dp*) gets
+    1 + 3 = 4x the CC step, 1 mm short 2x. Learning dp_e per mm of |dp*| (the scenarios' old
+    setting) gives 2x whatever the error, i.e. only a doubled Kp."""
+    params = load(name, []).controller.params
+    assert isinstance(params, HybridParams)
+    quick = dataclasses.replace(params, n_c=20, n_max=40, refit_every=20, max_step=(),
+                                beta=0.0)  # no null-space term: du is J+ dp~* alone
+    assert _step_ratio(quick, 3.0) == pytest.approx(4.0, rel=0.02)
+    assert _step_ratio(quick, 1.0) == pytest.approx(2.0, rel=0.02)
