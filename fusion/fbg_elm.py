@@ -37,8 +37,9 @@ prediction errors against the reference, each taken *before* the update that use
 sample), are low-passed (time constant ``residual_smoothing_s``, so that the reference's own
 white noise, which the ELM averages out, does not count as ELM error) and their exponentially
 weighted covariance ``S`` (weight ``residual_forgetting`` per reference) is inflated by the RLS
-parameter uncertainty at this input: ``C = (S + min_std² I) (1 + phi^T P phi)``. It starts from
-the leave-one-out errors of the batch fit.
+parameter uncertainty at this input, plus the input's novelty (above):
+``C = (S + min_std² I) (1 + phi^T P phi) + (g d)² / 3 I``. ``S`` starts from the leave-one-out
+errors of the batch fit (`fusion.residual`).
 Nothing is emitted before initialisation.
 A grating without a peak (NaN) holds its last valid wavelength; a scan before any valid value
 of every grating is skipped.
