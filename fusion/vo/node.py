@@ -273,6 +273,10 @@ class MonoSlamNode(Node):
                     self._try_align(st)
             if st.alignment is not None:
                 pose = self._robot_pose(st, res, t)
+                if st.residual is not None:  # to be paired with the reference after it
+                    st.unpaired.append((t, np.asarray(pose.position_mm)))
+                    if len(st.unpaired) > 64:
+                        st.unpaired.popleft()
         tr = st.tracker
         status = SlamStatus(
             t_sample_s=t, state=res.state, state_code=STATE_CODES[res.state],
@@ -365,9 +369,6 @@ class MonoSlamNode(Node):
             cov = cov + st.residual.cov
             if t - st.residual.last_t_s > self.params.residual_timeout_s:
                 cov = cov + st.alignment.position_cov(position)
-            st.unpaired.append((t, position))
-            if len(st.unpaired) > 64:
-                st.unpaired.popleft()
         return PoseEstimate(t_sample_s=t, position_mm=frozen_array(position),
                             rotation=frozen_array(rotation),
                             position_cov_mm2=frozen_array(0.5 * (cov + cov.T)))
