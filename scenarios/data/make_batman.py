@@ -15,6 +15,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+from closed_path import resample_closed, write_closed_csv
 
 N_POINTS = 127
 MEAN_INTERVAL_PX = 7.91
@@ -53,10 +54,7 @@ def outline() -> np.ndarray:
     top = np.column_stack([x, _upper(x)])
     bottom = np.column_stack([x[::-1], _lower(x[::-1])])
     dense = np.vstack([top, bottom[1:]])  # closed: the last point meets the first
-    seg = np.linalg.norm(np.diff(dense, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    s_new = np.arange(N_POINTS) * s[-1] / N_POINTS
-    pts = np.column_stack([np.interp(s_new, s, dense[:, 0]), np.interp(s_new, s, dense[:, 1])])
+    pts = resample_closed(dense, N_POINTS)
     closed = np.vstack([pts, pts[:1]])
     perimeter = float(np.sum(np.linalg.norm(np.diff(closed, axis=0), axis=1)))
     pts *= N_POINTS * MEAN_INTERVAL_PX / perimeter
@@ -67,14 +65,10 @@ def outline() -> np.ndarray:
 def main() -> None:
     pts = outline()
     out = Path(__file__).with_name("batman.csv")
-    lines = ["# Batman path of thesis §6.3.3: 127 points, mean interval 7.91 px (closed).",
-             "# Made by make_batman.py (the piecewise 'Batman curve', resampled); see README.md.",
-             "# The first point is repeated at the end so the path reads as closed.",
-             "u,v"]
-    lines += [f"{u:.3f},{v:.3f}" for u, v in np.vstack([pts, pts[:1]])]
-    out.write_text("\n".join(lines) + "\n")
-    closed = np.vstack([pts, pts[:1]])
-    d = np.linalg.norm(np.diff(closed, axis=0), axis=1)
+    d = write_closed_csv(out, [
+        "Batman path of thesis §6.3.3: 127 points, mean interval 7.91 px (closed).",
+        "Made by make_batman.py (the piecewise 'Batman curve', resampled); see README.md.",
+        "The first point is repeated at the end so the path reads as closed."], pts, 3)
     print(f"{out}: {len(pts)} points, mean interval {d.mean():.2f} px, "
           f"extent {np.ptp(pts[:, 0]):.1f} x {np.ptp(pts[:, 1]):.1f} px")
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from closed_path import resample_closed, write_closed_csv
 
 N_POINTS = 1500
 EXTENT_MM = 30.0
@@ -41,10 +42,7 @@ def fourier_contour(t: np.ndarray) -> np.ndarray:
 def outline() -> np.ndarray:
     """The closed outline (N_POINTS, 2) in mm, equal arc-length spacing, bounding box centred."""
     t = np.linspace(0.0, 2 * np.pi, 200_001)  # the last sample closes the curve
-    dense = fourier_contour(t)
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
-    s_new = np.arange(N_POINTS) * s[-1] / N_POINTS
-    pts = np.column_stack([np.interp(s_new, s, dense[:, 0]), np.interp(s_new, s, dense[:, 1])])
+    pts = resample_closed(fourier_contour(t), N_POINTS)
     pts -= (pts.max(axis=0) + pts.min(axis=0)) / 2
     return pts * EXTENT_MM / float(np.max(np.ptp(pts, axis=0)))
 
@@ -52,13 +50,10 @@ def outline() -> np.ndarray:
 def main() -> None:
     pts = outline()
     out = Path(__file__).with_name("elephant.csv")
-    lines = ["# Elephant contour of thesis §6.6.4 (Fig. 6.22): 1500 points, equal arc length.",
-             "# Made by make_elephant.py (Mayer, Khairy & Howard, Am. J. Phys. 78, 648 (2010),",
-             "# resampled); see README.md. The first point is repeated at the end (closed).",
-             "u,v"]
-    lines += [f"{u:.4f},{v:.4f}" for u, v in np.vstack([pts, pts[:1]])]
-    out.write_text("\n".join(lines) + "\n")
-    d = np.linalg.norm(np.diff(np.vstack([pts, pts[:1]]), axis=0), axis=1)
+    d = write_closed_csv(out, [
+        "Elephant contour of thesis §6.6.4 (Fig. 6.22): 1500 points, equal arc length.",
+        "Made by make_elephant.py (Mayer, Khairy & Howard, Am. J. Phys. 78, 648 (2010),",
+        "resampled); see README.md. The first point is repeated at the end (closed)."], pts, 4)
     print(f"{out}: {len(pts)} points, interval {d.mean():.4f} mm (min {d.min():.4f}, "
           f"max {d.max():.4f}), perimeter {d.sum():.1f} mm, extent "
           f"{np.ptp(pts[:, 0]):.1f} x {np.ptp(pts[:, 1]):.1f} mm, "
