@@ -29,7 +29,6 @@ class RunningResidual:
     max_gap_s: float
     smooth: FloatArray | None = None
     last_t_s: float = -math.inf
-    count: int = 0
 
     def add(self, t_s: float, err: FloatArray) -> None:
         """One residual (3,) sampled at ``t_s``."""
@@ -42,4 +41,3 @@ class RunningResidual:
         self.last_t_s = t_s
         g = self.forgetting
         self.cov = g * self.cov + (1 - g) * np.outer(self.smooth, self.smooth)
-        self.count += 1
