@@ -227,11 +227,12 @@ class FbgElmNode(Node):
 
     def _predict(self, ctx: Context, s: ElmState, t_s: float, lam: FloatArray) -> None:
         assert s.elm is not None and s.residual is not None and s.z_mean is not None
-        phi = s.elm.layer((lam - s.mean) / s.std)
+        xn = (lam - s.mean) / s.std
+        phi = s.elm.layer(xn)
         z = s.elm.predict_phi(phi) + s.z_mean
         floor = self.p.min_std_mm ** 2 * np.eye(3)
         cov = (s.residual.cov + floor) * (1.0 + s.elm.leverage(phi))
-        cov = cov + np.eye(3) * (s.gain_mm * self._novelty(s, (lam - s.mean) / s.std)) ** 2 / 3
+        cov = cov + np.eye(3) * (s.gain_mm * self._novelty(s, xn)) ** 2 / 3
         if self.p.learn_orientation:
             q = z[3:7] / max(float(np.linalg.norm(z[3:7])), 1e-9)
             rot = Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()
