@@ -10,8 +10,11 @@ pixels, as in the thesis). The maximum ``beta = max R`` is the coherence of Eq. 
 template is re-extracted from each processed frame at the matched position (the thesis tracks
 "the same template pattern" by updating it from the previous step), so per-step errors,
 including the whole-pixel rounding of slow motion, accumulate into the cumulative position
-``z_px``: the drift the thesis reports on the feature-poor liver. When the tracked block comes
-too close to the border the block is re-anchored at the image centre (z keeps accumulating).
+``z_px``: the drift the thesis reports on the feature-poor liver. Near the border the block stops
+at the nearest place whose whole search window is inside the image, as close to its feature as
+it can be (z keeps accumulating). It is not sent back to the centre: under a rotation the image
+moves faster off-centre (f / cos^2 of the ray's angle), so a centre block would measure
+another motion than the feature's, and the loop would drift by that difference every time.
 
 ``min_interval_s`` sets the estimation step (thesis §6.3.2: one estimate per actuation step,
 ~0.6 s for the 127-point Batman path at ~76 s per cycle); frames in between are skipped.
@@ -181,9 +184,8 @@ class TemplateMotionNode(Node):
         box = frozen_array([u, v, p.template_px, p.template_px])
         h, w = gray.shape
         margin = p.search_px
-        if not (margin <= u <= w - p.template_px - margin and
-                margin <= v <= h - p.template_px - margin):
-            u, v = self._centred(gray)  # re-anchor the block; z keeps accumulating
+        u = min(max(u, margin), w - p.template_px - margin)  # the nearest place whose whole
+        v = min(max(v, margin), h - p.template_px - margin)  # search window is in the image
         var = QUANTISATION_VAR_PX2 + p.var_per_incoherence_px2 * max(1.0 - beta, 0.0)
         est = Motion2dEstimate(t_sample_s=msg.t_sample_s, t_previous_s=s.t_previous_s,
                                dz_px=frozen_array(dz), beta=beta, z_px=frozen_array(s.z_px),

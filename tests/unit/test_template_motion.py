@@ -97,3 +97,34 @@ def test_accumulated_error_and_per_cycle_scores() -> None:
     assert np.allclose(accumulated_error(biased, true)[:, 0], np.arange(1, 21))
     late = score_motion(t - 1, t, biased, pose_at, 100.0, f, start_s=10.0)
     assert late["steps"] == 10 and late["drift_px"] == pytest.approx(10.0)  # steps from t = 10
+
+
+class _Ctx:
+    """The three things TemplateMotionNode reads from its run-time context."""
+
+    def __init__(self, node: object) -> None:
+        self.state = node.initial_state(np.random.default_rng(0))  # type: ignore[attr-defined]
+        self.out: list = []
+
+    def emit(self, port: str, msg: object) -> None:
+        self.out.append(msg)
+
+
+def test_block_near_the_border_stays_by_the_feature() -> None:
+    """The tracked block follows its feature towards the border and stops at the nearest place
+    whose whole search window is inside the image (it is not sent back to the centre, where
+    a rotating camera's image moves differently from the feature's)."""
+    from devices.camera.messages import CameraFrame
+    from fusion.template_motion import TemplateMotionNode
+
+    tex = _texture(3, 700)
+    p = TemplateMotionParams(template_px=100, search_px=40, latency_s=0.0)
+    node = TemplateMotionNode("template", p)
+    ctx = _Ctx(node)
+    for k in range(21):  # the content moves 10 px right per frame, 200 px in all
+        img = tex[150:550, 300 - 10 * k:700 - 10 * k].copy()
+        node._on_frame(ctx, CameraFrame(t_sample_s=0.1 * k, image=img,  # type: ignore[arg-type]
+                                        frame_counter=k))
+    last = ctx.out[-1]
+    np.testing.assert_array_equal(last.z_px, [200.0, 0.0])  # pure translation: exact
+    assert ctx.state.top_left == (400 - 100 - 40, 150)  # clamped by the right border
