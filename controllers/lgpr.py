@@ -35,7 +35,7 @@ Two places where the printed equations are completed, not changed:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -116,16 +116,26 @@ def neg_log_marginal_likelihood(theta: FloatArray, x: FloatArray, y: FloatArray,
 
 def fit_hyperparameters(x: FloatArray, y: FloatArray, min_noise_std: float = 1e-3,
                         max_iterations: int = 100,
-                        sq_diffs: FloatArray | None = None) -> Hyper:
+                        sq_diffs: FloatArray | None = None,
+                        spread_floor: FloatArray | None = None) -> Hyper:
     """Maximise the log marginal likelihood (L-BFGS-B, analytic gradient) from a data-scaled start.
 
-    Lengths are bounded to [1e-2, 1e2] x the input's spread, the noise std to at least
-    ``min_noise_std`` (output units) so the factor stays well conditioned. ``sq_diffs``
+    Lengths start at, and are bounded to [1e-2, 1e2] x, the input's spread, the noise std to at
+    least ``min_noise_std`` (output units) so the factor stays well conditioned. ``sq_diffs``
     (`pair_sq_diffs(x)`) may be shared by the fits of several outputs on the same inputs.
+
+    ``spread_floor`` (d,): the smallest spread per input, e.g. that of all the training data. A
+    local cluster can hold an input that never varies (the chamber at zero of Eq. 4.12): the
+    likelihood is flat in its length, and a length scaled from a zero spread (~1e-8) would make
+    every later sample with that input a hair off zero uncorrelated with the whole model, which
+    then predicts du = 0 there and stalls the robot. With the floor such a length stays at the
+    data's scale.
     """
     x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
     d2 = pair_sq_diffs(x) if sq_diffs is None else sq_diffs
     spread = np.maximum(np.std(x, axis=0), 1e-6)
+    if spread_floor is not None:
+        spread = np.maximum(spread, np.asarray(spread_floor, dtype=float))
     y_std = max(float(np.std(y)), float(np.sqrt(np.mean(y ** 2))), 1e-6)
     start = Hyper(y_std, spread.copy(), 0.1 * y_std)
     noise_lo = math.log(max(min_noise_std, 1e-6))
@@ -288,6 +298,7 @@ class LgprConfig:
     n_u: int = 3
     clusters: int = 6
     similarity_width: float = 30.0
+    """Width of the similarity kernel on u (actuator units); 0 = from the data (`fit`)."""
     similarity_threshold: float = 0.1
     max_points: int = 300
     min_fit_points: int = 20
@@ -307,6 +318,13 @@ class Lgpr:
             rng: np.random.Generator) -> Lgpr:
         """Algorithm 1: k-means on u, one local GP per cluster, hyperparameters per output.
 
+        With ``similarity_width`` 0 the width is taken from the data: the RMS distance of the
+        samples to their cluster's centre, so the similarity (Eq. 4.8 weights, Algorithm 2's
+        threshold) is scaled to how far apart the clusters are. A width far below that
+        leaves the space between clusters with no model: Algorithm 2 then starts new models
+        there from single samples, which predict ever smaller steps as they learn only their
+        own small steps (the controller stalls).
+
         A cluster smaller than ``min_fit_points`` borrows the hyperparameters fitted on all the
         data (a marginal likelihood on a handful of points is not worth trusting). A cluster
         above N_max keeps its newest N_max samples.
@@ -314,23 +332,30 @@ class Lgpr:
         x, y = np.atleast_2d(x).astype(float), np.atleast_2d(y).astype(float)
         if len(x) < 2:
             raise ValueError(f"LGPR needs at least 2 training samples, got {len(x)}")
-        _, labels = kmeans_similarity(x[:, :config.n_u], config.clusters,
-                                      config.similarity_width, rng)
+        u = x[:, :config.n_u]
+        auto = not config.similarity_width > 0
+        width = float(np.sqrt(np.sum(np.var(u, axis=0)))) if auto else config.similarity_width
+        centres, labels = kmeans_similarity(u, config.clusters, max(width, 1e-9), rng)
+        if auto:  # a member at the clusters' RMS distance from its centre has similarity e^-1/2
+            width = max(float(np.sqrt(np.mean(np.sum((u - centres[labels]) ** 2, 1)))), 1e-6)
+            config = replace(config, similarity_width=width)
         overall: list[Hyper] | None = None
+        floor = np.std(x, axis=0)  # a cluster's constant input keeps the data's length scale
         models = []
         for j in range(labels.max() + 1):
             xj, yj = x[labels == j][-config.max_points:], y[labels == j][-config.max_points:]
             if len(xj) >= config.min_fit_points:
                 xf, yf = xj[-config.fit_points:], yj[-config.fit_points:]
                 d2 = pair_sq_diffs(xf)
-                hypers = [fit_hyperparameters(xf, yf[:, s], config.min_noise_std, sq_diffs=d2)
-                          for s in range(y.shape[1])]
+                hypers = [fit_hyperparameters(xf, yf[:, s], config.min_noise_std, sq_diffs=d2,
+                                              spread_floor=floor) for s in range(y.shape[1])]
             else:
                 if overall is None:
                     sub = rng.permutation(len(x))[:config.fit_points]
                     d2 = pair_sq_diffs(x[sub])
                     overall = [fit_hyperparameters(x[sub], y[sub, s], config.min_noise_std,
-                                                   sq_diffs=d2) for s in range(y.shape[1])]
+                                                   sq_diffs=d2, spread_floor=floor)
+                               for s in range(y.shape[1])]
                 hypers = overall
             models.append(LocalGP(xj, yj, hypers, config.n_u))
         return cls(models, config)

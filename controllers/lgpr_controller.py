@@ -21,8 +21,13 @@ local models (Algorithm 2) when it passes the Eq. 4.12 filter and ``online`` is 
 that executed nothing, inside ``deadband_px``, teaches nothing and is skipped).
 
 Pre-training (§4.3.2): ``mode = "explore"`` makes the same node a random explorer that keeps
-its samples (a uniform random walk of per-step size ``explore_step`` inside
-``[0, explore_upper]``, projected onto Eq. 4.12). ``hil calibrate lgpr-explore`` (`explore_main`)
+its samples. §4.3.2 explores with "a uniformly distributed actuation input set", so the default
+walk (``explore_walk = "waypoints"``) heads for goal configurations drawn uniformly over the
+non-redundant space (one chamber at zero, the others uniform in ``[0, explore_upper]``), each
+step half drift towards the goal and half uniform jitter (at most ``explore_step`` per
+actuator): its samples cover the whole range, with every direction of du at each u. The older
+``"steps"`` walk (uniform increments of up to ``explore_step``, then Eq. 4.12) stays near
+u = 0: its first 300 samples reach only ~150 steps. ``hil calibrate lgpr-explore`` (`explore_main`)
 runs a scenario in that mode and writes the samples to a ``.npz`` file that ``pretrain`` loads;
 the LGPR is fitted from it (Algorithm 1) when the controller is created. Exploration is a
 separate calibration run and not a phase of the task run because the image-target task's
@@ -61,13 +66,19 @@ class LgprParams:
     """Pre-training samples (.npz from ``hil calibrate lgpr-explore``), relative to the
     scenario file; required in ``servo`` mode."""
     pretrain_samples: int = 0
-    """Use only the first N samples of the file (0 = all); ch4-infinity uses 300."""
+    """Use only N samples of the file (0 = all); ch4-infinity uses 300 (the thesis's "scarce
+    dataset of 300 samples")."""
+    pretrain_pick: Literal["random", "first"] = "random"
+    """How those N are taken: ``random``, a random selection drawn with the run's seed (as
+    §4.3.2 selects its 1000 of 3000 at random: a sparse cover of the explored space), or
+    ``first``, the first N of the exploration (only the walk's beginning)."""
     feature_start_px: tuple[float, float] = (200.0, 200.0)
     """Where the tracked feature is in the first frame (px): the template block's centre."""
     clusters: int = 6
     """k-means clusters M of Algorithm 1 (§4.3.2: 6)."""
-    similarity_width_steps: float = 30.0
-    """Width of the Gaussian-kernel similarity on u (steps)."""
+    similarity_width_steps: float = 0.0
+    """Width of the Gaussian-kernel similarity on u (steps); 0 = from the pre-training data,
+    the RMS distance of the samples to their k-means centre (`controllers.lgpr.Lgpr.fit`)."""
     similarity_threshold: float = 0.1
     """Algorithm 2: a sample less similar than this to every centre starts a new model."""
     max_points: int = 300
@@ -90,13 +101,19 @@ class LgprParams:
     """Explore mode: each step draws du uniformly in [-explore_step, explore_step] (steps)."""
     explore_upper: float = 600.0
     """Explore mode: the walk stays in [0, explore_upper] per actuator (steps)."""
+    explore_walk: Literal["waypoints", "steps"] = "waypoints"
+    """Explore mode: ``waypoints`` (uniform goals over the non-redundant space) or ``steps``
+    (a plain walk of uniform increments); see the module docstring."""
     explore_samples: int = 300
     """Explore mode: steps to take, then hold."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.deadband_px) and self.deadband_px >= 0):
             raise ValueError(f"deadband_px must be >= 0, got {self.deadband_px}")
-        for name in ("similarity_width_steps", "settle_s", "max_dz_px", "explore_step",
+        if not (math.isfinite(self.similarity_width_steps) and self.similarity_width_steps >= 0):
+            raise ValueError(f"similarity_width_steps must be >= 0 (0 = from the data), got "
+                             f"{self.similarity_width_steps}")
+        for name in ("settle_s", "max_dz_px", "explore_step",
                      "explore_upper"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -134,6 +151,8 @@ class LgprState:
     updates: int = 0
     filtered: int = 0
     rng: np.random.Generator | None = None
+    goal: np.ndarray | None = None
+    """Explore mode, waypoint walk: the configuration it heads for (steps)."""
 
 
 class LgprNode(Node):
@@ -193,8 +212,7 @@ class LgprNode(Node):
             if len(s.samples_x) >= p.explore_samples:
                 s.z, s.du = None, None  # done: hold
                 return
-            assert s.rng is not None
-            du = s.rng.uniform(-p.explore_step, p.explore_step, len(s.u))
+            du = self._explore_step(s)
             wish = np.clip(s.u + du, 0.0, p.explore_upper)
             u_next = self.limit(s.u, wish - s.u)
         else:
@@ -210,6 +228,20 @@ class LgprNode(Node):
             u_next = self.limit(s.u, du)
         s.u_before, s.du, s.z = s.u.copy(), u_next - s.u, z.copy()
         s.u, s.t_command_s = u_next, ctx.time_s
+
+
+    def _explore_step(self, s: LgprState) -> np.ndarray:
+        """The next exploration increment du (steps), before the limits."""
+        p, rng = self.params, s.rng
+        assert rng is not None
+        half = 0.5 * p.explore_step
+        if p.explore_walk == "steps":
+            return rng.uniform(-p.explore_step, p.explore_step, len(s.u))
+        if s.goal is None or float(np.max(np.abs(s.goal - s.u))) <= half:
+            goal = rng.uniform(0.0, p.explore_upper, len(s.u))
+            goal[rng.integers(len(s.u))] = 0.0  # Eq. 4.12: one chamber at zero
+            s.goal = goal
+        return np.clip(s.goal - s.u, -half, half) + rng.uniform(-half, half, len(s.u))
 
 
 def load_samples(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -249,11 +281,14 @@ class LgprController(Controller):
             if y.shape[1] != n:
                 raise HilError(f"controller.pretrain: the samples are for {y.shape[1]} "
                                f"actuators, the plant has {n}")
-            if params.pretrain_samples:
-                x, y = x[:params.pretrain_samples], y[:params.pretrain_samples]
+            rng = np.random.default_rng(ctx.seed)
+            if params.pretrain_samples and params.pretrain_samples < len(x):
+                pick = (np.sort(rng.choice(len(x), params.pretrain_samples, replace=False))
+                        if params.pretrain_pick == "random"
+                        else np.arange(params.pretrain_samples))
+                x, y = x[pick], y[pick]
             keep = nonredundant_mask(x[:, :n], params.zero_tol_steps)  # Eq. 4.12
-            lgpr = Lgpr.fit(x[keep], y[keep], params.config(n),
-                            np.random.default_rng(ctx.seed))
+            lgpr = Lgpr.fit(x[keep], y[keep], params.config(n), rng)
         return LgprNode(name, params, lgpr, np.array(plant.initial_position, float),
                         np.array(plant.lower_limits, float),
                         np.array(plant.upper_limits, float))
@@ -303,6 +338,7 @@ def explore_main(argv: list[str]) -> int:
     info = {"scenario": sc.name, "seed": sc.seed, "samples": len(x),
             "explore_step": sc.controller.params.explore_step,
             "explore_upper": sc.controller.params.explore_upper,
+            "explore_walk": sc.controller.params.explore_walk,
             "filtered_eq_4_12": state.filtered, "overrides": overrides}
     np.savez(out, x=x, y=y, info=json.dumps(info))
     dz = np.linalg.norm(x[:, -2:], axis=1) if len(x) else np.zeros(1)

@@ -5,10 +5,11 @@ solves the scenario's plant (rod body, native actuation, gravity across the axis
 
 1. the first frame's centre ray (6 g balloon, steppers at 0) meets the LEGO plane at the scene
    point the task scores (``task.feature_mm``);
-2. over the pre-training walk's range (0-300 steps per chamber, one chamber at 0: Eq. 4.12, on
-   a 20-step grid, ~10 px apart) it projects that point at 6, 18.5 and 21 g of tip load, and
-   prints, for a few path placements, how many of the 72 path points are more than 10 px from
-   every walk pose: the ones the LGPR would have to reach from outside its data.
+2. over the pre-training walk's range (0 to the scenario's ``controller.explore_upper`` steps
+   per chamber, one chamber at 0: Eq. 4.12, on a 20-step grid, ~10 px apart) it projects that
+   point at 6, 18.5 and 21 g of tip load, and prints, for a few path placements, how many of
+   the 72 path points are more than 10 px from every walk pose: the ones the LGPR would have
+   to reach from outside its data.
 """
 
 from __future__ import annotations
@@ -27,7 +28,8 @@ from hil.tasks import ImageTargetParams
 HERE = Path(__file__).resolve().parent
 SCENARIO = HERE.parent / "ch4-load.toml"
 LOADS_G = (6.0, 18.5, 21.0)
-PLACEMENTS = (((140.0, 200.0), 0.25), ((200.0, 200.0), 0.25), ((140.0, 200.0), 0.5))
+PLACEMENTS = (((140.0, 200.0), 0.25), ((200.0, 200.0), 0.25), ((140.0, 200.0), 0.5),
+              ((200.0, 200.0), 0.5), ((200.0, 200.0), 1.0))
 
 
 def main() -> None:
@@ -51,7 +53,8 @@ def main() -> None:
     print(f"first frame (6 g): tip axis tilted {tilt:.1f} deg; feature_mm = "
           f"[{feature[0]:.4f}, {feature[1]:.4f}, {feature[2]:.1f}]")
     cam = ImageTargetParams(feature_mm=tuple(feature))
-    walk = [s for a in range(0, 301, 20) for b in range(0, 301, 20)
+    upper = int(sc["controller"]["explore_upper"])
+    walk = [s for a in range(0, upper + 1, 20) for b in range(0, upper + 1, 20)
             for s in ((0, a, b), (a, 0, b), (a, b, 0))]
     seen = {}
     for load in LOADS_G:

@@ -119,6 +119,32 @@ def test_lgpr_predicts_and_creates_new_models() -> None:
     np.testing.assert_allclose(lgpr.models[3].centre, [0.0, 0.0, 400.0])
 
 
+def test_a_constant_input_keeps_the_data_length_scale() -> None:
+    """A cluster whose chamber 3 never leaves zero (Eq. 4.12) must not get a ~0 length there:
+    a later sample with u3 a hair above zero would be uncorrelated with the whole model."""
+    rng = np.random.default_rng(6)
+    x = np.hstack([rng.uniform(0, 100, (60, 2)), np.zeros((60, 1)), rng.uniform(-20, 20, (60, 1))])
+    y = 0.3 * x[:, 0] - 2.0 * x[:, 3] + rng.normal(scale=0.5, size=60)
+    floor = np.array([50.0, 50.0, 80.0, 10.0])
+    h = fit_hyperparameters(x, y, min_noise_std=0.1, spread_floor=floor)
+    assert h.lengths[2] >= 0.01 * floor[2]  # bounded from the floor, not from a zero spread
+    model = LocalGP(x, y[:, None], [h], n_u=3)
+    near = x[0] + np.array([0.0, 0.0, 1.0, 0.0])  # chamber 3 just off zero
+    assert model.predict(near)[0] == pytest.approx(model.predict(x[0])[0], abs=0.5)
+    assert fit_hyperparameters(x, y, min_noise_std=0.1).lengths[2] < 1e-3  # the old failure
+
+
+def test_similarity_width_from_the_data() -> None:
+    """Width 0: the RMS distance of the samples to their cluster's centre."""
+    rng = np.random.default_rng(7)
+    lgpr, _ = _linear_lgpr(rng, LgprConfig(clusters=3, similarity_width=0.0))
+    width = lgpr.config.similarity_width
+    u = np.vstack([m.x[:, :3] for m in lgpr.models])
+    dist = np.concatenate([np.linalg.norm(m.x[:, :3] - m.centre, axis=1) for m in lgpr.models])
+    assert width == pytest.approx(np.sqrt(np.mean(dist ** 2)), rel=1e-9)
+    assert 5.0 < width < np.ptp(u, axis=0).max()
+
+
 def test_eq_4_12_filter_and_projection() -> None:
     u = np.array([[0.0, 10, 20], [5, 10, 20], [3, 0.4, 9], [1, 1, 1]])
     np.testing.assert_array_equal(nonredundant_mask(u, zero_tol=0.5), [True, False, True, False])
@@ -147,3 +173,29 @@ def test_controller_respects_rate_and_actuator_limits() -> None:
     # a small step on a face keeps the face exactly
     np.testing.assert_allclose(node.limit(np.array([0.0, 80, 40]), np.array([5.0, 3, -2])),
                                [0.0, 78, 33])
+
+
+def test_waypoint_exploration_covers_the_configuration_space() -> None:
+    """§4.3.2's "uniformly distributed actuation input set": the waypoint walk spreads over the
+    whole [0, explore_upper] range on the Eq. 4.12 faces; the plain step walk stays near 0."""
+    from controllers.lgpr_controller import LgprState
+
+    reach = {}
+    for walk in ("waypoints", "steps"):
+        params = LgprParams(mode="explore", explore_walk=walk, explore_upper=450.0,
+                            explore_step=40.0, max_step=(50.0, 50.0, 50.0))
+        node = LgprNode("controller", params, None, np.zeros(3), np.zeros(3),
+                        np.full(3, 1500.0))
+        s = LgprState(u=np.zeros(3), lgpr=None, rng=np.random.default_rng(8))
+        us = []
+        for _ in range(1000):
+            du = node._explore_step(s)
+            u_next = node.limit(s.u, np.clip(s.u + du, 0.0, 450.0) - s.u)
+            assert np.all(np.abs(u_next - s.u) <= 50.0 + 1e-9)
+            s.u = u_next
+            us.append(s.u.copy())
+        us_arr = np.array(us)
+        assert np.all(us_arr >= 0.0) and np.all(us_arr <= 450.0)
+        reach[walk] = np.percentile(us_arr.max(axis=1), 90)
+    assert reach["waypoints"] > 300.0  # most of the range, often
+    assert reach["steps"] < reach["waypoints"]
