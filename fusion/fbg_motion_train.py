@@ -1,8 +1,8 @@
 """``hil calibrate fbg-motion``: fit the FBG motion network of Eq. 6.4 (thesis §6.2.2.1).
 
-Runs a training sweep in simulated time through the devices: the soft robot, driven by the
-CC model on ground truth, sweeps its workspace slowly along a Lissajous figure while the tip
-camera looks at a feature-rich target and the helical fiber streams its peaks. Template
+Runs a training sweep in simulated time through the devices: the soft robot plays a predefined
+actuation sequence U (Eq. 6.1; the ``scripted`` controller, open loop, no feedback) while the
+tip camera looks at a feature-rich target and the helical fiber streams its peaks. Template
 matching (`fusion.template_motion`, the same block size, search window and step as the task
 that uses the model) gives the motion labels dz(i), the FBG scans at the same step ends give
 (d_lambda(i), lambda(i)) (`fusion.fbg_motion.FbgCameraPairs`). Labels a lab would not trust are
@@ -10,6 +10,24 @@ dropped (`usable`: the approach to the sweep's start, matches clipped at the sea
 An sklearn ``MLPRegressor`` (tanh) is fitted on the first 80 % of the steps, each also walked
 back (`reversed_steps`), and its residual on the last 20 % becomes the estimate's covariance.
 The model file is JSON (`FbgMotionModel`).
+
+The sweep (`ActuationSweep`). The thesis predefines U "to cover the whole workspace", and the
+network's input (d_lambda, lambda) is where the robot is AND how far and which way it moves in
+one step, so the sweep must cover both. Measured on ch6-liver (seed 1, from the path's start,
+template-only and FBG-enhanced closed loops, and the estimation half): tip within 10.6 mm of
+the axis (bend <= 16.7 deg), differential actuation within 279 steps of the common mode,
+common mode 499-581 steps; true image steps 1.7-17.6 px per 0.598 s step (median 7.9-8.8 px,
+up to 19.5 px in the lead-in), in every direction. The earlier sweep, a 3:4 Lissajous of
++-13 mm tip positions at constant speed (240 s), covered the places (tip radius up to 17.9 mm)
+but one step size only (12.0-13.1 px, 10-99 %) and few headings per place: the network read
+every step as ~12 px (2.2x the true motion below 4 px, 1.3x at 7-9 px; per-step error
+1.9 / 2.4 px rms on the closed loop against its 0.80 / 1.00 px held out). Now a seeded random
+walk in actuation space: a disc of 350 steps of differential actuation (279 + 25 %), common
+mode 480-580 steps, speeds uniform in 0-60 steps/s (0 to ~26 px per step), headings uniform,
+segments of 1.2-4.8 s; 1200 s (about 2000 steps, five times the Lissajous's, for 32 inputs
+over every speed and heading; about 3 minutes here). It covered tip radius <= 13.1 mm and
+true steps 2.0-24.6 px (5-95 %); held-out residual 0.80 / 0.77 px. ``info.coverage`` records
+that (from truth, a diagnostic never fitted), beside the settings.
 
 Training view: by default the ``pattern`` card (a printed random-speckle target) at 30 mm, the
 liver's working distance, as a lab would place it: template matching is good there AND the
@@ -19,7 +37,7 @@ train elsewhere (the lego texture at 150 mm, the thesis's LEGO set-up; at 30 mm 
 magnified into flat bricks and template matching fails). The file's ``info`` records the
 settings, and, as a diagnostic never used in the fit, ``label_error_px``: the labels' per-step
 RMS error against the true image motion of the centre-ray scene point (what the estimates are
-scored on); about 0.7 px on the card at 30 mm, mostly because the tracked block wanders off the
+scored on); about 0.55 px on the card at 30 mm, mostly because the tracked block wanders off the
 image centre, where a rotation moves the image a little differently.
 
 Also runnable as ``python -m fusion.fbg_motion_train``.
@@ -68,13 +86,8 @@ steps_per_mm = [100.0, 100.0, 100.0]
 law = "linear"
 
 [controller]
-type = "cc_model"
-model = "pneumatic_3ch"
-length_mm = 90.0
-chamber_offset_mm = 4.0
-steps_per_mm = [100.0, 100.0, 100.0]
-kp = 1.0
-beta = 0.1
+type = "scripted"
+waypoints = {waypoints}
 max_step = [50.0, 50.0, 50.0]
 
 [devices.fbg]
@@ -97,20 +110,63 @@ type = "fbg_camera_pairs"
 camera = "template.motion"
 
 [reference]
-path = "train_path.csv"
-plane = "xy"
-offset_mm = [0.0, 0.0, 95.0]
-mode = "moving"
-period_s = {period_s}
-cycles = 1
+path = "circle"
+mode = "waypoints"
 rate_hz = 20.0
+
+[metrics]
+tracking_error = false
+path_deviation = false
+per_cycle = false
 """
 
 
-def lissajous_mm(amplitude_mm: float, n: int = 800) -> FloatArray:
-    """A 3:4 Lissajous figure (n, 2) mm that sweeps a square of +-amplitude: the workspace."""
-    s = np.linspace(0.0, 2 * math.pi, n, endpoint=False)
-    return amplitude_mm * np.column_stack([np.sin(3 * s + math.pi / 4), np.sin(4 * s)])
+#: Zero-sum plane of the 3 chambers (orthonormal rows): actuation minus its common mode.
+DIFFERENTIAL_BASIS = np.array([[1.0, -0.5, -0.5], [0.0, 0.5 * math.sqrt(3), -0.5 * math.sqrt(3)]]
+                              ) * math.sqrt(2.0 / 3.0)
+
+
+@dataclass(frozen=True)
+class ActuationSweep:
+    """The predefined actuation sequence U of Eq. 6.1: a seeded random walk of set-points.
+
+    From the robot's rest (0 steps) it extends straight to ``start_steps`` by ``settle_s``
+    (the task's pre-extension), then walks: every segment (``segment_s`` long, drawn uniformly)
+    heads in a random direction of the chambers' zero-sum plane (which bends the robot) at a
+    speed drawn uniformly in [0, ``max_speed_steps_s``], inside a disc of ``radius_steps``
+    around the common mode, while the common mode walks inside ``common_steps`` at up to
+    ``common_speed_steps_s``. A walk that would leave the disc turns back towards its centre.
+    Uniform speeds give template steps from rest to the fastest; random headings, every
+    direction at every place (a fixed figure crosses each place in only a few directions).
+    """
+
+    radius_steps: float = 350.0
+    common_steps: tuple[float, float] = (480.0, 580.0)
+    max_speed_steps_s: float = 60.0
+    common_speed_steps_s: float = 15.0
+    segment_s: tuple[float, float] = (1.2, 4.8)
+    start_steps: float = 500.0
+    settle_s: float = 6.0
+
+    def waypoints(self, duration_s: float, seed: int) -> FloatArray:
+        """Rows [t_s, u_1, u_2, u_3] (s, steps) for the `scripted` controller."""
+        rng = np.random.default_rng(seed)
+        lo, hi = self.common_steps
+        t = self.settle_s - 1.0
+        d, c = np.zeros(2), float(np.clip(self.start_steps, lo, hi))
+        rows = [[0.0, 0.0, 0.0, 0.0], [t, *(c + d @ DIFFERENTIAL_BASIS)]]
+        while t < duration_s:
+            dt = float(rng.uniform(*self.segment_s))
+            heading = rng.uniform(0.0, 2 * math.pi)
+            step = rng.uniform(0.0, self.max_speed_steps_s) * dt * np.array(
+                [math.cos(heading), math.sin(heading)])
+            if np.linalg.norm(d + step) > self.radius_steps:  # turn back towards the centre
+                step = -np.linalg.norm(step) * d / max(float(np.linalg.norm(d)), 1e-9)
+            d = d + step
+            c = float(np.clip(c + rng.uniform(-1, 1) * self.common_speed_steps_s * dt, lo, hi))
+            t += dt
+            rows.append([t, *(c + d @ DIFFERENTIAL_BASIS)])
+        return np.array(rows)
 
 
 @dataclass(frozen=True)
@@ -122,6 +178,9 @@ class Sweep:
     """(n, 2) px: the true image motion of the centre-ray scene point over each pair's step
     (the quantity the estimates are scored on; NaN without truth). Reported, never fitted: a
     lab has no such truth, so it only says how good the "ground truth" of §6.2.2.1 was."""
+    tip_mm: FloatArray
+    """(n, 3) mm: the true tip position at each pair's end (NaN without truth); reported as
+    the workspace the sweep covered, never fitted."""
 
     def label_error_px(self, keep: Sequence[bool]) -> FloatArray:
         """Per-axis RMS (2,) px of label minus true motion over the kept pairs."""
@@ -130,22 +189,35 @@ class Sweep:
         res = res[np.all(np.isfinite(res), axis=1)]
         return np.sqrt(np.mean(res**2, axis=0)) if len(res) else np.full(2, np.nan)
 
+    def coverage(self, keep: Sequence[bool]) -> dict[str, float]:
+        """Diagnostic: the kept steps' tip radius off the axis (mm) and true image step (px)."""
+        k = np.asarray(keep, dtype=bool)
+        radius = np.hypot(self.tip_mm[k, 0], self.tip_mm[k, 1])
+        step = np.linalg.norm(self.true_dz_px[k], axis=1)
+        radius, step = radius[np.isfinite(radius)], step[np.isfinite(step)]
+        if not len(radius) or not len(step):
+            return {}
+        p5, p50, p95 = np.percentile(step, [5, 50, 95])
+        return {"tip_radius_max_mm": float(radius.max()),
+                "tip_radius_p95_mm": float(np.percentile(radius, 95)),
+                "true_step_p5_px": float(p5), "true_step_p50_px": float(p50),
+                "true_step_p95_px": float(p95), "true_step_max_px": float(step.max())}
+
 
 def collect_pairs(duration_s: float, seed: int, scene: str, scene_distance_mm: float,
-                  step_s: float, amplitude_mm: float, workdir: Path) -> Sweep:
+                  step_s: float, sweep: ActuationSweep, workdir: Path) -> Sweep:
     """Run the training sweep in simulated time; the (camera step, FBG) pairs it logged."""
     from hil.estimates import EstimateRun
     from hil.runtime import Runtime, make_clock
     from hil.scenario.assemble import ESTIMATE_LOG, assemble
     from hil.scenario.loader import load
 
-    path = lissajous_mm(amplitude_mm)
-    (workdir / "train_path.csv").write_text(
-        "x_mm,y_mm\n" + "".join(f"{x:.4f},{y:.4f}\n" for x, y in path))
+    rows = sweep.waypoints(duration_s, seed)
+    waypoints = "[" + ", ".join("[" + ", ".join(f"{v:.4f}" for v in r) + "]" for r in rows) + "]"
     toml = workdir / "fbg-motion-train.toml"
     toml.write_text(SCENARIO.format(seed=seed, duration_s=duration_s, scene=scene,
                                     scene_distance_mm=scene_distance_mm, step_s=step_s,
-                                    period_s=duration_s, length_mm=ROBOT_LENGTH_MM))
+                                    waypoints=waypoints, length_mm=ROBOT_LENGTH_MM))
     sc = load(str(toml))
     assembly = assemble(sc)
     runtime = Runtime(assembly.graph, make_clock(False), sc.seed)
@@ -154,12 +226,13 @@ def collect_pairs(duration_s: float, seed: int, scene: str, scene_distance_mm: f
     pairs = [m for m in log.messages["pairs.pairs"] if isinstance(m, FbgMotionPair)]
     run = EstimateRun(log.messages, log.truth, None, {}, {})  # type: ignore[arg-type]
     true = np.full((len(pairs), 2), np.nan)
+    tip = np.full((len(pairs), 3), np.nan)
     if pairs and len(run.truth_t_s) >= 2:
-        true = true_step_motion(run.truth_pose_at,
-                                np.array([p.t_previous_s for p in pairs]),
-                                np.array([p.t_sample_s for p in pairs]),
-                                ROBOT_LENGTH_MM + scene_distance_mm, TRUTH_FOCAL_PX)
-    return Sweep(pairs, true)
+        t_end = np.array([p.t_sample_s for p in pairs])
+        true = true_step_motion(run.truth_pose_at, np.array([p.t_previous_s for p in pairs]),
+                                t_end, ROBOT_LENGTH_MM + scene_distance_mm, TRUTH_FOCAL_PX)
+        tip = run.truth_pose_at(t_end)[0]
+    return Sweep(pairs, true, tip)
 
 
 def usable(pairs: Sequence[FbgMotionPair], settle_s: float, search_px: int) -> list[bool]:
@@ -233,7 +306,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="hil calibrate fbg-motion", description=__doc__.split(
         "\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="out/fbg-motion.json", help="model file to write (JSON)")
-    ap.add_argument("--duration-s", type=float, default=240.0, help="training sweep (s)")
+    ap.add_argument("--duration-s", type=float, default=1200.0, help="training sweep (s)")
     ap.add_argument("--seed", type=int, default=7, help="run seed of the training sweep")
     ap.add_argument("--scene", default="pattern", choices=("pattern", "lego", "liver"),
                     help="training view: the random-speckle card (default), lego or liver")
@@ -245,33 +318,63 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--settle-s", type=float, default=6.0,
                     help="steps before this time (s), the approach to the sweep's start, are "
                          "not used")
-    ap.add_argument("--amplitude-mm", type=float, default=13.0,
-                    help="half-width of the swept square of tip positions (mm)")
+    default = ActuationSweep()
+    ap.add_argument("--radius-steps", type=float, default=default.radius_steps,
+                    help="bending: radius of the swept disc of differential actuation (steps)")
+    ap.add_argument("--common-steps", type=float, nargs=2, default=default.common_steps,
+                    metavar=("LO", "HI"), help="range of the common mode (extension, steps)")
+    ap.add_argument("--max-speed-steps-s", type=float, default=default.max_speed_steps_s,
+                    help="fastest differential actuation speed of a segment (steps/s)")
+    ap.add_argument("--hidden", default="32,32",
+                    help="hidden layer sizes of the network, comma-separated")
     args = ap.parse_args(argv)
-    if not (math.isfinite(args.scene_distance_mm) and args.scene_distance_mm > 0):
-        print(f"error: --scene-distance-mm must be > 0, got {args.scene_distance_mm}",
+    try:
+        hidden = tuple(int(h) for h in args.hidden.split(","))
+    except ValueError:
+        hidden = ()
+    checks = {"--scene-distance-mm": args.scene_distance_mm,
+              "--radius-steps": args.radius_steps, "--max-speed-steps-s": args.max_speed_steps_s}
+    for option, value in checks.items():
+        if not (math.isfinite(value) and value > 0):
+            print(f"error: {option} must be > 0, got {value}", file=sys.stderr)
+            return 2
+    lo, hi = args.common_steps
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi):
+        print(f"error: --common-steps must be 0 <= LO <= HI, got {lo:g} {hi:g}", file=sys.stderr)
+        return 2
+    if not hidden or min(hidden) < 1:
+        print(f"error: --hidden must be positive integers like 32,32, got {args.hidden!r}",
               file=sys.stderr)
         return 2
+    plan = ActuationSweep(radius_steps=args.radius_steps, common_steps=(lo, hi),
+                          max_speed_steps_s=args.max_speed_steps_s, settle_s=args.settle_s)
     try:
         t0 = time.perf_counter()
         with tempfile.TemporaryDirectory() as tmp:
             sweep = collect_pairs(args.duration_s, args.seed, args.scene,
-                                  args.scene_distance_mm, args.step_s, args.amplitude_mm,
-                                  Path(tmp))
+                                  args.scene_distance_mm, args.step_s, plan, Path(tmp))
         keep = usable(sweep.pairs, args.settle_s, TemplateMotionParams.search_px)
         pairs = [p for p, k in zip(sweep.pairs, keep, strict=True) if k]
         label_error = sweep.label_error_px(keep)
         d_lam, lam, dz = features(pairs)
-        model = fit(d_lam, lam, dz, args.step_s)
-        info = dict(model.info) | {"scene": args.scene,
+        model = fit(d_lam, lam, dz, args.step_s, hidden=hidden)
+        given = list(sys.argv[1:] if argv is None else argv)
+        info = dict(model.info) | {"command": " ".join(["hil calibrate fbg-motion", *given]),
+                                   "scene": args.scene,
                                    "scene_distance_mm": args.scene_distance_mm,
                                    "duration_s": args.duration_s, "run_seed": args.seed,
-                                   "amplitude_mm": args.amplitude_mm,
+                                   "sweep": "actuation random walk",
+                                   "radius_steps": plan.radius_steps,
+                                   "common_steps": list(plan.common_steps),
+                                   "max_speed_steps_s": plan.max_speed_steps_s,
+                                   "common_speed_steps_s": plan.common_speed_steps_s,
+                                   "segment_s": list(plan.segment_s),
                                    "settle_s": args.settle_s,
                                    "steps_dropped": len(sweep.pairs) - len(pairs),
                                    "beta_mean": float(np.mean([p.beta for p in pairs])),
                                    "label_step_rms_px": np.sqrt(np.mean(dz**2, axis=0)).tolist(),
-                                   "label_error_px": label_error.tolist()}
+                                   "label_error_px": label_error.tolist(),
+                                   "coverage": sweep.coverage(keep)}
         model = FbgMotionModel(model.gratings, model.x_mean, model.x_std, model.y_mean,
                                model.y_std, model.weights, model.biases, model.residual_px,
                                model.step_s, info)
@@ -279,12 +382,14 @@ def main(argv: list[str] | None = None) -> int:
     except HilError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    lab = label_error
+    lab, cov = label_error, info["coverage"]
     print(f"fbg-motion: {len(pairs)} steps ({args.scene} at {args.scene_distance_mm:g} mm, "
           f"label rms {info['label_step_rms_px'][0]:.1f} / {info['label_step_rms_px'][1]:.1f} px, "
           f"label error vs truth {lab[0]:.2f} / {lab[1]:.2f} px), held-out residual "
-          f"{model.residual_px[0]:.2f} / {model.residual_px[1]:.2f} px (du / dv) -> {args.out} "
-          f"({time.perf_counter() - t0:.0f} s)")
+          f"{model.residual_px[0]:.2f} / {model.residual_px[1]:.2f} px (du / dv); covered "
+          f"tip radius <= {cov.get('tip_radius_max_mm', math.nan):.1f} mm, true steps "
+          f"{cov.get('true_step_p5_px', math.nan):.1f}-{cov.get('true_step_p95_px', math.nan):.1f}"
+          f" px (5-95 %) -> {args.out} ({time.perf_counter() - t0:.0f} s)")
     return 0
 
 

@@ -89,15 +89,43 @@ def test_short_training_sweep_writes_a_loadable_model(tmp_path: Path,
     from fusion.fbg_motion_train import main
 
     out = tmp_path / "fbg-motion.json"
-    assert main(["--out", str(out), "--duration-s", "20", "--amplitude-mm", "2"]) == 0
+    assert main(["--out", str(out), "--duration-s", "20", "--radius-steps", "60"]) == 0
     assert "pattern at 30 mm" in capsys.readouterr().out
     model = load_model(out.name, str(tmp_path), "estimators.x")
     assert model.gratings == 16 and model.step_s == pytest.approx(0.598)
     info = model.info
     assert info["scene"] == "pattern" and info["scene_distance_mm"] == 30.0
+    assert info["command"].startswith("hil calibrate fbg-motion --out")
+    assert 0 < info["coverage"]["tip_radius_max_mm"] < 10  # 60 steps: a small bend
     assert info["steps_fit"] + info["steps_validation"] >= 20
     assert np.all(np.isfinite(model.residual_px)) and np.all(model.residual_px > 0)
     label = np.array(info["label_error_px"])
     assert np.all(label < np.array(info["label_step_rms_px"]))  # labels follow the motion
     assert model.predict(np.zeros(16), np.zeros(16)).shape == (1, 2)
     assert main(["--out", str(out), "--scene-distance-mm", "0"]) == 2
+    assert main(["--out", str(out), "--common-steps", "600", "500"]) == 2
+    assert main(["--out", str(out), "--hidden", "32,x"]) == 2
+
+
+def test_actuation_sweep_covers_its_disc_at_every_speed_from_rest() -> None:
+    """U of Eq. 6.1: from rest, straight to the start, then a walk inside the disc and the
+    common-mode range, at speeds from ~0 to the bound, every heading; reproducible per seed."""
+    from fusion.fbg_motion_train import DIFFERENTIAL_BASIS, ActuationSweep
+
+    sweep = ActuationSweep(radius_steps=300.0, common_steps=(480.0, 580.0),
+                           max_speed_steps_s=60.0, settle_s=6.0)
+    rows = sweep.waypoints(600.0, seed=3)
+    assert np.array_equal(rows, sweep.waypoints(600.0, seed=3))
+    assert not np.array_equal(rows, sweep.waypoints(600.0, seed=4))
+    assert np.allclose(rows[0], 0.0) and np.allclose(rows[1], [5.0, 500.0, 500.0, 500.0])
+    assert rows[-1, 0] >= 600.0 and np.all(np.diff(rows[:, 0]) > 0)
+    u = rows[1:, 1:]
+    common = u.mean(axis=1)
+    bend = u @ DIFFERENTIAL_BASIS.T  # (n, 2) steps in the zero-sum plane
+    assert np.all((common >= 480.0 - 1e-9) & (common <= 580.0 + 1e-9))
+    radius = np.linalg.norm(bend, axis=1)
+    assert radius.max() <= 300.0 + 1e-6 and radius.max() > 0.8 * 300.0
+    speed = np.linalg.norm(np.diff(bend, axis=0), axis=1) / np.diff(rows[1:, 0])
+    assert speed.max() <= 60.0 + 1e-6 and speed.min() < 6.0 and speed.max() > 50.0
+    heading = np.arctan2(*np.diff(bend, axis=0).T[::-1])
+    assert np.histogram(heading, bins=8, range=(-np.pi, np.pi))[0].min() > 0
