@@ -26,7 +26,7 @@ walk in actuation space: a disc of 350 steps of differential actuation (279 + 25
 mode 480-580 steps, speeds uniform in 0-60 steps/s (0 to ~26 px per step), headings uniform,
 segments of 1.2-4.8 s; 1200 s (about 2000 steps, five times the Lissajous's, for 32 inputs
 over every speed and heading; about 3 minutes here). It covered tip radius <= 13.1 mm and
-true steps 2.0-24.6 px (5-95 %); held-out residual 0.80 / 0.77 px. ``info.coverage`` records
+true steps 2.0-24.6 px (5-95 %); held-out residual 0.90 / 0.86 px. ``info.coverage`` records
 that (from truth, a diagnostic never fitted), beside the settings.
 
 Training view: by default the ``pattern`` card (a printed random-speckle target) at 30 mm, the
@@ -37,8 +37,9 @@ train elsewhere (the lego texture at 150 mm, the thesis's LEGO set-up; at 30 mm 
 magnified into flat bricks and template matching fails). The file's ``info`` records the
 settings, and, as a diagnostic never used in the fit, ``label_error_px``: the labels' per-step
 RMS error against the true image motion of the centre-ray scene point (what the estimates are
-scored on); about 0.55 px on the card at 30 mm, mostly because the tracked block wanders off the
-image centre, where a rotation moves the image a little differently.
+scored on); about 0.9 px on the card at 30 mm, mostly because the tracked block follows its
+feature off the image centre (and stops by the border), where a rotation moves the image a
+little differently (0.55 px when the block was sent back to the centre at the border).
 
 Also runnable as ``python -m fusion.fbg_motion_train``.
 """
