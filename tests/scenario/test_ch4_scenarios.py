@@ -24,7 +24,9 @@ def test_ch4_infinity_walks_the_path_with_300_samples() -> None:
     result = run_scenario(sc)
     m = result.metrics
     assert m["feature_visible_fraction"] == 1.0
-    assert 0.0 < m["pixel_error_rmse_px_cycle1"] < 150.0, m  # wide: measured 88 px (full cycle)
+    # measured 7.5 px over these 15 s (the full cycle 9.8 px); the first 300 samples of a walk
+    # near u = 0 with a 30-step similarity width stalled short of the lobe: 28.5 px here
+    assert 0.0 < m["pixel_error_rmse_px_cycle1"] < 20.0, m
     cmd = _commands(result.table)
     assert np.all(cmd >= 0.0) and np.all(cmd <= 1500.0)  # the plant's limits
     assert np.all(np.abs(np.diff(cmd, axis=0)) <= 50.0 + 1e-9)  # max_step per control step
