@@ -36,10 +36,11 @@ and is emitted ``latency_s`` later. Its covariance comes from the running residu
 prediction errors against the reference, each taken *before* the update that uses it (out of
 sample), are low-passed (time constant ``residual_smoothing_s``, so that the reference's own
 white noise, which the ELM averages out, does not count as ELM error) and their exponentially
-weighted covariance ``S`` (weight ``residual_forgetting`` per reference) is inflated by the RLS
-parameter uncertainty at this input, plus the input's novelty (above):
-``C = (S + min_std² I) (1 + phi^T P phi) + (g d)² / 3 I``. ``S`` starts from the leave-one-out
-errors of the batch fit (`fusion.residual`).
+weighted covariance (weight ``residual_forgetting`` per reference), less the share of the
+reference's stated covariance that the low-pass lets through (``subtract_reference_noise``,
+floored there), is ``S``; it is inflated by the RLS parameter uncertainty at this input, plus
+the input's novelty (above): ``C = (S + min_std² I) (1 + phi^T P phi) + (g d)² / 3 I``.
+``S`` starts from the leave-one-out errors of the batch fit (`fusion.residual`).
 Nothing is emitted before initialisation.
 A grating without a peak (NaN) holds its last valid wavelength; a scan before any valid value
 of every grating is skipped.
@@ -103,6 +104,12 @@ class FbgElmParams:
     stays. 0.15 s is ~6 EM poses at 40 Hz."""
     max_white_gap_s: float = 0.1
     """A gap longer than this between references (s) restarts the residual smoothing."""
+    subtract_reference_noise: bool = True
+    """Take the reference's stated covariance, as much of it as the low-pass lets through,
+    off the running residual (`fusion.residual`); False: the residual's whole moment."""
+    reference_error_correlation_s: float = 0.0
+    """1/e time (s) of the reference's error this estimator does not share, for that share
+    (`fusion.residual`); 0: white, as an EM sensor's jitter at its frame rate."""
     min_std_mm: float = 0.05
     """Floor of the reported position std per principal axis (mm)."""
     train: Literal["online", "frozen"] = "online"
@@ -140,6 +147,9 @@ class FbgElmParams:
                 raise ValueError(f"{name} must be finite and > 0, got {v}")
         if not (math.isfinite(self.latency_s) and self.latency_s >= 0):
             raise ValueError(f"latency_s must be finite and >= 0, got {self.latency_s}")
+        v = self.reference_error_correlation_s
+        if not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"reference_error_correlation_s must be finite and >= 0, got {v}")
         if self.train not in ("online", "frozen"):
             raise ValueError(f"train must be 'online' or 'frozen', got {self.train!r}")
         if math.isnan(self.train_until_s):
@@ -171,6 +181,8 @@ class ElmState:
     z_mean: FloatArray | None = None
     elm: RlsElm | None = None
     residual: RunningResidual | None = None
+    reference_cov: FloatArray | None = None
+    """The latest reference's stated position covariance (mm²), for a (re)fit's residual."""
     q_prev: FloatArray | None = None
     pairs: int = 0
     dropped_refs: int = 0
@@ -300,6 +312,8 @@ class FbgElmNode(Node):
             s.dropped_refs += 1
             return
         z = self._target(s, msg)
+        ref_cov = np.asarray(msg.position_cov_mm2, dtype=float)
+        s.reference_cov = ref_cov if np.all(np.isfinite(ref_cov)) else None
         s.pairs += 1
         training = self.p.train == "online" and msg.t_sample_s <= self.p.train_until_s
         if s.elm is None or training:
@@ -322,7 +336,7 @@ class FbgElmNode(Node):
             err = s.elm.update(xn, z - s.z_mean)
             self._keep(s, xn)
         assert s.residual is not None
-        s.residual.add(msg.t_sample_s, err[:3])
+        s.residual.add(msg.t_sample_s, err[:3], s.reference_cov)
 
     def _fit(self, s: ElmState) -> None:
         """Normalisation, random RBF layer and batch LS (Eq. 6.25) on the kept pairs: the first
@@ -340,15 +354,19 @@ class FbgElmNode(Node):
         s.elm.initialise(xn, z - s.z_mean)
         # Start the running residual from the leave-one-out errors of the batch fit (exact for
         # a ridge fit: e_i / (1 - h_ii), h_ii = phi_i^T P phi_i): the in-sample residual alone
-        # would start over-confident.
+        # would start over-confident. They are not low-passed: the reference's whole stated
+        # covariance is their share of it.
         phi = layer(xn)
         h = np.einsum("ij,jk,ik->i", phi, s.elm.p, phi)
         e = (z[:, :3] - s.z_mean[:3] - phi @ s.elm.beta[:, :3]) / (1.0 - h)[:, None]
+        ref = np.zeros((3, 3)) if s.reference_cov is None else s.reference_cov
         if s.residual is None:
             s.residual = RunningResidual(e.T @ e / len(e), self.p.residual_smoothing_s,
-                                         self.p.residual_forgetting, self.p.max_white_gap_s)
+                                         self.p.residual_forgetting, self.p.max_white_gap_s,
+                                         self.p.subtract_reference_noise, ref,
+                                         self.p.reference_error_correlation_s)
         else:  # a refit: the low-pass goes on
-            s.residual.cov = e.T @ e / len(e)
+            s.residual.restart(e.T @ e / len(e), ref)
         s.outside = 0
         s.kept_xn = np.zeros((self.p.refit_pairs, xn.shape[1]))
         s.kept_xn[:len(xn)] = xn

@@ -42,7 +42,9 @@ with the distance from where the alignment was fitted, as a rotation or scale er
 But a monocular map extended by new keyframes drifts, and 8 s of alignment see little of
 it (ch6-elephant: mean NEES 30 on that figure, 15 with the growth). So while the reference
 keeps coming (``calibrate_covariance``), each pose is paired with it, as the FBG ELM's are,
-and the running covariance of the residuals (`fusion.residual`) replaces that figure; after
+and the running covariance of the residuals (`fusion.residual`), less what of the
+reference's stated covariance the low-pass lets through (``subtract_reference_noise``),
+replaces that figure; after
 ``residual_timeout_s`` without a pair the growth term is added to the last one. The reference
 only calibrates the covariance: the poses stay those of the one alignment.
 Lost frames give no pose, only a `SlamStatus`.
@@ -135,6 +137,12 @@ class MonoSlamParams:
     residual_smoothing_s: float = 0.15
     """Low-pass time constant on the residuals against the reference (s): its white noise
     (~0.4 mm per axis for an EM sensor) averages out, the map's error stays."""
+    subtract_reference_noise: bool = True
+    """Take the reference's stated covariance, as much of it as the low-pass lets through,
+    off the running residual (`fusion.residual`); False: the residual's whole moment."""
+    reference_error_correlation_s: float = 0.0
+    """1/e time (s) of the reference's error this estimator does not share, for that share
+    (`fusion.residual`); 0: white, as an EM sensor's jitter at its frame rate."""
     residual_forgetting: float = 0.98
     """Weight of the running residual covariance per pose (~50 poses, 1.7 s at 30 fps)."""
     residual_timeout_s: float = 1.0
@@ -162,6 +170,9 @@ class MonoSlamParams:
                 raise ValueError(f"{name} must be finite and > 0, got {v}")
         if not (math.isfinite(self.latency_s) and self.latency_s >= 0):
             raise ValueError(f"latency_s must be finite and >= 0, got {self.latency_s}")
+        v = self.reference_error_correlation_s
+        if not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"reference_error_correlation_s must be finite and >= 0, got {v}")
         if not 0.0 < self.residual_forgetting < 1.0:
             raise ValueError(f"residual_forgetting must be in (0, 1), got "
                              f"{self.residual_forgetting}")
@@ -211,7 +222,8 @@ class _State:
     """The map error's running covariance against the reference (``calibrate_covariance``)."""
     unpaired: deque[tuple[float, np.ndarray]] = field(default_factory=deque)
     """Poses (sample time, position) waiting for the reference after them."""
-    last_ref: tuple[float, np.ndarray] | None = None
+    last_ref: tuple[float, np.ndarray, np.ndarray | None] | None = None
+    """The previous reference: sample time, position and stated covariance (None: unknown)."""
 
 
 class MonoSlamNode(Node):
@@ -239,20 +251,26 @@ class MonoSlamNode(Node):
             st.ref_t_s.append(msg.t_sample_s)
             st.ref_position_mm.append(np.asarray(msg.position_mm))
         elif st.residual is not None and np.all(np.isfinite(msg.position_mm)):
-            self._pair(st, msg.t_sample_s, np.asarray(msg.position_mm, float))
+            cov = np.asarray(msg.position_cov_mm2, float)
+            self._pair(st, msg.t_sample_s, np.asarray(msg.position_mm, float),
+                       cov if np.all(np.isfinite(cov)) else None)
 
-    def _pair(self, st: _State, t_s: float, ref_mm: np.ndarray) -> None:
+    def _pair(self, st: _State, t_s: float, ref_mm: np.ndarray,
+              ref_cov: np.ndarray | None) -> None:
         """Residuals of the poses between the previous reference and this one (the reference
-        interpolated at their sample times) into the running covariance."""
+        interpolated at their sample times) into the running covariance, each with the
+        interpolated reference's covariance (its two samples' errors taken as independent)."""
         assert st.residual is not None
         prev = st.last_ref
-        st.last_ref = (t_s, ref_mm)
+        st.last_ref = (t_s, ref_mm, ref_cov)
         while st.unpaired and st.unpaired[0][0] <= t_s:
             t, pos = st.unpaired.popleft()
             if prev is None or t < prev[0] or t_s - prev[0] > st.residual.max_gap_s:
                 continue
             a = 0.0 if t_s == prev[0] else (t - prev[0]) / (t_s - prev[0])
-            st.residual.add(t, pos - ((1 - a) * prev[1] + a * ref_mm))
+            cov = None if ref_cov is None or prev[2] is None else \
+                (1 - a) ** 2 * prev[2] + a ** 2 * ref_cov
+            st.residual.add(t, pos - ((1 - a) * prev[1] + a * ref_mm), cov)
 
     def _on_frame(self, ctx: Context, msg: Message) -> None:
         assert isinstance(msg, CameraFrame)
@@ -350,8 +368,11 @@ class MonoSlamNode(Node):
         st.kept = None  # the new map covers the scene with a fresh Sim(3)
         p = self.params
         if p.calibrate_covariance:
+            # map_var_mm2 is already net of the reference's white noise: its share W starts at 0
             st.residual = RunningResidual(np.eye(3) * st.map_var_mm2, p.residual_smoothing_s,
-                                          p.residual_forgetting, max_gap_s=0.1)
+                                          p.residual_forgetting, max_gap_s=0.1,
+                                          subtract_reference=p.subtract_reference_noise,
+                                          reference_correlation_s=p.reference_error_correlation_s)
             st.last_ref = None
         st.ref_t_s.clear()
         st.ref_position_mm.clear()
