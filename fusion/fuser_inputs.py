@@ -23,7 +23,9 @@ path) are not white: ``absolute_correlation_s`` gives each absolute stream's err
 time tau, and a measurement ``dt`` after that stream's previous one is used with its covariance
 times ``max(1, tau / dt)``, one independent measurement's worth of information per tau (the
 usual treatment of time-correlated measurement noise without a bias state), so that 30
-SLAM poses a second with the same map error are not averaged as if independent.
+SLAM poses a second with the same map error are not averaged as if independent. With one
+tau per base-frame axis the covariance is scaled per axis, ``D^1/2 C D^1/2`` with
+``D = diag(max(1, tau_i / dt))``.
 
 """
 
@@ -49,8 +51,10 @@ class FuserInputParams:
     """PoseEstimate outputs used as absolute positions (``"em_tip.pose"``)."""
     relative: tuple[str, ...] = ()
     """PoseEstimate outputs used for their motion between consecutive estimates."""
-    absolute_correlation_s: tuple[float, ...] = ()
-    """Error correlation time (s) of each ``absolute`` stream, in its order; () = all white."""
+    absolute_correlation_s: tuple[float | tuple[float, float, float], ...] = ()
+    """Error correlation time (s) of each ``absolute`` stream, in its order, one time or one per
+    base-frame axis [x, y, z] (a SLAM's map error lasts seconds across the view and is white
+    along it); () = all white."""
     relative_max_gap_s: float = 0.5
     """No relative motion across a longer gap (a relocalised SLAM restarts its chain)."""
     kinematics: NominalModelParams | None = None
@@ -103,11 +107,14 @@ class FuserInputParams:
         if both:
             raise ValueError(f"absolute and relative both name {', '.join(both)}: its errors "
                              "would be counted twice; give it as one of them")
+        taus = [np.atleast_1d(np.asarray(v, dtype=float)) for v in self.absolute_correlation_s]
         if self.absolute_correlation_s and (
-                len(self.absolute_correlation_s) != len(self.absolute)
-                or not all(math.isfinite(v) and v >= 0 for v in self.absolute_correlation_s)):
+                len(taus) != len(self.absolute)
+                or not all(len(t) in (1, 3) and np.all(np.isfinite(t)) and np.all(t >= 0)
+                           for t in taus)):
             raise ValueError(f"absolute_correlation_s: expected {len(self.absolute)} times >= 0 "
-                             f"(s), one per absolute stream, got {self.absolute_correlation_s}")
+                             f"(s) or [x, y, z] triples, one per absolute stream, got "
+                             f"{self.absolute_correlation_s}")
         if not 0.5 < self.gate_probability < 1.0:
             raise ValueError(f"gate_probability must be in (0.5, 1), got {self.gate_probability}")
         if not (self.absolute or self.relative):
@@ -214,11 +221,14 @@ class FuserNode(Node):
         taus = self.params.absolute_correlation_s
         if not taus:
             return cov
-        tau = taus[self.params.absolute.index(source)]
+        tau = np.asarray(taus[self.params.absolute.index(source)], dtype=float)
         prev = st.last_absolute.get(source)
         st.last_absolute[source] = msg.t_sample_s
-        dt = tau if prev is None else msg.t_sample_s - prev
-        return cov * max(1.0, tau / max(dt, 1e-6))
+        dt = float(np.max(tau)) if prev is None else msg.t_sample_s - prev
+        if tau.ndim == 0:
+            return cov * max(1.0, float(tau) / max(dt, 1e-6))
+        root = np.sqrt(np.maximum(1.0, tau / max(dt, 1e-6)))  # per axis: D^1/2 C D^1/2
+        return cov * np.outer(root, root)
 
     def predicted_motion(self, st: InputState) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The model's motion since the last call (mm) and its covariance, or (None, None)."""

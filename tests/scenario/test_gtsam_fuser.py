@@ -104,6 +104,25 @@ def test_a_correlated_stream_counts_once_per_correlation_time() -> None:
     assert np.allclose(node.absolute_cov(st, "em_tip.pose", pose(0.1)), cov)  # white
 
 
+def test_a_correlation_time_per_axis_scales_the_covariance_per_axis() -> None:
+    """tau = [3, 3, 0] s: x and y count once per 3 s, z (white) at every pose: D^1/2 C D^1/2."""
+    params = FuserInputParams(absolute=("slam.pose",), absolute_correlation_s=((3.0, 3.0, 0.0),))
+    node = FuserNode("f", params, None)
+    st = node.inputs_state()
+    cov = np.array([[0.25, 0.05, 0.02], [0.05, 0.16, 0.01], [0.02, 0.01, 0.09]])
+
+    def pose(t: float) -> PoseEstimate:
+        return PoseEstimate(t_sample_s=t, position_mm=frozen_array(np.zeros(3)),
+                            rotation=frozen_array(np.eye(3)), position_cov_mm2=frozen_array(cov))
+
+    node.absolute_cov(st, "slam.pose", pose(0.0))
+    d = np.sqrt([90.0, 90.0, 1.0])
+    np.testing.assert_allclose(node.absolute_cov(st, "slam.pose", pose(1 / 30)),
+                               cov * np.outer(d, d))
+    with pytest.raises(ValueError, match="triples"):
+        FuserInputParams(absolute=("slam.pose",), absolute_correlation_s=((1.0, 2.0),))
+
+
 def test_the_predicted_actuator_slews_and_lags_behind_the_command() -> None:
     kin = NominalModelParams(model="pneumatic_3ch", length_mm=95.0, chamber_offset_mm=6.0)
     params = FuserInputParams(absolute=("slam.pose",), kinematics=kin, rate_hz=50.0,
