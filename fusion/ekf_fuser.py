@@ -164,5 +164,6 @@ class Ekf(Estimator):
         if isinstance(st, EkfState):
             out |= counter_figures({"accepted": st.accepted, "rejected": st.gate.rejected,
                                     "relocked": st.gate.relocked, "invalid": st.inputs.invalid})
+            out |= st.gate.nis_figures()
         out |= dead_reckoning_figures(run.messages(f"{name}.pose"))
         return out

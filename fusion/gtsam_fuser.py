@@ -146,6 +146,7 @@ class GtsamFixedLag(Estimator):
                                 "dropped_late": c.dropped_late,
                                 "relocked": st.graph.gate.relocked,
                                 "invalid": st.inputs.invalid})
+        out |= st.graph.gate.nis_figures()
         out |= dead_reckoning_figures(run.messages(f"{name}.pose"))
         out |= THESIS_FIGURES.get(params.thesis, {})
         if params.batch_reference and st.filtered:
