@@ -307,6 +307,7 @@ def explore_main(argv: list[str]) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="extra scenario overrides")
     args = ap.parse_args(argv)
+    from hil.progress import sim_progress
     from hil.runtime import Runtime, make_clock
     from hil.scenario.assemble import assemble
     from hil.scenario.loader import load
@@ -324,7 +325,8 @@ def explore_main(argv: list[str]) -> int:
             overrides.append(f"seed={args.seed}")
         sc = load(args.scenario, overrides)
         runtime = Runtime(assemble(sc).graph, make_clock(False), sc.seed)
-        runtime.run(sc.duration_s)
+        with sim_progress(f"lgpr-explore {args.samples} steps", sc.duration_s) as progress:
+            runtime.run(sc.duration_s, progress)
     except HilError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

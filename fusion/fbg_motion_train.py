@@ -209,6 +209,7 @@ def collect_pairs(duration_s: float, seed: int, scene: str, scene_distance_mm: f
                   step_s: float, sweep: ActuationSweep, workdir: Path) -> Sweep:
     """Run the training sweep in simulated time; the (camera step, FBG) pairs it logged."""
     from hil.estimates import EstimateRun
+    from hil.progress import sim_progress
     from hil.runtime import Runtime, make_clock
     from hil.scenario.assemble import ESTIMATE_LOG, assemble
     from hil.scenario.loader import load
@@ -222,7 +223,8 @@ def collect_pairs(duration_s: float, seed: int, scene: str, scene_distance_mm: f
     sc = load(str(toml))
     assembly = assemble(sc)
     runtime = Runtime(assembly.graph, make_clock(False), sc.seed)
-    runtime.run(sc.duration_s)
+    with sim_progress("fbg-motion training sweep", sc.duration_s) as progress:
+        runtime.run(sc.duration_s, progress)
     log = runtime.contexts[ESTIMATE_LOG].state
     pairs = [m for m in log.messages["pairs.pairs"] if isinstance(m, FbgMotionPair)]
     run = EstimateRun(log.messages, log.truth, None, {}, {})  # type: ignore[arg-type]
