@@ -87,8 +87,10 @@ def _variants(data: dict[str, Any], file: str) -> dict[str, Scenario]:
     out: dict[str, Scenario] = {}
     for name, overrides in tables.items():
         if not isinstance(overrides, dict) or not overrides:
-            raise ScenarioError(file, f"variants.{name}", 'a table of "dotted.key" = value',
-                                overrides)
+            what = ('at least one "dotted.key" = value (an empty variant would be the main run '
+                    'again; --set variants={} drops every variant)') if overrides == {} \
+                else 'a table of "dotted.key" = value'
+            raise ScenarioError(file, f"variants.{name}", what, overrides)
         raw = copy.deepcopy({k: v for k, v in data.items() if k not in ("variants", "quick")})
         for key, value in overrides.items():
             set_path(raw, key.split("."), value, f"{file}: variants.{name}")

@@ -101,6 +101,14 @@ def test_a_bad_value_in_a_variant_names_the_variant(tmp_path: Path) -> None:
     assert "a finite number" in str(info.value)
 
 
+def test_an_empty_variant_says_why_and_how_to_drop_variants() -> None:
+    with pytest.raises(ScenarioError) as info:
+        load(CIRCLE, ["variants.realistic_plant={}"])
+    assert info.value.key == "variants.realistic_plant"
+    assert "main run again" in str(info.value) and "variants={}" in str(info.value)
+    assert load(CIRCLE, ["variants={}"]).variants == {}
+
+
 def test_a_typo_in_a_table_name_gets_a_did_you_mean() -> None:
     with pytest.raises(ScenarioError) as info:
         load(CIRCLE, ["controler.kp=1.0"])
