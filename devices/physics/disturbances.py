@@ -45,6 +45,8 @@ KINDS: dict[str, dict[str, Any]] = {
                        "direction": (1.0, 0.0, 0.0)},
 }
 SOFT_ROBOT_KINDS = ("tip_mass", "push", "air_jet", "stiffness_drift")
+#: Kinds whose load depends on where the tip is (the plant solves them to a consistent tip).
+TIP_DEPENDENT_KINDS = ("air_jet",)
 CATHETER_KINDS = ("push", "pulsatile_flow")
 
 

@@ -175,6 +175,12 @@ class SoftRobotState(RobotState):
             super().__post_init__()
 
 
+#: A tip-dependent load (air jet) is solved to a consistent tip within this (mm) ...
+LOAD_POINT_TOLERANCE_MM = 1e-3
+#: ... in at most this many rod solves per body tick (else `load_point_misses` counts it).
+LOAD_POINT_ITERATIONS = 60
+
+
 class Pneumatic3ChamberRobot:
     """Three-chamber pneumatic plant; actuators are the three stepper positions (steps).
 
@@ -210,6 +216,9 @@ class Pneumatic3ChamberRobot:
                         tuple(map(float, params.upper_limits)))
         self.rod_solves = 0
         """How many rod solves this model ran (tests check the lazy body with it)."""
+        self.load_point_misses = 0
+        """Body ticks whose tip-dependent load (an air jet) found no consistent tip within
+        `LOAD_POINT_ITERATIONS`; the last iterate is used (see `_solve`)."""
 
     def actuator_limits(self) -> tuple[FloatArray, FloatArray]:
         """(lower (3,), upper (3,)) stepper limits in steps."""
@@ -508,7 +517,31 @@ class Pneumatic3ChamberRobot:
         if scale != 1.0:  # material fatigue (stiffness_drift)
             rod = replace(rod, youngs_modulus_mpa=rod.youngs_modulus_mpa * scale)
         self.rod_solves += 1
-        return soft_rod.solve(rod, q0, length, p.chamber_offset_mm, load, guess)
+        sol = soft_rod.solve(rod, q0, length, p.chamber_offset_mm, load, guess)
+        if not any(ev.kind in dist.TIP_DEPENDENT_KINDS and ev.active(time_s)
+                   for ev in self.events):
+            return sol
+        # A load that depends on where the tip is (an air jet: its force falls off across the
+        # jet) must be evaluated at the tip it produces. Taken at the previous tick's tip, a
+        # quasi-static rod jumps between two shapes every tick (in the jet: pushed out; out of
+        # it: springs back), 80 mm apart in ch6-wind. So solve tip = T(tip), T the equilibrium
+        # tip under the load at tip, by damped fixed-point iteration from the last tip; the
+        # damping halves whenever the residual grows.
+        point, omega, last = tip, 0.5, math.inf
+        for _ in range(LOAD_POINT_ITERATIONS):
+            residual = sol.tip_mm - point
+            size = float(np.linalg.norm(residual))
+            if size <= LOAD_POINT_TOLERANCE_MM:
+                return sol
+            if size > last:
+                omega = max(0.5 * omega, 1.0 / 64.0)
+            last = size
+            point = point + omega * residual
+            load, _ = self._loads_at(time_s, point)
+            self.rod_solves += 1
+            sol = soft_rod.solve(rod, q0, length, p.chamber_offset_mm, load, sol)
+        self.load_point_misses += 1
+        return sol
 
     def body_solution(self, state: RobotState) -> RodSolution:
         """The rod shape of ``state``: the equilibrium at its last body tick (zero-order hold).

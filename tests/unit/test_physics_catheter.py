@@ -196,6 +196,27 @@ def test_air_jet_follows_the_robot_and_ramps() -> None:
     assert not np.any(dist.soft_robot_loads(events, 55.0, on_axis).tip_force_n)
 
 
+def test_the_jet_force_is_taken_at_the_tip_it_produces() -> None:
+    """ch6-wind's robot in its jet: one steady shape, consistent with its own force; before,
+    the force of the previous tick's tip made the rod jump between two shapes every tick."""
+    events = soft_events(Disturbance("air_jet", 0.5, 50.0, {
+        "nozzle_mm": [50.0, 0.0, 95.0], "axis": [-1.0, 0.0, 0.0], "from_bar": 4.0,
+        "to_bar": 4.0}))
+    params = Pneumatic3ChamberParams(length_mm=90.0, chamber_offset_mm=4.0, body="rod")
+    robot = Pneumatic3ChamberRobot(params, events)
+    state = robot.initial_state()
+    tips = []
+    while state.time_s < 1.5:
+        state = robot.step(state, [559.0, 760.0, 216.0], 0.01)  # bent towards the nozzle
+        tips.append(robot.tip_position_mm(state).copy())
+    late = np.array(tips[-20:])
+    assert np.ptp(late, axis=0).max() < 0.05  # steady in the jet (the old flip-flop: ~1 mm)
+    tip = late[-1]
+    assert tip[0] < -1.0  # blown along -x
+    force = dist.soft_robot_loads(events, state.time_s, tip).tip_force_n
+    assert force[0] < 0 and robot.load_point_misses == 0
+
+
 def test_stiffness_drift_and_push() -> None:
     events = soft_events(Disturbance("stiffness_drift", 0.0, 100.0, {"drop": 0.1}),
                          Disturbance("push", 12.7, 31.0, {"force_n": [0.0, 0.05, 0.0]}))
