@@ -20,6 +20,7 @@ The realistic plant is ``actuator = "native"`` + ``body = "rod"``; the defaults 
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
@@ -541,6 +542,11 @@ class Pneumatic3ChamberRobot:
             self.rod_solves += 1
             sol = soft_rod.solve(rod, q0, length, p.chamber_offset_mm, load, sol)
         self.load_point_misses += 1
+        if self.load_point_misses == 1:  # said once per run, counted always
+            warnings.warn(f"soft robot: the air jet's force found no consistent tip within "
+                          f"{LOAD_POINT_ITERATIONS} rod solves at t = {time_s:.3f} s (residual "
+                          f"{last:.3g} mm); the last iterate is used, and such ticks are "
+                          "counted in load_point_misses", RuntimeWarning, stacklevel=2)
         return sol
 
     def body_solution(self, state: RobotState) -> RodSolution:

@@ -217,6 +217,24 @@ def test_the_jet_force_is_taken_at_the_tip_it_produces() -> None:
     assert force[0] < 0 and robot.load_point_misses == 0
 
 
+def test_a_jet_tip_not_found_is_said_and_counted(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Two solves per tick cannot settle the jet's onset: a warning, and the count."""
+    import devices.physics.pneumatic_3ch as p3
+
+    monkeypatch.setattr(p3, "LOAD_POINT_ITERATIONS", 1)
+    events = soft_events(Disturbance("air_jet", 0.02, 50.0, {
+        "nozzle_mm": [50.0, 0.0, 95.0], "axis": [-1.0, 0.0, 0.0], "from_bar": 4.0,
+        "to_bar": 4.0}))
+    robot = Pneumatic3ChamberRobot(Pneumatic3ChamberParams(length_mm=90.0, chamber_offset_mm=4.0,
+                                                           body="rod"), events)
+    state = robot.initial_state()
+    with pytest.warns(RuntimeWarning, match="no consistent tip"):
+        while state.time_s < 0.2:
+            state = robot.step(state, [559.0, 760.0, 216.0], 0.01)
+            robot.tip_position_mm(state)
+    assert robot.load_point_misses >= 1
+
+
 def test_stiffness_drift_and_push() -> None:
     events = soft_events(Disturbance("stiffness_drift", 0.0, 100.0, {"drop": 0.1}),
                          Disturbance("push", 12.7, 31.0, {"force_n": [0.0, 0.05, 0.0]}))
