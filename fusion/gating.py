@@ -30,8 +30,9 @@ class InnovationGate:
     relocked: dict[str, int] = field(default_factory=dict)
     in_a_row: dict[str, int] = field(default_factory=dict)
     nis_sum: dict[str, float] = field(default_factory=dict)
-    """Sum of the accepted measurements' ``d²`` per source (with ``accepted``: the NIS mean)."""
-    accepted: dict[str, int] = field(default_factory=dict)
+    """Sum of the ``d²`` of the measurements let through, per source ..."""
+    nis_count: dict[str, int] = field(default_factory=dict)
+    """... and how many (the fusers' own ``accepted`` also counts factors that are not gated)."""
 
     def __post_init__(self) -> None:
         if not 0.5 < self.probability < 1.0:
@@ -55,9 +56,9 @@ class InnovationGate:
 
     def _accept(self, d2: float, source: str) -> None:
         self.nis_sum[source] = self.nis_sum.get(source, 0.0) + d2
-        self.accepted[source] = self.accepted.get(source, 0) + 1
+        self.nis_count[source] = self.nis_count.get(source, 0) + 1
 
     def nis_figures(self) -> dict[str, float]:
         """``{"nis_mean.<source>": mean d²}`` over the accepted measurements, per source."""
         return {f"nis_mean.{src}": self.nis_sum[src] / n
-                for src, n in sorted(self.accepted.items()) if n}
+                for src, n in sorted(self.nis_count.items()) if n}

@@ -17,12 +17,12 @@ from typing import TYPE_CHECKING
 from rich.console import Console
 from rich.markup import escape
 from rich.padding import Padding
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from hil import registry
 from hil.dashboard import cli as dashboard
 from hil.errors import HilError
+from hil.progress import sim_bar
 from hil.scenario.loader import warnings as scenario_warnings
 
 if TYPE_CHECKING:
@@ -122,9 +122,7 @@ def _run_and_report(args: argparse.Namespace, sc: Scenario, outputs: tuple[str, 
     from hil.run import run_with_variants
     from hil.trace import write_path, write_trace
 
-    with Progress(TextColumn("[bold]{task.description}[/]"), BarColumn(),
-                  TextColumn("{task.completed:.1f}/{task.total:.1f} s sim"), TimeElapsedColumn(),
-                  console=console, transient=False) as bar:
+    with sim_bar(console) as bar:
 
         def progress_for(name: str, scen: Scenario) -> Callable[[float], None]:
             label = f"{sc.name} seed {sc.seed}" + (f" variant {name}" if name else "")
