@@ -12,7 +12,11 @@ linear in the position, so the EKF is a linear Kalman filter here; ``filterpy.ka
 the algebra.
 
 With ``motion_scale_error > 0`` the last three states are the model motion's per-axis scale
-error ``s`` (``x += (1 + s) ⊙ Δ``), a Gauss-Markov process as in the smoother.
+error ``s`` (``x += (1 + s) ⊙ Δ``), a Gauss-Markov process as in the smoother. Each stream
+with an ``absolute_bias_fraction`` adds its bias ``b`` (3,), ``b(k) = φ b(k-1) + v``, measured
+as ``z = x + b + e``, as uncertain as the initial guess until the stream's first measurement,
+which brings the stream's own bias prior (a pseudo-measurement ``b = 0``, as the smoother's
+prior factor).
 """
 
 from __future__ import annotations
@@ -53,6 +57,8 @@ class EkfState:
     gate: InnovationGate = field(default_factory=lambda: InnovationGate(0.9999))
     accepted: dict[str, int] = field(default_factory=dict)
     last_absolute_s: float = -np.inf
+    bias_cov: dict[str, np.ndarray] = field(default_factory=dict)
+    """Each bias stream's stationary bias covariance (mm²), from its newest measurement."""
 
 
 class EkfNode(FuserNode):
@@ -61,9 +67,15 @@ class EkfNode(FuserNode):
     def __init__(self, name: str, params: FuserInputParams, u0: np.ndarray | None) -> None:
         super().__init__(name, params, u0)
         self.scale_row = 3 if params.motion_scale_error > 0 else None
+        first_bias = 3 if self.scale_row is None else 6
+        self.bias_row = {src: first_bias + 3 * i for i, src in enumerate(self.biased)}
+        dt = 1.0 / params.rate_hz
+        self.bias_phi = {src: np.exp(-dt / np.asarray(tau)) for src, (_, tau) in
+                         self.biased.items()}
+        self.dim = first_bias + 3 * len(self.biased)
 
     def initial_state(self, rng: np.random.Generator) -> Any:
-        n = 3 if self.scale_row is None else 6
+        n = self.dim
         kf = KalmanFilter(dim_x=n, dim_z=3)
         x = np.zeros(n)
         x[:3] = self.start_position()
@@ -73,6 +85,8 @@ class EkfNode(FuserNode):
         if self.scale_row is not None:
             r = self.scale_row
             kf.P[r:r + 3, r:r + 3] = np.eye(3) * self.params.motion_scale_error ** 2
+        for r in self.bias_row.values():
+            kf.P[r:r + 3, r:r + 3] = self.unseen_bias_cov()
         kf.F = np.eye(n)
         kf.H = np.eye(3, n)
         return EkfState(kf, self.inputs_state(), gate=InnovationGate(self.params.gate_probability))
@@ -90,20 +104,42 @@ class EkfNode(FuserNode):
             f[:3, r:r + 3] = np.diag(motion)
             f[r:r + 3, r:r + 3] *= phi
             big_q[r:r + 3, r:r + 3] = np.eye(3) * pr.motion_scale_error ** 2 * (1 - phi ** 2)
+        for src, r in self.bias_row.items():
+            phi_b = self.bias_phi[src]
+            f[r:r + 3, r:r + 3] = np.diag(phi_b)
+            root = np.sqrt(1.0 - phi_b ** 2)
+            big_q[r:r + 3, r:r + 3] = st.bias_cov.get(src, self.unseen_bias_cov()) * np.outer(
+                root, root)
         b = np.zeros((n, 3))
         b[:3] = np.eye(3)
         st.kf.predict(u=motion, B=b, F=f, Q=big_q)
 
     def _update(self, st: EkfState, z: np.ndarray, r: np.ndarray, source: str,
-                gate_r: np.ndarray | None = None) -> bool:
+                gate_r: np.ndarray | None = None, bias_cov: np.ndarray | None = None) -> bool:
+        """One position measurement ``z = x (+ b) + e``; False when the gate rejects it. A bias
+        stream's first measurement first brings its bias prior ``bias_cov``."""
         kf = st.kf
-        innov = z - kf.x[:3]
+        h = np.eye(3, kf.dim_x)
+        row = self.bias_row.get(source)
+        if row is not None:
+            assert bias_cov is not None
+            if source not in st.bias_cov:
+                h_b = np.zeros((3, kf.dim_x))
+                h_b[:, row:row + 3] = np.eye(3)
+                kf.update(np.zeros(3), R=bias_cov, H=h_b)
+            st.bias_cov[source] = bias_cov
+            h[:, row:row + 3] = np.eye(3)
+        innov = z - h @ kf.x
         g_r = r if gate_r is None else gate_r
-        if st.gate.rejects(float(innov @ np.linalg.solve(kf.P[:3, :3] + g_r, innov)), source):
+        if st.gate.rejects(float(innov @ np.linalg.solve(h @ kf.P @ h.T + g_r, innov)), source):
             return False
-        kf.update(z, R=r, H=np.eye(3, kf.dim_x))
+        kf.update(z, R=r, H=h)
         st.accepted[source] = st.accepted.get(source, 0) + 1
         return True
+
+    def unseen_bias_cov(self) -> np.ndarray:
+        """A bias before its stream's first measurement: as uncertain as the initial guess."""
+        return np.eye(3) * self.params.initial_sigma_mm ** 2
 
     def _past(self, st: EkfState, t_s: float) -> tuple[np.ndarray, np.ndarray] | None:
         """The filter's estimate and covariance at the step nearest ``t_s`` (None if gone)."""
@@ -124,9 +160,9 @@ class EkfNode(FuserNode):
         for p in self.take_pending(ins):
             m = p.msg
             if p.kind == "abs":
-                if self._update(st, np.asarray(m.position_mm, float),
-                                self.absolute_cov(ins, p.source, m), p.source,
-                                gate_r=np.asarray(m.position_cov_mm2, float)):
+                cov, gate_cov, bias_cov = self.absolute_noise(ins, p.source, m)
+                if self._update(st, np.asarray(m.position_mm, float), cov, p.source,
+                                gate_r=gate_cov, bias_cov=bias_cov):
                     ins.rotation = np.asarray(m.rotation)
                     st.last_absolute_s = max(st.last_absolute_s, m.t_sample_s)
             else:

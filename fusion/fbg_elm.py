@@ -58,6 +58,7 @@ from scipy.spatial.transform import Rotation
 
 from devices.fbg.messages import FbgPeaks
 from fusion.elm import FloatArray, RbfLayer, RlsElm
+from fusion.error_share import share_metrics
 from fusion.residual import RunningResidual
 from hil.components import AssemblyContext, Estimator
 from hil.estimates import EstimateRun
@@ -394,7 +395,7 @@ class FbgElm(Estimator):
     def metrics(cls, name: str, params: Any, run: EstimateRun) -> dict[str, Any]:
         """The default scores (vs truth, after init), plus: vs the reference, a trivial
         baseline, the orientation error, when the ELM was initialised and how often it was
-        refitted."""
+        refitted, and the truth-free slow share of its error (`fusion.error_share`)."""
         out = dict(super().metrics(name, params, run))
         pose_path = run.ports.get(name, {}).get("pose", f"{name}.pose")
         ref_name, _, ref_port = params.reference.rpartition(".")
@@ -405,6 +406,7 @@ class FbgElm(Estimator):
         except KeyError:
             ref = []
         out |= score(est, ref, run, run.start_s)
+        out |= share_metrics(est, ref, run.start_s)
         st = run.states.get(name)
         if isinstance(st, ElmState):
             out["refits"] = float(st.refits)

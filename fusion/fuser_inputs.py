@@ -27,6 +27,13 @@ SLAM poses a second with the same map error are not averaged as if independent. 
 tau per base-frame axis the covariance is scaled per axis, ``D^1/2 C D^1/2`` with
 ``D = diag(max(1, tau_i / dt))``.
 
+The inflation is conservative whenever the fused estimate's memory is shorter than tau: it then
+claims the information of a fraction of one independent measurement, where the stream's error
+in fact stayed the same. ``absolute_bias_fraction`` models the error instead: a share ``f`` of
+the stream's stated covariance ``C`` is a Gauss-Markov bias (a state of each fuser, correlation
+time the stream's tau, stationary covariance ``f C``) and the rest ``(1 - f) C`` white, so
+the fuser knows which part of the next measurement is news.
+
 """
 
 from __future__ import annotations
@@ -55,6 +62,10 @@ class FuserInputParams:
     """Error correlation time (s) of each ``absolute`` stream, in its order, one time or one per
     base-frame axis [x, y, z] (a SLAM's map error lasts seconds across the view and is white
     along it); () = all white."""
+    absolute_bias_fraction: tuple[float, ...] = ()
+    """Share ``f`` of each ``absolute`` stream's stated covariance that is a slowly varying bias
+    (in its order, 0 <= f < 1): f > 0 gives that stream a Gauss-Markov bias state (module doc)
+    with its ``absolute_correlation_s`` instead of the inflation; () or 0 = inflation."""
     relative_max_gap_s: float = 0.5
     """No relative motion across a longer gap (a relocalised SLAM restarts its chain)."""
     kinematics: NominalModelParams | None = None
@@ -115,10 +126,30 @@ class FuserInputParams:
             raise ValueError(f"absolute_correlation_s: expected {len(self.absolute)} times >= 0 "
                              f"(s) or [x, y, z] triples, one per absolute stream, got "
                              f"{self.absolute_correlation_s}")
+        fs = self.absolute_bias_fraction
+        if fs and (len(fs) != len(self.absolute) or not all(0 <= f < 1 for f in fs)):
+            raise ValueError(f"absolute_bias_fraction: expected {len(self.absolute)} fractions in "
+                             f"[0, 1), one per absolute stream, got {list(fs)}")
+        timed = taus or [np.zeros(1)] * len(fs)
+        untimed = [src for src, f, t in zip(self.absolute, fs, timed, strict=False)
+                   if f > 0 and not np.all(t > 0)]
+        if untimed:
+            raise ValueError(f"absolute_bias_fraction: {', '.join(untimed)} has a bias share but "
+                             "no absolute_correlation_s > 0 (its bias's correlation time)")
         if not 0.5 < self.gate_probability < 1.0:
             raise ValueError(f"gate_probability must be in (0.5, 1), got {self.gate_probability}")
         if not (self.absolute or self.relative):
             raise ValueError("absolute / relative: name at least one pose estimate output")
+
+
+    def bias_streams(self) -> dict[str, tuple[float, tuple[float, float, float]]]:
+        """Each absolute stream with a bias state: its share f and its per-axis tau (s)."""
+        out = {}
+        for i, f in enumerate(self.absolute_bias_fraction):
+            if f > 0:
+                tau = np.broadcast_to(np.asarray(self.absolute_correlation_s[i], float), 3)
+                out[self.absolute[i]] = (float(f), (float(tau[0]), float(tau[1]), float(tau[2])))
+        return out
 
 
 @dataclass
@@ -159,6 +190,7 @@ class FuserNode(Node):
         super().__init__(name)
         self.params = params
         self.model = params.kinematics.build() if params.kinematics else None
+        self.biased = params.bias_streams()
         self.u0 = u0
         self.sources: dict[str, str] = {}
         for kind, names in (("absolute", params.absolute), ("relative", params.relative)):
@@ -229,6 +261,18 @@ class FuserNode(Node):
             return cov * max(1.0, float(tau) / max(dt, 1e-6))
         root = np.sqrt(np.maximum(1.0, tau / max(dt, 1e-6)))  # per axis: D^1/2 C D^1/2
         return cov * np.outer(root, root)
+
+    def absolute_noise(self, st: InputState, source: str, msg: PoseEstimate
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """(factor covariance, gate covariance, bias covariance or None) of an absolute
+        measurement: a bias stream's white ``(1 - f) C`` twice and its bias ``f C``; any other
+        stream's `absolute_cov` and its own ``C``."""
+        cov = np.asarray(msg.position_cov_mm2, dtype=float)
+        biased = self.biased.get(source)
+        if biased is None:
+            return self.absolute_cov(st, source, msg), cov, None
+        f = biased[0]
+        return (1.0 - f) * cov, (1.0 - f) * cov, f * cov
 
     def predicted_motion(self, st: InputState) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The model's motion since the last call (mm) and its covariance, or (None, None)."""

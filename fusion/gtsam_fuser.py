@@ -61,6 +61,8 @@ class GtsamFuserParams(FuserInputParams):
             random_walk_mm_per_sqrt_s=self.random_walk_mm_per_sqrt_s,
             initial_sigma_mm=self.initial_sigma_mm, motion_scale_error=self.motion_scale_error,
             motion_error_correlation_s=self.motion_error_correlation_s,
+            bias_sources=tuple(self.bias_streams()),
+            bias_correlation_s=tuple(tau for _, tau in self.bias_streams().values()),
             relinearize_threshold_mm=self.relinearize_threshold_mm)
 
 
@@ -103,9 +105,9 @@ class GtsamFuserNode(FuserNode):
         for p in self.take_pending(ins):
             m = p.msg
             if p.kind == "abs":
-                cov = self.absolute_cov(ins, p.source, m)
+                cov, gate_cov, bias_cov = self.absolute_noise(ins, p.source, m)
                 if g.add_position(m.t_sample_s, m.position_mm, cov, p.source,
-                                  gate_cov_mm2=m.position_cov_mm2):
+                                  gate_cov_mm2=gate_cov, bias_cov_mm2=bias_cov):
                     ins.rotation = np.asarray(m.rotation)
             else:
                 assert p.previous is not None
@@ -159,7 +161,8 @@ def _batch_figures(st: FuserState, run: EstimateRun) -> dict[str, float]:
     newest state at each step, what the controller gets) and as the fixed-lag smoothed one (each
     state when it leaves the window)."""
     dim = st.graph.state_dim
-    values = batch_solve(st.graph.log, st.filtered, dim)
+    values = batch_solve(st.graph.log, {k: st.graph.guess_vector(p)
+                                        for k, p in st.filtered.items()})
     ks = np.array(sorted(st.filtered))
     t = ks * st.graph.dt_s
     keep = (t >= run.start_s) & run.covered(t)

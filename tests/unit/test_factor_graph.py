@@ -125,7 +125,77 @@ def test_a_correlated_motion_scale_error_is_estimated() -> None:
 
 def test_batch_equals_fixed_lag_with_scale_states() -> None:
     g, out = _scaled_run(10.0, 0.3, relinearize_mm=1e-3)  # as the white batch test
-    batch = batch_solve(g.log, out, g.state_dim)
+    batch = batch_solve(g.log, {k: g.guess_vector(p) for k, p in out.items()})
     k = max(out)
     assert np.linalg.norm(position_in(batch, k, 6) - out[k]) < 5e-3
     assert np.linalg.norm(position_in(batch, 100, 6) - g.position(100)) < 5e-3
+
+
+def _biased_run(model: str, motion_sigma: float = 0.3, seconds: float = 20.0,
+                lag_s: float = 2.0, relinearize_mm: float = 0.25, kernel: str = "huber"
+                ) -> tuple[float, float, FixedLagGraph]:
+    """A 30 Hz stream whose error is 80 % a Gauss-Markov bias (tau 1 s) and 20 % white, fused
+    with a noisy motion model; returns RMSE (mm), mean NEES and the graph. ``model``: how the
+    fuser treats the correlated error, "bias" (a state) or "inflate" (covariance x tau / dt)."""
+    rng = np.random.default_rng(3)
+    tau, f, sigma = 1.0, 0.8, 0.6
+    biased = model == "bias"
+    config = FactorGraphConfig(rate_hz=RATE, lag_s=lag_s, kernel=kernel,  # type: ignore[arg-type]
+                               relinearize_threshold_mm=relinearize_mm,
+                               bias_sources=("slam",) if biased else (),
+                               bias_correlation_s=((tau, tau, tau),) if biased else ())
+    g = FixedLagGraph(config, _truth(0.0))
+    c = np.eye(3) * sigma ** 2
+    phi = np.exp(-1 / 30 / tau)
+    bias = rng.normal(0, np.sqrt(f) * sigma, 3)
+    next_s, err, nees = 0.0, [], []
+    for k in range(int(seconds * RATE)):
+        t = k / RATE
+        dp = _truth(t) - _truth((k - 1) / RATE) + rng.normal(0, motion_sigma, 3) if k else None
+        g.add_state(k, dp, np.eye(3) * motion_sigma ** 2 if k else None)
+        while next_s <= t:
+            bias = phi * bias + rng.normal(0, np.sqrt(f * (1 - phi ** 2)) * sigma, 3)
+            z = _truth(next_s) + bias + rng.normal(0, np.sqrt(1 - f) * sigma, 3)
+            if biased:
+                g.add_position(next_s, z, (1 - f) * c, "slam", bias_cov_mm2=f * c)
+            else:
+                g.add_position(next_s, z, c * tau * 30, "slam", gate_cov_mm2=c)
+            next_s += 1 / 30
+        g.update()
+        if k >= 100:
+            e = g.estimate - _truth(t)
+            err.append(e @ e)
+            nees.append(e @ np.linalg.solve(g.cov, e))
+    return float(np.sqrt(np.mean(err))), float(np.mean(nees)), g
+
+
+def test_a_bias_state_models_a_correlated_stream_better_than_inflation() -> None:
+    rmse_bias, nees_bias, g = _biased_run("bias")
+    rmse_inflated, nees_inflated, _ = _biased_run("inflate")
+    assert g.state_dim == 6 and set(g.bias_cov) == {"slam"}
+    # same measurements: the bias state is more accurate, and its covariance is consistent
+    # (NEES ~3) where the inflation's is conservative (~2 here; 5 seeds: 2.0-2.2 vs 2.7-3.2)
+    assert rmse_bias < 0.8 * rmse_inflated
+    assert 2.3 < nees_bias < 4.5 and nees_inflated < nees_bias
+
+
+def test_batch_equals_fixed_lag_with_bias_states() -> None:
+    for kernel, k, tol in (("none", -1, 1e-6), ("huber", 100, 5e-3)):
+        _, _, g = _biased_run("bias", seconds=4.0, lag_s=10.0, relinearize_mm=1e-3,
+                              kernel=kernel)
+        batch = batch_solve(g.log, {i: g.guess_vector(g.position(i))
+                                    for i in range(g.k_latest + 1)})
+        # the linear model exactly; with Huber weights, as the white batch test, a few µm
+        # inside the window (the newest state's weights have had one Gauss-Newton step)
+        k = g.k_latest if k < 0 else k
+        assert np.linalg.norm(position_in(batch, k, g.state_dim) - g.position(k)) < tol
+
+
+def test_a_bias_stream_needs_its_bias_covariance() -> None:
+    g = FixedLagGraph(FactorGraphConfig(bias_sources=("slam",),
+                                        bias_correlation_s=((1.0, 1.0, 1.0),)), np.zeros(3))
+    g.add_state(0)
+    with pytest.raises(ValueError, match="slam.*bias_cov_mm2"):
+        g.add_position(0.0, np.zeros(3), np.eye(3), "slam")
+    with pytest.raises(ValueError, match="bias_correlation_s"):
+        FactorGraphConfig(bias_sources=("slam",), bias_correlation_s=())
