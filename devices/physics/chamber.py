@@ -124,6 +124,16 @@ class ChamberState:
         self._arrays: dict[str, FloatArray] = {}
 
     @classmethod
+    def of_floats(cls, steps: tuple[float, ...], volume_mm3: tuple[float, ...],
+                  pressure_kpa: tuple[float, ...]) -> ChamberState:
+        """A state from tuples of 3 Python floats, taken as they are (the per-step hot path
+        of the FMU actuator; ``__init__`` checks and converts any array-like)."""
+        out = cls.__new__(cls)
+        out.steps_t, out.volume_t, out._pressure = steps, volume_mm3, pressure_kpa
+        out._params, out._arrays = None, {}
+        return out
+
+    @classmethod
     def deferred(cls, params: ChamberParams, steps: tuple[float, ...],
                  volume_mm3: tuple[float, ...]) -> ChamberState:
         """A state whose pressures are solved (by ``params``) on first use."""
@@ -310,6 +320,32 @@ def advance(params: ChamberParams, state: ChamberState, command_steps: Sequence[
     end = ChamberState.deferred(params, tuple(steps), tuple(vols))
     at_tick = ChamberState.deferred(params, tuple(t_steps), tuple(t_vols)) if tick > 0 else None
     return end, at_tick
+
+
+class OneStep:
+    """``advance(..., n_steps=1, ...)`` for one time step and set of limits, with its constants
+    (lag decay, step sizes) computed once: the 1 kHz sampling hot path. Same arithmetic."""
+
+    __slots__ = ("params", "dt_s", "decay", "limits")
+
+    def __init__(self, params: ChamberParams, dt_s: float, max_speed: Sequence[float],
+                 lower: Sequence[float], upper: Sequence[float]) -> None:
+        tau = params.time_constant_s
+        self.params, self.dt_s = params, dt_s
+        self.decay = math.exp(-dt_s / tau) if tau > 0 else 0.0
+        self.limits = tuple(zip([v * dt_s for v in max_speed], lower, upper, strict=True))
+
+    def __call__(self, state: ChamberState, command_steps: Sequence[float]) -> ChamberState:
+        """The state one step on (pressures deferred), the command 3 finite floats."""
+        vps, decay = self.params.volume_per_step_mm3, self.decay
+        steps, vols = [], []
+        for pos, vol, c, (d, lo, hi) in zip(state.steps_t, state.volume_t, command_steps,
+                                            self.limits, strict=True):
+            pos = min(max(pos + min(max(c - pos, -d), d), lo), hi)
+            v_syr = vps * pos
+            steps.append(pos)
+            vols.append(v_syr + (vol - v_syr) * decay)
+        return ChamberState.deferred(self.params, tuple(steps), tuple(vols))
 
 
 def air_work_bound_mj(params: ChamberParams, state: ChamberState) -> FloatArray:

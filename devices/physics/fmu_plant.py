@@ -135,18 +135,38 @@ class FmuSlave:
             self.close()
             raise FmuError(f"{self.path}: initialisation failed: {exc}") from None
         self._closed = False
+        # The value references and value buffers of the per-step calls, made once: fmpy's
+        # setReal/getReal build two ctypes arrays per call, which costs more than the FMU's
+        # own step (the 1 kHz hot path of the fmu: actuator).
+        from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+
+        self._in_refs = (fmi2ValueReference * len(self._in))(*self._in)
+        self._in_buf = (fmi2Real * len(self._in))()
+        self._out_refs = (fmi2ValueReference * len(self._out))(*self._out)
+        self._out_buf = (fmi2Real * len(self._out))()
+
+    def _set_inputs(self, values: Sequence[float]) -> None:
+        """fmi2SetReal of all inputs from the reused buffer (fmpy raises on a bad status)."""
+        self._in_buf[:] = values
+        self._fmu.fmi2SetReal(self._fmu.component, self._in_refs, len(self._in), self._in_buf)
+
+    def _get_outputs(self) -> list[float]:
+        """fmi2GetReal of all outputs into the reused buffer, as floats."""
+        self._fmu.fmi2GetReal(self._fmu.component, self._out_refs, len(self._out),
+                              self._out_buf)
+        return self._out_buf[:]
 
     def step(self, inputs: ArrayLike, dt_s: float) -> list[float]:
         """Set the inputs, ``doStep(t, dt_s)``, return the outputs (in ``outputs`` order)."""
         fmu = self._fmu
         if self._in:
-            fmu.setReal(self._in, [float(v) for v in np.asarray(inputs, dtype=float).ravel()])
+            self._set_inputs([float(v) for v in np.asarray(inputs, dtype=float).ravel()])
         status = fmu.fmi2DoStep(fmu.component, self.time_s, dt_s, 1)
         if status != 0:
             raise FmuError(f"{self.path}: fmi2DoStep at t = {self.time_s:.6f} s failed "
                            f"(status {status})")
         self.time_s += dt_s
-        return fmu.getReal(self._out)
+        return self._get_outputs()
 
     def advance(self, inputs: Sequence[float], dt_s: float, n_steps: int, sample_at: int = 0
                 ) -> tuple[list[float], list[float] | None]:
@@ -154,7 +174,7 @@ class FmuSlave:
         ``sample_at`` (1..n_steps; else None). Inputs are set once, outputs read only there."""
         fmu = self._fmu
         if self._in:
-            fmu.setReal(self._in, [float(v) for v in inputs])
+            self._set_inputs([float(v) for v in inputs])
         do_step, comp, t, sampled = fmu.fmi2DoStep, fmu.component, self.time_s, None
         for k in range(1, n_steps + 1):
             status = do_step(comp, t, dt_s, 1)
@@ -163,13 +183,13 @@ class FmuSlave:
                                f"(status {status})")
             t = self.time_s + k * dt_s
             if k == sample_at:
-                sampled = fmu.getReal(self._out)
+                sampled = self._get_outputs()
         self.time_s = t
-        return fmu.getReal(self._out), sampled
+        return self._get_outputs(), sampled
 
     def outputs(self) -> list[float]:
         """Current outputs (in ``outputs`` order) without stepping."""
-        return self._fmu.getReal(self._out)
+        return self._get_outputs()
 
     def close(self) -> None:
         """Terminate and free the instance; remove the extracted files (idempotent)."""
@@ -245,9 +265,9 @@ class FmuChamberActuator:
         return _chamber_state(end), None if at_tick is None else _chamber_state(at_tick)
 
 
-def _chamber_state(values: Sequence[float]) -> ChamberState:
-    v = [float(x) for x in values]
-    return ChamberState(tuple(v[0:3]), tuple(v[3:6]), tuple(v[6:9]))
+def _chamber_state(values: list[float]) -> ChamberState:
+    """The chamber state of the FMU's 9 outputs (floats, as ``FmuSlave`` returns them)."""
+    return ChamberState.of_floats(tuple(values[0:3]), tuple(values[3:6]), tuple(values[6:9]))
 
 
 # ------------------------------------------------------------------------ generic plant

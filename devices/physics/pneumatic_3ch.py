@@ -215,6 +215,8 @@ class Pneumatic3ChamberRobot:
         self._limits = (tuple(map(float, params.max_actuator_speed)),
                         tuple(map(float, params.lower_limits)),
                         tuple(map(float, params.upper_limits)))
+        self._native_rod = params.actuator == "native" and params.body == "rod"
+        self._one_native: chamber.OneStep | None = None
         self.rod_solves = 0
         """How many rod solves this model ran (tests check the lazy body with it)."""
         self.load_point_misses = 0
@@ -311,6 +313,9 @@ class Pneumatic3ChamberRobot:
         cmd = self._check(actuator_command, n_steps, dt_s)
         if n_steps == 0:
             return state
+        if (n_steps == 1 and self._native_rod and type(state) is SoftRobotState
+                and state.chamber is not None and state.body_elongation_mm is not None):
+            return self._one_native_step(state, cmd, dt_s)
         p = self.params
         speed, lower, upper = self._limits
         t_end = state.time_s + n_steps * dt_s
@@ -364,6 +369,25 @@ class Pneumatic3ChamberRobot:
                               body_time_s=t_tick,
                               body_elongation_mm=cham_tick.elongation_t(p.chamber),
                               body_memo=self._memo_of(state))
+
+    def _one_native_step(self, state: SoftRobotState, cmd: tuple[float, ...], dt_s: float
+                         ) -> SoftRobotState:
+        """``advance`` by one step of the native actuator with the rod body (1 kHz sampling):
+        the general path's arithmetic and body-tick rule, without its branches."""
+        one = self._one_native
+        if one is None or one.dt_s != dt_s:
+            p = self.params
+            one = self._one_native = chamber.OneStep(p.chamber, dt_s, *self._limits)
+        assert state.chamber is not None
+        cham = one(state.chamber, cmd)
+        prev = state.actuator_position
+        steps = reuse_or_new(prev, prev.tolist(), list(cham.steps_t))
+        t_end = state.time_s + 1 * dt_s
+        if t_end - state.body_time_s >= self._tick_s:  # a body tick (see _last_tick)
+            return self._soft(steps, t_end, cham, None, t_end,
+                              cham.elongation_t(self.params.chamber), self._memo_of(state))
+        return self._soft(steps, t_end, cham, None, state.body_time_s,
+                          state.body_elongation_mm, state.body_memo)
 
     def _step_sizes(self, dt_s: float) -> tuple[float, ...]:
         """max_actuator_speed * dt_s per stepper (cached for the last dt_s)."""
