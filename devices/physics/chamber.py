@@ -341,7 +341,19 @@ class OneStep:
         steps, vols = [], []
         for pos, vol, c, (d, lo, hi) in zip(state.steps_t, state.volume_t, command_steps,
                                             self.limits, strict=True):
-            pos = min(max(pos + min(max(c - pos, -d), d), lo), hi)
+            # min(max(pos + min(max(c - pos, -d), d), lo), hi) of `advance`, as comparisons:
+            # the same floats (signed zeros too, as min/max keep the first of equals), without
+            # six builtin calls per chamber
+            move = c - pos
+            if move > d:
+                move = d
+            elif move < -d:
+                move = -d
+            pos = pos + move
+            if pos < lo:
+                pos = lo
+            elif pos > hi:
+                pos = hi
             v_syr = vps * pos
             steps.append(pos)
             vols.append(v_syr + (vol - v_syr) * decay)

@@ -207,3 +207,26 @@ def test_stepped_and_advanced_trajectories_agree(name: str) -> None:
     # moves the tip by up to ~L^2 * tol (~1e-3 mm); the CC/closed forms agree to rounding
     tol = Pneumatic3ChamberParams().rod.tolerance_per_mm * 100.0**2 if "rod" in name else 1e-6
     assert worst < tol
+
+
+def test_one_step_path_is_bit_identical_to_the_general_one() -> None:
+    """The native rod plant's lean 1-step path (chamber.OneStep) gives exactly the floats and
+    body ticks of the general ``advance`` path, limits and held steppers included."""
+    fast_model, general_model = MODELS["native_rod"](), MODELS["native_rod"]()
+    general_model._native_rod = False  # the general path for every call
+    cmds = commands(fast_model, 11)
+    fast, general = fast_model.initial_state(), general_model.initial_state()
+    ticks = 0
+    for k in range(400):
+        if k % 37 == 0:  # held commands in between: the steppers reach and hold them
+            cmd = next(cmds)
+        fast = fast_model.advance(fast, cmd, 1, DT)
+        general = general_model.advance(general, cmd, 1, DT)
+        assert fast.actuator_position.tolist() == general.actuator_position.tolist()
+        assert (fast.chamber.steps_t, fast.chamber.volume_t) == (
+            general.chamber.steps_t, general.chamber.volume_t)
+        assert fast.time_s == general.time_s
+        assert (fast.body_time_s, fast.body_elongation_mm) == (
+            general.body_time_s, general.body_elongation_mm)
+        ticks += fast.body_time_s == fast.time_s
+    assert ticks == 40  # 100 Hz body ticks in 0.4 s
