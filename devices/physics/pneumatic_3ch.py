@@ -215,7 +215,7 @@ class Pneumatic3ChamberRobot:
         self._limits = (tuple(map(float, params.max_actuator_speed)),
                         tuple(map(float, params.lower_limits)),
                         tuple(map(float, params.upper_limits)))
-        self._native_rod = params.actuator == "native" and params.body == "rod"
+        self._lean_rod = params.actuator != "ideal" and params.body == "rod"
         self._one_native: chamber.OneStep | None = None
         self.rod_solves = 0
         """How many rod solves this model ran (tests check the lazy body with it)."""
@@ -313,9 +313,9 @@ class Pneumatic3ChamberRobot:
         cmd = self._check(actuator_command, n_steps, dt_s)
         if n_steps == 0:
             return state
-        if (n_steps == 1 and self._native_rod and type(state) is SoftRobotState
+        if (n_steps == 1 and self._lean_rod and type(state) is SoftRobotState
                 and state.chamber is not None and state.body_elongation_mm is not None):
-            return self._one_native_step(state, cmd, dt_s)
+            return self._one_rod_step(state, cmd, dt_s)
         p = self.params
         speed, lower, upper = self._limits
         t_end = state.time_s + n_steps * dt_s
@@ -370,23 +370,29 @@ class Pneumatic3ChamberRobot:
                               body_elongation_mm=cham_tick.elongation_t(p.chamber),
                               body_memo=self._memo_of(state))
 
-    def _one_native_step(self, state: SoftRobotState, cmd: tuple[float, ...], dt_s: float
-                         ) -> SoftRobotState:
-        """``advance`` by one step of the native actuator with the rod body (1 kHz sampling):
-        the general path's arithmetic and body-tick rule, without its branches."""
-        one = self._one_native
-        if one is None or one.dt_s != dt_s:
-            p = self.params
-            one = self._one_native = chamber.OneStep(p.chamber, dt_s, *self._limits)
-        assert state.chamber is not None
-        cham = one(state.chamber, cmd)
+    def _one_rod_step(self, state: SoftRobotState, cmd: tuple[float, ...], dt_s: float
+                      ) -> SoftRobotState:
+        """``advance`` by one step of the native or FMU actuator with the rod body (1 kHz
+        sampling): the general path's arithmetic and body-tick rule, without its branches."""
+        if self._fmu is not None:
+            if state.actuator_handle is None:
+                raise ValueError("an fmu: actuator needs a state from initial_state()")
+            cham = self._fmu.advance(state.actuator_handle, cmd, 1, dt_s)[0]
+        else:
+            one = self._one_native
+            if one is None or one.dt_s != dt_s:
+                p = self.params
+                one = self._one_native = chamber.OneStep(p.chamber, dt_s, *self._limits)
+            assert state.chamber is not None
+            cham = one(state.chamber, cmd)
         prev = state.actuator_position
         steps = reuse_or_new(prev, prev.tolist(), list(cham.steps_t))
         t_end = state.time_s + 1 * dt_s
+        handle = state.actuator_handle
         if t_end - state.body_time_s >= self._tick_s:  # a body tick (see _last_tick)
-            return self._soft(steps, t_end, cham, None, t_end,
+            return self._soft(steps, t_end, cham, handle, t_end,
                               cham.elongation_t(self.params.chamber), self._memo_of(state))
-        return self._soft(steps, t_end, cham, None, state.body_time_s,
+        return self._soft(steps, t_end, cham, handle, state.body_time_s,
                           state.body_elongation_mm, state.body_memo)
 
     def _step_sizes(self, dt_s: float) -> tuple[float, ...]:

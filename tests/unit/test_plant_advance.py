@@ -209,11 +209,16 @@ def test_stepped_and_advanced_trajectories_agree(name: str) -> None:
     assert worst < tol
 
 
-def test_one_step_path_is_bit_identical_to_the_general_one() -> None:
-    """The native rod plant's lean 1-step path (chamber.OneStep) gives exactly the floats and
-    body ticks of the general ``advance`` path, limits and held steppers included."""
-    fast_model, general_model = MODELS["native_rod"](), MODELS["native_rod"]()
-    general_model._native_rod = False  # the general path for every call
+@pytest.mark.parametrize("actuator", ["native", "fmu"])
+def test_one_step_path_is_bit_identical_to_the_general_one(actuator: str,
+                                                           request: pytest.FixtureRequest
+                                                           ) -> None:
+    """The rod plant's lean 1-step path (chamber.OneStep, or one FMU step) gives exactly the
+    floats and body ticks of the general ``advance`` path, limits and held steppers included."""
+    spec = "native" if actuator == "native" else f"fmu:{request.getfixturevalue('fmu_path')}"
+    fast_model, general_model = soft(actuator=spec, body="rod")(), soft(actuator=spec,
+                                                                         body="rod")()
+    general_model._lean_rod = False  # the general path for every call
     cmds = commands(fast_model, 11)
     fast, general = fast_model.initial_state(), general_model.initial_state()
     ticks = 0
@@ -230,3 +235,5 @@ def test_one_step_path_is_bit_identical_to_the_general_one() -> None:
             general.body_time_s, general.body_elongation_mm)
         ticks += fast.body_time_s == fast.time_s
     assert ticks == 40  # 100 Hz body ticks in 0.4 s
+    fast_model.close(fast)
+    general_model.close(general)
