@@ -144,6 +144,9 @@ class FmuSlave:
         self._in_buf = (fmi2Real * len(self._in))()
         self._out_refs = (fmi2ValueReference * len(self._out))(*self._out)
         self._out_buf = (fmi2Real * len(self._out))()
+        self._held: tuple[float, ...] | None = None
+        """The tuple ``advance`` last set as inputs (FMI 2.0 inputs keep their values until
+        set again, so a held command, passed again as the same tuple, is not re-sent)."""
 
     def _set_inputs(self, values: Sequence[float]) -> None:
         """fmi2SetReal of all inputs from the reused buffer (fmpy raises on a bad status)."""
@@ -161,6 +164,7 @@ class FmuSlave:
         fmu = self._fmu
         if self._in:
             self._set_inputs([float(v) for v in np.asarray(inputs, dtype=float).ravel()])
+            self._held = None
         status = fmu.fmi2DoStep(fmu.component, self.time_s, dt_s, 1)
         if status != 0:
             raise FmuError(f"{self.path}: fmi2DoStep at t = {self.time_s:.6f} s failed "
@@ -173,8 +177,9 @@ class FmuSlave:
         """``n_steps`` x ``step(inputs, dt_s)``: the outputs at the end and after step
         ``sample_at`` (1..n_steps; else None). Inputs are set once, outputs read only there."""
         fmu = self._fmu
-        if self._in:
+        if self._in and not (inputs is self._held and type(inputs) is tuple):
             self._set_inputs([float(v) for v in inputs])
+            self._held = inputs if type(inputs) is tuple else None
         do_step, comp, t, sampled = fmu.fmi2DoStep, fmu.component, self.time_s, None
         for k in range(1, n_steps + 1):
             status = do_step(comp, t, dt_s, 1)
