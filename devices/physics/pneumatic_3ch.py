@@ -387,7 +387,7 @@ class Pneumatic3ChamberRobot:
             cham = one(state.chamber, cmd)
         prev = state.actuator_position
         steps = reuse_or_new(prev, prev.tolist(), list(cham.steps_t))
-        t_end = state.time_s + 1 * dt_s
+        t_end = state.time_s + dt_s  # = time_s + n_steps * dt_s of the general path
         handle = state.actuator_handle
         if t_end - state.body_time_s >= self._tick_s:  # a body tick (see _last_tick)
             return self._soft(steps, t_end, cham, handle, t_end,
