@@ -8,6 +8,7 @@ match is dropped rather than guessed.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -30,15 +31,46 @@ class Features:
 
 
 class OrbExtractor:
-    """``cv2.ORB`` on the grey image: ``n_features`` over ``n_levels`` pyramid levels."""
+    """``cv2.ORB`` on the grey image: ``n_features`` over ``n_levels`` pyramid levels.
 
-    def __init__(self, n_features: int = 500, n_levels: int = 3, fast_threshold: int = 20) -> None:
-        self.orb = cv2.ORB_create(nfeatures=n_features, scaleFactor=1.2, nlevels=n_levels,
-                                  edgeThreshold=19, patchSize=19, fastThreshold=fast_threshold)
+    FAST at ``fast_threshold`` (grey levels) on a noisy, textured frame finds a few thousand
+    corners of which ORB keeps ``n_features``, and testing them all costs about a fifth of
+    the extraction. So, as ORB-SLAM does with its two FAST thresholds, a stricter
+    ``rich_fast_threshold`` is tried first: if it yields the full ``n_features`` they are the
+    frame's features; if not (dim light, darkness, a poor view), the frame is extracted again
+    at ``fast_threshold``, and the next ``backoff_frames`` frames go straight to it (no
+    double extraction while the light stays low). ``rich_fast_threshold`` at or below
+    ``fast_threshold`` (or None) gives the one extraction at ``fast_threshold``.
+    """
+
+    def __init__(self, n_features: int = 500, n_levels: int = 3, fast_threshold: int = 20,
+                 rich_fast_threshold: int | None = None, backoff_frames: int = 15) -> None:
+        self.n_features = n_features
+        self.orb = self._orb(fast_threshold, n_features, n_levels)
+        self.rich = None if rich_fast_threshold is None or rich_fast_threshold <= fast_threshold \
+            else self._orb(rich_fast_threshold, n_features, n_levels)
+        self.backoff_frames = backoff_frames
+        self._backoff = 0
+
+    @staticmethod
+    def _orb(fast_threshold: int, n_features: int, n_levels: int) -> cv2.ORB:
+        return cv2.ORB_create(nfeatures=n_features, scaleFactor=1.2, nlevels=n_levels,
+                              edgeThreshold=19, patchSize=19, fastThreshold=fast_threshold)
 
     def __call__(self, image: NDArray[np.uint8]) -> Features:
         grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
-        keypoints, descriptors = self.orb.detectAndCompute(grey, None)
+        if self.rich is not None and self._backoff == 0:
+            keypoints, descriptors = self.rich.detectAndCompute(grey, None)
+            if descriptors is not None and len(keypoints) >= self.n_features:
+                return self._features(keypoints, descriptors)
+            self._backoff = self.backoff_frames
+        elif self._backoff > 0:
+            self._backoff -= 1
+        return self._features(*self.orb.detectAndCompute(grey, None))
+
+    @staticmethod
+    def _features(keypoints: Sequence[cv2.KeyPoint],
+                  descriptors: NDArray[np.uint8] | None) -> Features:
         if descriptors is None or not keypoints:
             return Features(np.zeros((0, 2), np.float32), np.zeros((0, 32), np.uint8))
         return Features(cv2.KeyPoint_convert(keypoints).reshape(-1, 2), descriptors)

@@ -155,6 +155,13 @@ class MonoSlamParams:
     n_levels: int = 2
     fast_threshold: int = 20
     """ORB's FAST corner threshold (grey levels)."""
+    rich_fast_threshold: int = 0
+    """Stricter FAST threshold tried first (grey levels): kept when it yields ``n_features``
+    (a well-lit, textured view), else the frame is extracted at ``fast_threshold``
+    (`fusion.vo.features.OrbExtractor`); <= ``fast_threshold``: off (the default). 35 cuts
+    the extraction by ~0.6 ms a frame, but changes which features are kept, and with them the
+    map: ch6-slam seed 1 / 2 position RMSE 0.53 / 1.64 mm -> 0.74 / 0.89, relocalisations
+    0 / 3 -> 0 / 5; not shown to be as accurate, so off."""
     gate_px: float = 60.0
     """A map point's match must lie this close (px) to its predicted projection."""
     min_inliers: int = 30
@@ -188,7 +195,8 @@ class MonoSlamParams:
 
     def tracker_config(self) -> TrackerConfig:
         return TrackerConfig(n_features=self.n_features, n_levels=self.n_levels,
-                             fast_threshold=self.fast_threshold, gate_px=self.gate_px,
+                             fast_threshold=self.fast_threshold,
+                             rich_fast_threshold=self.rich_fast_threshold, gate_px=self.gate_px,
                              init_min_baseline=self.init_min_baseline,
                              min_inliers=self.min_inliers, max_rms_px=self.max_rms_px,
                              max_keyframes=self.max_keyframes)

@@ -47,6 +47,7 @@ class TrackerConfig:
     n_features: int = 800
     n_levels: int = 2
     fast_threshold: int = 20
+    rich_fast_threshold: int = 0
     min_features: int = 80
     min_inliers: int = 30
     reloc_min_inliers: int = 40
@@ -94,7 +95,8 @@ class Tracker:
         self.k_inv = np.linalg.inv(self.K)
         self.size = (width_px, height_px)
         self.cfg = config or TrackerConfig()
-        self.orb = OrbExtractor(self.cfg.n_features, self.cfg.n_levels, self.cfg.fast_threshold)
+        self.orb = OrbExtractor(self.cfg.n_features, self.cfg.n_levels, self.cfg.fast_threshold,
+                                self.cfg.rich_fast_threshold)
         self.map = LocalMap(self.cfg.max_keyframes)
         self.state = INITIALISING
         self._ref: Features | None = None

@@ -14,7 +14,7 @@ from devices.camera.messages import CameraFrame
 from devices.physics.camera_scene import CameraScene, Conditions
 from fusion.vo.align import fit_alignment, smooth_variance, umeyama
 from fusion.vo.bench import K_NOMINAL, circle_pose
-from fusion.vo.features import MAX_HAMMING, match
+from fusion.vo.features import MAX_HAMMING, OrbExtractor, match
 from fusion.vo.node import MonoSlamNode, MonoSlamParams, SlamStatus
 from fusion.vo.tracker import LOST, TRACKING, Tracker
 from hil.clock import SimClock
@@ -83,6 +83,23 @@ def test_match_equals_the_knn_ratio_test_with_one_query_per_train() -> None:
             query, train, ratio)
         assert len(np.unique(ti)) == len(ti)
     assert len(match(query, train[:1])[0]) == 0  # no second neighbour: no ratio test
+
+
+def test_orb_tries_the_strict_fast_threshold_first_and_falls_back_in_dim_light() -> None:
+    (_, bright), = _frames(1)
+    dim = (bright.astype(np.float32) * 0.25).astype(np.uint8)
+
+    def plain(threshold: int, image: np.ndarray) -> np.ndarray:
+        return OrbExtractor(800, 2, threshold)(image).uv_px
+
+    orb = OrbExtractor(800, 2, 20, rich_fast_threshold=35, backoff_frames=2)
+    np.testing.assert_array_equal(orb(bright).uv_px, plain(35, bright))  # enough strict ones
+    assert len(plain(35, dim)) < 800
+    for _ in range(3):  # too few: the configured threshold, then straight to it while backing off
+        np.testing.assert_array_equal(orb(dim).uv_px, plain(20, dim))
+    np.testing.assert_array_equal(orb(bright).uv_px, plain(35, bright))  # tried again after it
+    off = OrbExtractor(800, 2, 20, rich_fast_threshold=20)
+    np.testing.assert_array_equal(off(bright).uv_px, plain(20, bright))
 
 
 def _frames(n: int, dark: range = range(0)) -> list[tuple[np.ndarray, np.ndarray]]:
