@@ -73,7 +73,7 @@ def slow_error_share(t_s: FloatArray, estimate_mm: FloatArray, ref_t_s: FloatArr
             continue
         slope, intercept = np.polyfit(LAGS * dt, np.log(ca), 1)
         total = cov0[axis] - ref_var[axis]
-        if total <= 0:
+        if total < ref_var[axis]:  # mostly the reference's noise: the estimator is too good
             continue
         # no decay over the fitted lags: slower than they can tell (tau = inf), var(b) = c
         slow = float(np.exp(intercept)) if slope < 0 else float(np.mean(ca))

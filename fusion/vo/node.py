@@ -63,6 +63,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from devices.camera.messages import CameraFrame
+from fusion.error_share import share_metrics
 from fusion.residual import RunningResidual
 from fusion.vo.align import Alignment, fit_alignment, smooth_variance
 from fusion.vo.features import Features
@@ -419,8 +420,9 @@ class MonoSlam(Estimator):
 
     @classmethod
     def metrics(cls, name: str, params: Any, run: EstimateRun) -> dict[str, Any]:
-        """The default scores vs truth, plus tracking figures and the APE against the
-        reference (the thesis compares with the EM tracker): ``vs_ref_*``."""
+        """The default scores vs truth, plus tracking figures, the APE against the reference
+        (the thesis compares with the EM tracker): ``vs_ref_*``, and the truth-free slow share
+        of the error against it (`fusion.error_share`)."""
         out = super().metrics(name, params, run)
         status = [m for m in run.messages(f"{name}.status")
                   if isinstance(m, SlamStatus) and m.t_sample_s >= run.start_s]
@@ -440,6 +442,11 @@ class MonoSlam(Estimator):
             out["reprojection_rms_px_mean"] = float(np.mean(
                 [s.reprojection_rms_px for s in tracked]))
         out |= _versus_reference(poses, run, params.reference)
+        try:  # the truth-free slow share of the error, for the fusers' bias states
+            refs = [m for m in run.messages(params.reference) if isinstance(m, PoseEstimate)]
+        except KeyError:
+            refs = []
+        out |= share_metrics(poses, refs)
         return out
 
 
