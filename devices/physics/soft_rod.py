@@ -15,6 +15,11 @@ solved by damped Newton. The residual is exact; the Jacobian treats each segment
 as a rotation about its midpoint (accurate to O(segment angle^2)), so iterations converge fast,
 and warm-starting from the previous solution usually needs 1-2 of them. Zero load gives back q0
 exactly, i.e. the CC arc. Units: mm, N, N mm, g, m/s^2, rad.
+
+The hot path (chain of frames, residual, quasi-Newton loop, predictor, backbone) runs compiled
+(``soft_rod_kernels``, numba); the numpy code here is its reference (``solve(reference=True)``,
+``_frames_numpy``, ``_sampled_numpy``), which tests compare it with to round-off. The Jacobian
+(needed only when Broyden updates stall) stays numpy.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from devices.physics import soft_rod_kernels as _kernels
 from hil.errors import HilError
 
 FloatArray = NDArray[np.float64]
@@ -276,16 +282,25 @@ def _scan(out: FloatArray) -> None:
 _I4 = np.eye(4)
 
 
-def _chain(q: FloatArray, segment_length_mm: float) -> tuple[FloatArray, FloatArray]:
+def _chain(q: FloatArray, segment_length_mm: float, reference: bool = False
+           ) -> tuple[FloatArray, FloatArray]:
     """(starts (n+1,4,4): base, end_0, ..., end_{n-1} = tip; midpoints (n,4,4))."""
     n = q.shape[0]
-    frames = _frames(q, segment_length_mm)
+    frames = (_frames_numpy if reference else _frames)(q, segment_length_mm)
     return frames[:n + 1], frames[n + 1:]
 
 
 def _frames(q: FloatArray, segment_length_mm: float) -> FloatArray:
     """One (2n+1,4,4) buffer: base, end_0, ..., end_{n-1} = tip, then the n midpoint frames
-    (so the tip and the midpoints are adjacent, rows n..2n, for the moment map)."""
+    (so the tip and the midpoints are adjacent, rows n..2n, for the moment map); compiled."""
+    q = np.ascontiguousarray(q, dtype=float)
+    frames = np.empty((2 * q.shape[0] + 1, 4, 4))
+    _kernels.frames_into(frames, q, float(segment_length_mm))
+    return frames
+
+
+def _frames_numpy(q: FloatArray, segment_length_mm: float) -> FloatArray:
+    """``_frames`` in numpy (the reference of the compiled kernel)."""
     n = q.shape[0]
     half = _homogeneous(q, segment_length_mm / 2)
     frames = np.empty((2 * n + 1, 4, 4))
@@ -324,15 +339,27 @@ def solution_backbone(sol: RodSolution, n_points: int) -> FloatArray:
 _PLANS: dict[tuple[int, int], tuple[NDArray[np.intp], FloatArray]] = {}
 
 
-def _sampled(q: FloatArray, h: float, n_points: int, chain: FloatArray) -> FloatArray:
-    """Points evenly spaced in arc length from the segment start frames ``chain`` (>=n,4,4)."""
-    n = q.shape[0]
+def _plan(n: int, n_points: int) -> tuple[NDArray[np.intp], FloatArray]:
+    """(segment index, fraction into it) of each of ``n_points`` points: independent of h."""
     plan = _PLANS.get((n, n_points))
-    if plan is None:  # segment index and fraction into it: independent of h
+    if plan is None:
         s = np.linspace(0.0, float(n), n_points)
-        idx = np.minimum(s.astype(int), n - 1)
+        idx = np.minimum(s.astype(np.intp), n - 1)
         plan = _PLANS[(n, n_points)] = (idx, s - idx)
-    idx, frac = plan
+    return plan
+
+
+def _sampled(q: FloatArray, h: float, n_points: int, chain: FloatArray) -> FloatArray:
+    """Points evenly spaced in arc length from the segment start frames ``chain`` (>=n,4,4);
+    compiled."""
+    idx, frac = _plan(q.shape[0], n_points)
+    return _kernels.sample_backbone(np.ascontiguousarray(q, dtype=float), float(h), idx, frac,
+                                    np.ascontiguousarray(chain, dtype=float))
+
+
+def _sampled_numpy(q: FloatArray, h: float, n_points: int, chain: FloatArray) -> FloatArray:
+    """``_sampled`` in numpy (the reference of the compiled kernel)."""
+    idx, frac = _plan(q.shape[0], n_points)
     pos = np.concatenate((_unit_positions(q[idx], frac * h), np.ones((n_points, 1))), axis=1)
     return (chain[idx, :3] @ pos[:, :, None])[:, :, 0]
 
@@ -358,10 +385,10 @@ def _loads(n: int, h: float, rho: float, tip_mass_g: float, load: RodLoad
 
 def _uniform_forces(h: float, rho: float, tip_mass_g: float, load: RodLoad) -> FloatArray:
     """(6,) N: the weight of each segment (as every row of ``_loads``), then the tip force."""
-    g = [v * 1e-3 for v in load.gravity_m_s2]  # N per g
-    mass = tip_mass_g + load.tip_mass_g
-    return np.array([rho * h * v for v in g]
-                    + [mass * v + f for v, f in zip(g, load.tip_force_n, strict=True)])
+    gx, gy, gz = (v * 1e-3 for v in load.gravity_m_s2)  # N per g
+    fx, fy, fz = load.tip_force_n
+    mass, w = tip_mass_g + load.tip_mass_g, rho * h
+    return np.array((w * gx, w * gy, w * gz, mass * gx + fx, mass * gy + fy, mass * gz + fz))
 
 
 def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -472,11 +499,19 @@ class _Eval(NamedTuple):
         return self.chain[1:, :3, 3]
 
 
-def _evaluate(q: FloatArray, q0: FloatArray, h: float, stiff: FloatArray, moment_map: FloatArray
+def _evaluate(q: FloatArray, q0: FloatArray, h: float, stiff: FloatArray, forces: FloatArray
               ) -> _Eval:
-    """Residual K (q - q0) - R_j^T M_j at q; ``moment_map`` from ``_moment_map(tip_first)``."""
+    """Residual K (q - q0) - R_j^T M_j at q, compiled; ``forces`` (6,) as ``_uniform_forces``."""
     n = q.shape[0]
-    frames = _frames(q, h)
+    frames, moments, resid, err = _kernels.evaluate(q, q0, h, stiff, forces)
+    return _Eval(q, resid, err, frames[:n + 1], frames[n + 1:], moments)
+
+
+def _evaluate_numpy(q: FloatArray, q0: FloatArray, h: float, stiff: FloatArray,
+                    moment_map: FloatArray) -> _Eval:
+    """``_evaluate`` in numpy; ``moment_map`` from ``_moment_map(tip_first)`` (reference)."""
+    n = q.shape[0]
+    frames = _frames_numpy(q, h)
     chain, mid = frames[:n + 1], frames[n + 1:]
     moments = (moment_map @ frames[n:, :3, 3].reshape(-1)).reshape(n, 3)  # tip, c_0, ...
     m_body = (moments[:, None, :] @ mid[:, :3, :3]).reshape(n, 3)  # R_j^T M_j
@@ -558,9 +593,38 @@ class _Masks(dict):  # n -> (n,n,1,1) mask of i < j, built on first use
 _LOWER_MASK = _Masks()
 
 
-def _newton(start: FloatArray | _Eval, q0: FloatArray, h: float, stiff: FloatArray,
-            forces: FloatArray, params: RodParams, inv_jac: FloatArray | None
-            ) -> tuple[_Eval, int, bool, FloatArray | None]:
+_NO_JACOBIAN = np.empty((0, 0))
+_NO_FRAMES = np.empty((0, 4, 4))
+_NO_ROWS = np.empty((0, 3))
+
+
+def _newton(start: FloatArray, q0: FloatArray, h: float, stiff: FloatArray,
+            forces: FloatArray, params: RodParams, inv_jac: FloatArray | None,
+            q0_prev: FloatArray | None = None) -> tuple[_Eval, int, bool, FloatArray | None]:
+    """``_newton_numpy`` compiled (``soft_rod_kernels.newton``); with ``q0_prev`` (and
+    ``inv_jac``) the start is first moved by the predictor (see ``solve``). The Jacobian, when
+    one is needed, is computed here in numpy and handed back to the loop."""
+    n = q0.shape[0]
+    q, first = np.ascontiguousarray(start, dtype=float), 1
+    frames, moments, resid, err = _NO_FRAMES, _NO_ROWS, _NO_ROWS, -1.0  # not evaluated yet
+    prev = _NO_ROWS if q0_prev is None else q0_prev
+    jac = _NO_JACOBIAN if inv_jac is None else inv_jac
+    while True:
+        status, its, err, q, frames, moments, resid, jac = _kernels.newton(
+            q, frames, moments, resid, err, prev, q0, h, stiff, forces, jac,
+            params.tolerance_per_mm, first, params.max_iterations)
+        ev = _Eval(q, resid, err, frames[:n + 1], frames[n + 1:], moments)
+        if status != _kernels.NEED_JACOBIAN:
+            ok = status == _kernels.CONVERGED or err <= params.tolerance_per_mm
+            return ev, its, ok, (jac if jac.shape[0] else None)
+        f_seg = np.broadcast_to(forces[:3], (n, 3))
+        jac = np.linalg.inv(_jacobian(ev, h, stiff, f_seg, forces[3:]))
+        first = its
+
+
+def _newton_numpy(start: FloatArray | _Eval, q0: FloatArray, h: float, stiff: FloatArray,
+                  forces: FloatArray, params: RodParams, inv_jac: FloatArray | None
+                  ) -> tuple[_Eval, int, bool, FloatArray | None]:
     """Damped quasi-Newton from ``start`` (q or its evaluation) with an inverse Jacobian.
 
     A given ``inv_jac`` (3n,3n) is reused and kept current by Broyden rank-1 updates along
@@ -571,7 +635,7 @@ def _newton(start: FloatArray | _Eval, q0: FloatArray, h: float, stiff: FloatArr
     tol = params.tolerance_per_mm
     # _moment_map(f_seg, f_tip, tip_first=True) for the uniform weight, in one product
     lmat = (forces @ _MOMENT_BASIS[n][3]).reshape(3 * n, 3 * (n + 1))
-    ev = start if isinstance(start, _Eval) else _evaluate(start, q0, h, stiff, lmat)
+    ev = start if isinstance(start, _Eval) else _evaluate_numpy(start, q0, h, stiff, lmat)
     err = ev.err
     for it in range(1, params.max_iterations + 1):
         if err <= tol:
@@ -582,8 +646,8 @@ def _newton(start: FloatArray | _Eval, q0: FloatArray, h: float, stiff: FloatArr
         step = (inv_jac @ ev.resid.reshape(-1)).reshape(n, 3)
         lam = 1.0
         while True:  # backtracking on the scaled residual
-            trial = _evaluate(ev.q - (lam * step if lam != 1.0 else step), q0, h, stiff,
-                              lmat)
+            trial = _evaluate_numpy(ev.q - (lam * step if lam != 1.0 else step), q0, h,
+                                    stiff, lmat)
             err_t = trial.err
             if err_t < err or lam < 1e-3:
                 break
@@ -619,12 +683,14 @@ def free_curvature(free_q: ArrayLike, n_segments: int) -> FloatArray:
 
 
 def solve(params: RodParams, free_q: ArrayLike, length_mm: float, chamber_offset_mm: float,
-          load: RodLoad, guess: RodSolution | None = None) -> RodSolution:
+          load: RodLoad, guess: RodSolution | None = None, *, reference: bool = False
+          ) -> RodSolution:
     """Static equilibrium of the rod of total ``length_mm`` with free curvature ``free_q``.
 
     ``guess`` (the previous solution) warm-starts Newton, reusing its inverse Jacobian; without
     it, or if the warm start fails, the load is applied in increments (continuation) from the
-    free shape.
+    free shape. ``reference`` runs the numpy reference implementation instead of the compiled
+    kernels (slower; for tests that compare the two).
     """
     n = params.n_segments
     q0 = free_curvature(free_q, n)
@@ -632,30 +698,38 @@ def solve(params: RodParams, free_q: ArrayLike, length_mm: float, chamber_offset
         raise ValueError(f"length_mm must be > 0, got {length_mm}")
     inputs = (params, length_mm, chamber_offset_mm, load)
     if (guess is not None and guess.inputs == inputs and guess.free_q is not None
-            and float(np.max(np.abs(q0 - guess.free_q))) <= 0.1 * params.tolerance_per_mm):
+            and _kernels.max_abs_diff(q0, guess.free_q) <= 0.1 * params.tolerance_per_mm):
         return guess  # same loads and a free shape within a tenth of the tolerance
     h = length_mm / n
     stiff, rho = _stiffness(params, chamber_offset_mm)
     forces = _uniform_forces(h, rho, params.tip_mass_g, load)  # (6,): segment, tip
     if not (any(load.gravity_m_s2) or any(load.tip_force_n)):  # rho > 0: else f_seg != 0
-        chain, mid = _chain(q0, h)
+        chain, mid = _chain(q0, h, reference)
         return RodSolution(q0, mid[:, :3, 3], _own_read_only(chain[-1, :3, 3]),
                            _own_read_only(chain[-1, :3, :3]), h, 0, None, q0, inputs,
                            chain[1:, :3, :3], chain[1:, :3, 3], chain)
     ok = False
     total = 0
+    newton = _newton_numpy if reference else _newton
     if guess is not None and guess.q.shape == q0.shape:
-        start = guess.q
+        start, prev = guess.q, None
         if guess.inverse_jacobian is not None and guess.free_q is not None:
             # predictor: r(q_prev; q0_new) = -K dq0 (r_prev ~ 0), one step with the old Jacobian
-            dq0 = (stiff * (q0 - guess.free_q)).reshape(-1)
-            start = guess.q + (guess.inverse_jacobian @ dq0).reshape(n, 3)
-        ev, total, ok, jac = _newton(start, q0, h, stiff, forces, params,
-                                     guess.inverse_jacobian)
+            if reference:
+                dq0 = (stiff * (q0 - guess.free_q)).reshape(-1)
+                start = guess.q + (guess.inverse_jacobian @ dq0).reshape(n, 3)
+            else:  # in the compiled loop
+                prev = guess.free_q
+        if reference:
+            ev, total, ok, jac = _newton_numpy(start, q0, h, stiff, forces, params,
+                                               guess.inverse_jacobian)
+        else:
+            ev, total, ok, jac = _newton(start, q0, h, stiff, forces, params,
+                                         guess.inverse_jacobian, prev)
     if not ok:  # continuation in load from the free shape
         q = q0
         for frac in (0.25, 0.5, 0.75, 1.0):
-            ev, its, ok, jac = _newton(q, q0, h, stiff, frac * forces, params, None)
+            ev, its, ok, jac = newton(q, q0, h, stiff, frac * forces, params, None)
             q = ev.q
             total += its
         if not ok:
