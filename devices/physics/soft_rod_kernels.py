@@ -183,54 +183,57 @@ def newton(q_in: np.ndarray, frames_in: np.ndarray, moments_in: np.ndarray,
     caller computes one at q and calls again from the iteration returned). The arrays passed
     in are not changed (a guess's Jacobian stays as it was).
     """
+    # plain loops and np.empty only: each numpy helper used here adds to the first compile
     n = q_in.shape[0]
     m = 3 * n
     has_jac = inv_jac.shape[0] == m
     jac = np.empty((m, m))
     if has_jac:
-        jac[:] = inv_jac
-    q = np.empty((n, 3))
-    q[:] = q_in
-    frames = np.empty((2 * n + 1, 4, 4))
-    moments = np.empty((n, 3))
-    resid = np.empty((n, 3))
-    step = np.empty(m)
+        for r in range(m):
+            for c in range(m):
+                jac[r, c] = inv_jac[r, c]
+    q, q_t = np.empty((n, 3)), np.empty((n, 3))
+    frames, frames_t = np.empty((2 * n + 1, 4, 4)), np.empty((2 * n + 1, 4, 4))
+    moments, moments_t = np.empty((n, 3)), np.empty((n, 3))
+    resid, resid_t = np.empty((n, 3)), np.empty((n, 3))
+    step, dq, dr, dq_inv, u = np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty(m)
+    for j in range(n):
+        for c in range(3):
+            q[j, c] = q_in[j, c]
     if err < 0.0:
         if has_jac and q0_prev.shape[0] == n:
             for j in range(n):
                 for c in range(3):
-                    step[3 * j + c] = stiff[c] * (q0[j, c] - q0_prev[j, c])
-            dq0 = step.copy()
-            _matvec(step, jac, dq0)
+                    dq[3 * j + c] = stiff[c] * (q0[j, c] - q0_prev[j, c])
+            _matvec(step, jac, dq)
             for j in range(n):
                 for c in range(3):
                     q[j, c] = q[j, c] + step[3 * j + c]
         err = evaluate_into(q, q0, h, stiff, forces, frames, moments, resid)
     else:
-        frames[:] = frames_in
-        moments[:] = moments_in
-        resid[:] = resid_in
-    q_t = np.empty((n, 3))
-    frames_t = np.empty_like(frames)
-    moments_t = np.empty_like(moments)
-    resid_t = np.empty_like(resid)
-    dq = np.empty(m)
-    dr = np.empty(m)
-    dq_inv = np.empty(m)
-    u = np.empty(m)
+        for k in range(2 * n + 1):
+            for r in range(4):
+                for c in range(4):
+                    frames[k, r, c] = frames_in[k, r, c]
+        for j in range(n):
+            for c in range(3):
+                moments[j, c] = moments_in[j, c]
+                resid[j, c] = resid_in[j, c]
     for it in range(first, max_iterations + 1):
         if err <= tol:
-            out = jac if has_jac else np.empty((0, 0))
-            return CONVERGED, it - 1, err, q, frames, moments, resid, out
+            return CONVERGED, it - 1, err, q, frames, moments, resid, jac if has_jac else \
+                np.empty((0, 0))
         if not has_jac:
             return NEED_JACOBIAN, it, err, q, frames, moments, resid, jac
-        qf, rf = q.reshape(m), resid.reshape(m)
-        _matvec(step, jac, rf)
+        for j in range(n):
+            for c in range(3):
+                dr[3 * j + c] = resid[j, c]
+        _matvec(step, jac, dr)
         lam = 1.0
-        qtf = q_t.reshape(m)
         while True:  # backtracking on the scaled residual
-            for k in range(m):
-                qtf[k] = qf[k] - lam * step[k]
+            for j in range(n):
+                for c in range(3):
+                    q_t[j, c] = q[j, c] - lam * step[3 * j + c]
             err_t = evaluate_into(q_t, q0, h, stiff, forces, frames_t, moments_t, resid_t)
             if err_t < err or lam < 1e-3:
                 break
@@ -238,11 +241,12 @@ def newton(q_in: np.ndarray, frames_in: np.ndarray, moments_in: np.ndarray,
         if lam < 1.0 or err_t > 0.2 * err:
             has_jac = False  # slow progress: recompute the Jacobian at the new point
         else:  # "good" Broyden update of J, applied to J^-1 by Sherman-Morrison
-            rtf = resid_t.reshape(m)
-            for k in range(m):
-                dq[k] = qtf[k] - qf[k]
-                dr[k] = rtf[k] - rf[k]
-            dq_inv[:] = 0.0
+            for j in range(n):
+                for c in range(3):
+                    dq[3 * j + c] = q_t[j, c] - q[j, c]
+                    dr[3 * j + c] = resid_t[j, c] - resid[j, c]
+            for c in range(m):
+                dq_inv[c] = 0.0
             for r in range(m):
                 for c in range(m):
                     dq_inv[c] += dq[r] * jac[r, c]
@@ -262,8 +266,8 @@ def newton(q_in: np.ndarray, frames_in: np.ndarray, moments_in: np.ndarray,
         moments, moments_t = moments_t, moments
         resid, resid_t = resid_t, resid
         err = err_t
-    out = jac if has_jac else np.empty((0, 0))
-    return EXHAUSTED, max_iterations, err, q, frames, moments, resid, out
+    return EXHAUSTED, max_iterations, err, q, frames, moments, resid, jac if has_jac else \
+        np.empty((0, 0))
 
 
 @numba.njit(cache=True)
