@@ -106,9 +106,9 @@ class CurvatureProfile:
         pts = np.asarray(backbone_mm, dtype=float)
         if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] < 2:
             raise ValueError(f"backbone_mm must have shape (n>=2, 3), got {pts.shape}")
-        chords = np.diff(pts, axis=0)
-        lengths = np.linalg.norm(chords, axis=1)
-        if np.any(lengths <= 0):
+        chords = pts[1:] - pts[:-1]  # np.diff and np.linalg.norm's sums, without their wrappers
+        lengths = np.sqrt(np.add.reduce(chords * chords, axis=1))
+        if (lengths <= 0).any():
             raise ValueError("backbone_mm has repeated consecutive points")
         tangents = chords / lengths[:, None]
         if pts.shape[0] == 2:
@@ -139,56 +139,60 @@ def _base_frame(t0: FloatArray) -> tuple[FloatArray, FloatArray]:
         ref = np.array([0.0, 1.0, 0.0])
     e1 = ref - (ref @ t0) * t0
     e1 /= np.linalg.norm(e1)
-    return e1, np.cross(t0, e1)
+    # t0 x e1 in plain floats: the products and differences np.cross takes, without its
+    # ~20 µs of dispatch (the FBG emulator calls this every scan)
+    a0, a1, a2 = t0.tolist()
+    b0, b1, b2 = e1.tolist()
+    return e1, np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 Vec = list[float]
 
 
-def _cross(a: Vec, b: Vec) -> Vec:
-    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-
-
-def _dot(a: Vec, b: Vec) -> float:
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def _transport(e1: Vec, e2: Vec, t0: Vec, t1: Vec) -> tuple[Vec, Vec]:
-    """Rotate the frame by the minimal rotation taking tangent t0 to t1 (Rodrigues).
-
-    Plain floats: the frame is carried vertex by vertex, and 3-vector numpy calls in that loop
-    cost ~20x the arithmetic (the FBG emulator does it every scan).
-    """
-    axis = _cross(t0, t1)
-    s = math.sqrt(_dot(axis, axis))
-    c = _dot(t0, t1)
-    if s < 1e-15:
-        return e1, e2
-    k = [axis[0] / s, axis[1] / s, axis[2] / s]
-
-    def rot(v: Vec) -> Vec:
-        kv = _cross(k, v)
-        f = _dot(k, v) * (1.0 - c)
-        return [v[i] * c + kv[i] * s + k[i] * f for i in range(3)]
-
-    return rot(e1), rot(e2)
-
-
 def _transported_components(tangents: list[Vec], e1: Vec, e2: Vec, kappa: list[float]
                             ) -> tuple[FloatArray, FloatArray]:
     """Curvature components (kx, ky) at each interior vertex in the parallel-transported
-    cross-section frame: the next chord's direction projected on the current frame."""
+    cross-section frame: the next chord's direction projected on the current frame.
+
+    The frame is carried from vertex to vertex by the minimal rotation taking tangent t0 to
+    t1 (Rodrigues: v c + (k x v) s + k (k.v)(1 - c), k the unit axis t0 x t1). Plain floats,
+    written out: the frame is carried vertex by vertex, and 3-vector numpy calls (or even
+    small helper functions) in that loop cost many times the arithmetic (the FBG emulator
+    does it every scan).
+    """
     n = len(kappa)
-    kx = np.zeros(n)
-    ky = np.zeros(n)
+    kx = [0.0] * n
+    ky = [0.0] * n
+    sqrt, hypot = math.sqrt, math.hypot
+    p0, p1, p2 = e1
+    q0, q1, q2 = e2
+    t00, t01, t02 = tangents[0]
     for i in range(n):
-        t0, t1 = tangents[i], tangents[i + 1]
-        u1, u2 = _dot(t1, e1), _dot(t1, e2)
-        norm = math.hypot(u1, u2)
+        t10, t11, t12 = tangents[i + 1]
+        u1 = t10 * p0 + t11 * p1 + t12 * p2
+        u2 = t10 * q0 + t11 * q1 + t12 * q2
+        norm = hypot(u1, u2)
         if norm > 1e-15:
             kx[i], ky[i] = kappa[i] * u1 / norm, kappa[i] * u2 / norm
-        e1, e2 = _transport(e1, e2, t0, t1)
-    return kx, ky
+        # transport (p, q) by the rotation taking t0 to t1
+        a0 = t01 * t12 - t02 * t11
+        a1 = t02 * t10 - t00 * t12
+        a2 = t00 * t11 - t01 * t10
+        s = sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        if not s < 1e-15:  # (as written: a NaN axis still rotates)
+            c = t00 * t10 + t01 * t11 + t02 * t12
+            k0, k1, k2 = a0 / s, a1 / s, a2 / s
+            omc = 1.0 - c
+            f = (k0 * p0 + k1 * p1 + k2 * p2) * omc
+            p0, p1, p2 = (p0 * c + (k1 * p2 - k2 * p1) * s + k0 * f,
+                          p1 * c + (k2 * p0 - k0 * p2) * s + k1 * f,
+                          p2 * c + (k0 * p1 - k1 * p0) * s + k2 * f)
+            f = (k0 * q0 + k1 * q1 + k2 * q2) * omc
+            q0, q1, q2 = (q0 * c + (k1 * q2 - k2 * q1) * s + k0 * f,
+                          q1 * c + (k2 * q0 - k0 * q2) * s + k1 * f,
+                          q2 * c + (k0 * q1 - k1 * q0) * s + k2 * f)
+        t00, t01, t02 = t10, t11, t12
+    return np.array(kx), np.array(ky)
 
 
 # ------------------------------------------------------------------------ optics
@@ -344,11 +348,25 @@ class HelicalFiber(Fiber):
         return length_mm * (self.start_fraction + (np.arange(self.count) + 0.5) * span / self.count)
 
     def geometry(self, length_mm: float) -> FiberGeometry:
-        axial = _grating_offsets(self.grating_length_mm) * np.cos(self.helix_angle_rad)
-        s = self.centers_mm(length_mm)[:, None] + axial[None, :]
+        # a soft robot's length changes every scan: only the length-dependent part is computed
+        # here, with the same operations as `centers_mm` (the rest is cached per fiber)
+        frac, axial, r, gain = _helical_constants(self)
+        s = (length_mm * frac)[:, None] + axial[None, :]
         psi = self.phase0_rad + 2 * np.pi * s / self.helix_pitch_mm
-        r = np.full_like(s, self.radius_mm)
-        return FiberGeometry(s, psi, r, np.full(self.count, self.helix_gain))
+        return FiberGeometry(s, psi, r.copy(), gain.copy())
+
+
+@lru_cache(maxsize=16)
+def _helical_constants(fiber: HelicalFiber
+                       ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Length-independent parts of `HelicalFiber.geometry`: the centres' fraction of the
+    length (k,), the sample offsets along the axis (GRATING_SAMPLES,) mm, r (k, samples) mm and
+    the gain (k,)."""
+    span = fiber.end_fraction - fiber.start_fraction
+    frac = fiber.start_fraction + (np.arange(fiber.count) + 0.5) * span / fiber.count
+    axial = _grating_offsets(fiber.grating_length_mm) * np.cos(fiber.helix_angle_rad)
+    r = np.full((fiber.count, GRATING_SAMPLES), fiber.radius_mm)
+    return frac, axial, r, np.full(fiber.count, fiber.helix_gain)
 
 
 @dataclass(frozen=True)
