@@ -106,6 +106,7 @@ class RlsElm:
         self.beta: FloatArray | None = None
         self.p: FloatArray | None = None
         self.n_updates = 0
+        self._outer: FloatArray | None = None  # (N, N) scratch for the rank-1 update
 
     @property
     def initialised(self) -> bool:
@@ -149,7 +150,11 @@ class RlsElm:
         n = self.p @ phi                                   # N^(k) = P_{k-1} phi
         denom = self.w + float(phi @ n)
         gain = n / denom                                    # P_k phi (the RLS gain)
-        self.p -= np.outer(n, gain)                         # Eq. 6.37 (Sherman-Morrison)
+        if self._outer is None or self._outer.shape != self.p.shape:
+            self._outer = np.empty_like(self.p)
+        # np.outer(n, gain) (the same products) into the scratch: no (N, N) allocation a step
+        np.multiply(n[:, None], gain[None, :], out=self._outer)
+        self.p -= self._outer                               # Eq. 6.37 (Sherman-Morrison)
         if self.w != 1.0:
             self.p /= self.w
         err = np.asarray(z, dtype=float) - phi @ self.beta

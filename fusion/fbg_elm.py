@@ -187,6 +187,9 @@ class ElmState:
     q_prev: FloatArray | None = None
     pairs: int = 0
     dropped_refs: int = 0
+    residual_cov: tuple[Any, ...] | None = None
+    """(moment, reference moment, cov) of the running residual at the last prediction: its
+    cov (an eigen-decomposition) is only redone once a reference has changed the moments."""
 
 
 def _quat_wxyz(rot: FloatArray) -> FloatArray:
@@ -204,6 +207,8 @@ class FbgElmNode(Node):
         self.p = params
         self.period_s = 1.0 / params.update_rate_hz
         self.n_out = 7 if params.learn_orientation else 3
+        self._floor = params.min_std_mm ** 2 * np.eye(3)
+        self._eye3 = np.eye(3)
         self.declare_input("peaks", FbgPeaks, on_message=self._on_peaks)
         self.declare_input("reference", PoseEstimate, on_message=self._on_reference,
                            feedthrough=False)
@@ -243,9 +248,8 @@ class FbgElmNode(Node):
         xn = (lam - s.mean) / s.std
         phi = s.elm.layer(xn)
         z = s.elm.predict_phi(phi) + s.z_mean
-        floor = self.p.min_std_mm ** 2 * np.eye(3)
-        cov = (s.residual.cov + floor) * (1.0 + s.elm.leverage(phi))
-        cov = cov + np.eye(3) * (s.gain_mm * self._novelty(s, xn)) ** 2 / 3
+        cov = (self._residual_cov(s) + self._floor) * (1.0 + s.elm.leverage(phi))
+        cov = cov + self._eye3 * (s.gain_mm * self._novelty(s, xn)) ** 2 / 3
         if self.p.learn_orientation:
             q = z[3:7] / max(float(np.linalg.norm(z[3:7])), 1e-9)
             rot = Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()
@@ -255,6 +259,17 @@ class FbgElmNode(Node):
                            rotation=frozen_array(rot),
                            position_cov_mm2=frozen_array(0.5 * (cov + cov.T)))
         ctx.schedule(self.p.latency_s, lambda c: c.emit("pose", est))
+
+    @staticmethod
+    def _residual_cov(s: ElmState) -> FloatArray:
+        """``s.residual.cov``, reused while its moments are the same objects (`RunningResidual`
+        replaces them, never changes them in place, on every ``add`` and ``restart``)."""
+        res = s.residual
+        assert res is not None
+        c = s.residual_cov
+        if c is None or c[0] is not res.moment or c[1] is not res.reference_moment:
+            c = s.residual_cov = (res.moment, res.reference_moment, res.cov)
+        return c[2]
 
     def _novelty(self, s: ElmState, xn: FloatArray) -> float:
         """Distance (normalised units) of ``xn`` to the nearest kept training input."""
