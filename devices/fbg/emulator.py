@@ -185,11 +185,14 @@ class FbgEmulator:
         lam = clean_nm + K_T_NM_PER_C * self.delta_t_c(st, t_s)
         if self.config.noise_pm > 0:
             lam = lam + rng.standard_normal(lam.shape) * (self.config.noise_pm * 1e-3)
-        fiber_codes = codec.wavelengths_to_codes(lam)
-        codes = np.zeros((st.channels, st.gratings), dtype=np.uint16)
-        ch = min(st.channels, fiber_codes.shape[0])
-        gr = min(st.gratings, fiber_codes.shape[1])
-        codes[:ch, :gr] = fiber_codes[:ch, :gr]
+        fiber_codes = codec.wavelengths_to_codes(lam)  # a new array, ours to keep
+        if fiber_codes.shape == (st.channels, st.gratings):  # the fiber's own format
+            codes = fiber_codes
+        else:  # a channel format set by maintenance: cut, or pad with "no peak"
+            codes = np.zeros((st.channels, st.gratings), dtype=np.uint16)
+            ch = min(st.channels, fiber_codes.shape[0])
+            gr = min(st.gratings, fiber_codes.shape[1])
+            codes[:ch, :gr] = fiber_codes[:ch, :gr]
         f = self.config.faults
         if 0 <= f.stuck_channel < st.channels and t_s >= f.stuck_after_s:
             if st.stuck_codes is None:
