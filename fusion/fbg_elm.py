@@ -56,6 +56,11 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+try:  # the numpy backend `Rotation` calls for one rotation, without its ~30 µs of dispatch
+    from scipy.spatial.transform import _rotation_cy
+except ImportError:  # pragma: no cover - a scipy without it: the public API, same floats
+    _rotation_cy = None
+
 from devices.fbg.messages import FbgPeaks
 from fusion.elm import FloatArray, RbfLayer, RlsElm
 from fusion.error_share import share_metrics
@@ -187,11 +192,28 @@ class ElmState:
     q_prev: FloatArray | None = None
     pairs: int = 0
     dropped_refs: int = 0
+    residual_cov: tuple[Any, ...] | None = None
+    """(moment, reference moment, cov) of the running residual at the last prediction: its
+    cov (an eigen-decomposition) is only redone once a reference has changed the moments."""
+
+
+def _matrix_of_quat(q_xyzw: list[float]) -> FloatArray:
+    """Rotation matrix of a quaternion [x, y, z, w] (normalised): Rotation.from_quat's."""
+    if _rotation_cy is None:
+        return Rotation.from_quat(q_xyzw).as_matrix()
+    quat = np.array(q_xyzw, dtype=np.float64)[None, :]
+    return _rotation_cy.as_matrix(_rotation_cy.from_quat(quat, normalize=True, copy=True,
+                                                         scalar_first=False))[0]
 
 
 def _quat_wxyz(rot: FloatArray) -> FloatArray:
     """Unit quaternion [w, x, y, z] of a rotation matrix, on the w >= 0 hemisphere."""
-    x, y, z, w = Rotation.from_matrix(rot).as_quat()
+    if _rotation_cy is None:
+        x, y, z, w = Rotation.from_matrix(rot).as_quat()
+    else:  # what Rotation.from_matrix(rot).as_quat() runs for a (3, 3) float64 matrix
+        x, y, z, w = _rotation_cy.as_quat(
+            _rotation_cy.from_matrix(rot, assume_valid=False)[None, :], canonical=False,
+            scalar_first=False)[0]
     q = np.array([w, x, y, z])
     return -q if w < 0 else q
 
@@ -204,6 +226,8 @@ class FbgElmNode(Node):
         self.p = params
         self.period_s = 1.0 / params.update_rate_hz
         self.n_out = 7 if params.learn_orientation else 3
+        self._floor = params.min_std_mm ** 2 * np.eye(3)
+        self._eye3 = np.eye(3)
         self.declare_input("peaks", FbgPeaks, on_message=self._on_peaks)
         self.declare_input("reference", PoseEstimate, on_message=self._on_reference,
                            feedthrough=False)
@@ -243,18 +267,28 @@ class FbgElmNode(Node):
         xn = (lam - s.mean) / s.std
         phi = s.elm.layer(xn)
         z = s.elm.predict_phi(phi) + s.z_mean
-        floor = self.p.min_std_mm ** 2 * np.eye(3)
-        cov = (s.residual.cov + floor) * (1.0 + s.elm.leverage(phi))
-        cov = cov + np.eye(3) * (s.gain_mm * self._novelty(s, xn)) ** 2 / 3
+        cov = (self._residual_cov(s) + self._floor) * (1.0 + s.elm.leverage(phi))
+        cov = cov + self._eye3 * (s.gain_mm * self._novelty(s, xn)) ** 2 / 3
         if self.p.learn_orientation:
             q = z[3:7] / max(float(np.linalg.norm(z[3:7])), 1e-9)
-            rot = Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()
+            rot = _matrix_of_quat([q[1], q[2], q[3], q[0]])
         else:
             rot = np.eye(3)
         est = PoseEstimate(t_sample_s=t_s, position_mm=frozen_array(z[:3]),
                            rotation=frozen_array(rot),
                            position_cov_mm2=frozen_array(0.5 * (cov + cov.T)))
         ctx.schedule(self.p.latency_s, lambda c: c.emit("pose", est))
+
+    @staticmethod
+    def _residual_cov(s: ElmState) -> FloatArray:
+        """``s.residual.cov``, reused while its moments are the same objects (`RunningResidual`
+        replaces them, never changes them in place, on every ``add`` and ``restart``)."""
+        res = s.residual
+        assert res is not None
+        c = s.residual_cov
+        if c is None or c[0] is not res.moment or c[1] is not res.reference_moment:
+            c = s.residual_cov = (res.moment, res.reference_moment, res.cov)
+        return c[2]
 
     def _novelty(self, s: ElmState, xn: FloatArray) -> float:
         """Distance (normalised units) of ``xn`` to the nearest kept training input."""
