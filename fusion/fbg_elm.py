@@ -56,11 +56,6 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-try:  # the numpy backend `Rotation` calls for one rotation, without its ~30 µs of dispatch
-    from scipy.spatial.transform import _rotation_cy
-except ImportError:  # pragma: no cover - a scipy without it: the public API, same floats
-    _rotation_cy = None
-
 from devices.fbg.messages import FbgPeaks
 from fusion.elm import FloatArray, RbfLayer, RlsElm
 from fusion.error_share import share_metrics
@@ -198,22 +193,13 @@ class ElmState:
 
 
 def _matrix_of_quat(q_xyzw: list[float]) -> FloatArray:
-    """Rotation matrix of a quaternion [x, y, z, w] (normalised): Rotation.from_quat's."""
-    if _rotation_cy is None:
-        return Rotation.from_quat(q_xyzw).as_matrix()
-    quat = np.array(q_xyzw, dtype=np.float64)[None, :]
-    return _rotation_cy.as_matrix(_rotation_cy.from_quat(quat, normalize=True, copy=True,
-                                                         scalar_first=False))[0]
+    """Rotation matrix of a quaternion [x, y, z, w] (normalised)."""
+    return Rotation.from_quat(q_xyzw).as_matrix()
 
 
 def _quat_wxyz(rot: FloatArray) -> FloatArray:
     """Unit quaternion [w, x, y, z] of a rotation matrix, on the w >= 0 hemisphere."""
-    if _rotation_cy is None:
-        x, y, z, w = Rotation.from_matrix(rot).as_quat()
-    else:  # what Rotation.from_matrix(rot).as_quat() runs for a (3, 3) float64 matrix
-        x, y, z, w = _rotation_cy.as_quat(
-            _rotation_cy.from_matrix(rot, assume_valid=False)[None, :], canonical=False,
-            scalar_first=False)[0]
+    x, y, z, w = Rotation.from_matrix(rot).as_quat()
     q = np.array([w, x, y, z])
     return -q if w < 0 else q
 

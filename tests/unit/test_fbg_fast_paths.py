@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from devices.physics.fiber import CurvatureProfile, HelicalFiber, _base_frame
-from fusion.fbg_elm import _matrix_of_quat, _quat_wxyz
 
 
 def _reference_components(tangents: np.ndarray, e1: np.ndarray, e2: np.ndarray,
@@ -52,14 +50,3 @@ def test_helical_geometry_is_centres_plus_offsets() -> None:
         np.testing.assert_array_equal(g.s_mm, fiber.centers_mm(length)[:, None] + axial)
         np.testing.assert_array_equal(g.r_mm, np.full((16, 5), fiber.radius_mm))
         np.testing.assert_array_equal(g.gain, np.full(16, fiber.helix_gain))
-
-
-def test_quaternion_helpers_equal_rotation() -> None:
-    rng = np.random.default_rng(3)
-    for m in Rotation.random(200, random_state=5).as_matrix():
-        q = _quat_wxyz(m)
-        x, y, z, w = Rotation.from_matrix(m).as_quat()
-        want = np.array([w, x, y, z])
-        np.testing.assert_array_equal(q, -want if w < 0 else want)
-        raw = list(rng.normal(size=4))
-        np.testing.assert_array_equal(_matrix_of_quat(raw), Rotation.from_quat(raw).as_matrix())
