@@ -24,7 +24,8 @@ its *sample* time, so a late measurement lands where its data were taken:
   (``b(k) = φ b(k-1) + v``, stationary covariance the stream's stated bias share). Its
   measurement is a prior on ``y`` alone, with the white covariance, so the robust kernel and
   the gate work as on any position; the gate then tests the innovation against ``ŷ``. Until a
-  stream's first measurement its ``y`` is free; that measurement brings the bias prior.
+  stream's first measurement its bias is as uncertain as the initial guess (stationary,
+  ``initial_sigma_mm``); that measurement brings the stream's own bias prior.
 
 Absolute factors carry a robust kernel (Huber or Cauchy) and are first gated on their
 innovation: a measurement whose Mahalanobis distance to the current estimate exceeds the
