@@ -402,8 +402,11 @@ def main(argv: list[str]) -> int:
                   TextColumn("{task.completed}/{task.total} scenarios"), TimeElapsedColumn(),
                   console=console) as bar:
         task = bar.add_task("thesis scenarios", total=len(names))
-        for name in names:
+        for i, name in enumerate(names):
             bar.update(task, description=f"thesis: {name}")
+            if not console.is_terminal:  # a log file shows no bar: one line per scenario
+                console.print(f"[{i + 1}/{len(names)}] {name} ({time.perf_counter() - t0:.0f} s)",
+                              highlight=False)
             try:
                 doc = run_scenario_doc(name, args.quick, out / f"{name}.png")
                 docs[name] = doc
