@@ -192,11 +192,6 @@ class ElmState:
     cov (an eigen-decomposition) is only redone once a reference has changed the moments."""
 
 
-def _matrix_of_quat(q_xyzw: list[float]) -> FloatArray:
-    """Rotation matrix of a quaternion [x, y, z, w] (normalised)."""
-    return Rotation.from_quat(q_xyzw).as_matrix()
-
-
 def _quat_wxyz(rot: FloatArray) -> FloatArray:
     """Unit quaternion [w, x, y, z] of a rotation matrix, on the w >= 0 hemisphere."""
     x, y, z, w = Rotation.from_matrix(rot).as_quat()
@@ -257,7 +252,7 @@ class FbgElmNode(Node):
         cov = cov + self._eye3 * (s.gain_mm * self._novelty(s, xn)) ** 2 / 3
         if self.p.learn_orientation:
             q = z[3:7] / max(float(np.linalg.norm(z[3:7])), 1e-9)
-            rot = _matrix_of_quat([q[1], q[2], q[3], q[0]])
+            rot = Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()
         else:
             rot = np.eye(3)
         est = PoseEstimate(t_sample_s=t_s, position_mm=frozen_array(z[:3]),

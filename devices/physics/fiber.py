@@ -344,12 +344,11 @@ class HelicalFiber(Fiber):
 
     def centers_mm(self, length_mm: float) -> FloatArray:
         """Axial arc position of each grating centre (k,) mm."""
-        span = self.end_fraction - self.start_fraction
-        return length_mm * (self.start_fraction + (np.arange(self.count) + 0.5) * span / self.count)
+        return length_mm * _helical_constants(self)[0]
 
     def geometry(self, length_mm: float) -> FiberGeometry:
         # a soft robot's length changes every scan: only the length-dependent part is computed
-        # here, with the same operations as `centers_mm` (the rest is cached per fiber)
+        # here (`centers_mm`'s product; the rest is cached per fiber)
         frac, axial, r, gain = _helical_constants(self)
         s = (length_mm * frac)[:, None] + axial[None, :]
         psi = self.phase0_rad + 2 * np.pi * s / self.helix_pitch_mm

@@ -602,7 +602,7 @@ def _newton(start: FloatArray, q0: FloatArray, h: float, stiff: FloatArray,
             forces: FloatArray, params: RodParams, inv_jac: FloatArray | None,
             q0_prev: FloatArray | None = None) -> tuple[_Eval, int, bool, FloatArray | None]:
     """``_newton_numpy`` compiled (``soft_rod_kernels.newton``); with ``q0_prev`` (and
-    ``inv_jac``) the start is first moved by the predictor (see ``solve``). The Jacobian, when
+    ``inv_jac``) the start is first moved by the predictor (``_newton_numpy``). The Jacobian, when
     one is needed, is computed here in numpy and handed back to the loop."""
     n = q0.shape[0]
     q, first = np.ascontiguousarray(start, dtype=float), 1
@@ -623,15 +623,20 @@ def _newton(start: FloatArray, q0: FloatArray, h: float, stiff: FloatArray,
 
 
 def _newton_numpy(start: FloatArray | _Eval, q0: FloatArray, h: float, stiff: FloatArray,
-                  forces: FloatArray, params: RodParams, inv_jac: FloatArray | None
+                  forces: FloatArray, params: RodParams, inv_jac: FloatArray | None,
+                  q0_prev: FloatArray | None = None
                   ) -> tuple[_Eval, int, bool, FloatArray | None]:
     """Damped quasi-Newton from ``start`` (q or its evaluation) with an inverse Jacobian.
 
     A given ``inv_jac`` (3n,3n) is reused and kept current by Broyden rank-1 updates along
     the steps taken (Sherman-Morrison form); it is recomputed when progress slows.
     ``forces`` (6,) N: the weight of every segment, then the tip force (``_uniform_forces``).
+    With ``q0_prev`` (the free shape ``start`` solved, and ``inv_jac``) the start is first
+    moved by the predictor: r(q_prev; q0) = -K (q0 - q0_prev), one step with the old Jacobian.
     """
     n = q0.shape[0]
+    if q0_prev is not None and inv_jac is not None and not isinstance(start, _Eval):
+        start = start + (inv_jac @ (stiff * (q0 - q0_prev)).reshape(-1)).reshape(n, 3)
     tol = params.tolerance_per_mm
     # _moment_map(f_seg, f_tip, tip_first=True) for the uniform weight, in one product
     lmat = (forces @ _MOMENT_BASIS[n][3]).reshape(3 * n, 3 * (n + 1))
@@ -712,20 +717,10 @@ def solve(params: RodParams, free_q: ArrayLike, length_mm: float, chamber_offset
     total = 0
     newton = _newton_numpy if reference else _newton
     if guess is not None and guess.q.shape == q0.shape:
-        start, prev = guess.q, None
-        if guess.inverse_jacobian is not None and guess.free_q is not None:
-            # predictor: r(q_prev; q0_new) = -K dq0 (r_prev ~ 0), one step with the old Jacobian
-            if reference:
-                dq0 = (stiff * (q0 - guess.free_q)).reshape(-1)
-                start = guess.q + (guess.inverse_jacobian @ dq0).reshape(n, 3)
-            else:  # in the compiled loop
-                prev = guess.free_q
-        if reference:
-            ev, total, ok, jac = _newton_numpy(start, q0, h, stiff, forces, params,
-                                               guess.inverse_jacobian)
-        else:
-            ev, total, ok, jac = _newton(start, q0, h, stiff, forces, params,
-                                         guess.inverse_jacobian, prev)
+        # the predictor from the previous free shape runs when its inverse Jacobian is kept
+        prev = guess.free_q if guess.inverse_jacobian is not None else None
+        ev, total, ok, jac = newton(guess.q, q0, h, stiff, forces, params,
+                                    guess.inverse_jacobian, prev)
     if not ok:  # continuation in load from the free shape
         q = q0
         for frac in (0.25, 0.5, 0.75, 1.0):

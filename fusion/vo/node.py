@@ -441,23 +441,18 @@ class MonoSlam(Estimator):
             out["inliers_mean"] = float(np.mean([s.inliers for s in tracked]))
             out["reprojection_rms_px_mean"] = float(np.mean(
                 [s.reprojection_rms_px for s in tracked]))
-        out |= _versus_reference(poses, run, params.reference)
-        try:  # the truth-free slow share of the error, for the fusers' bias states
+        try:
             refs = [m for m in run.messages(params.reference) if isinstance(m, PoseEstimate)]
         except KeyError:
             refs = []
-        out |= share_metrics(poses, refs)
+        out |= _versus_reference(poses, refs)
+        out |= share_metrics(poses, refs)  # for the fusers' bias states
         return out
 
 
-def _versus_reference(poses: list[PoseEstimate], run: EstimateRun,
-                      reference: str) -> dict[str, float]:
+def _versus_reference(poses: list[PoseEstimate], refs: list[PoseEstimate]) -> dict[str, float]:
     """Position RMSE and evo APE/RPE of the poses against the reference stream, interpolated
     at the poses' sample times (only inside its span)."""
-    try:
-        refs = [m for m in run.messages(reference) if isinstance(m, PoseEstimate)]
-    except KeyError:
-        return {}
     if len(refs) < 2 or len(poses) < 3:
         return {}
     refs.sort(key=lambda m: m.t_sample_s)

@@ -47,6 +47,9 @@ def test_helical_geometry_is_centres_plus_offsets() -> None:
     for length in (80.0, 90.123456789, 101.5):
         g = fiber.geometry(length)
         axial = np.linspace(-4.0, 4.0, 5) * np.cos(fiber.helix_angle_rad)
-        np.testing.assert_array_equal(g.s_mm, fiber.centers_mm(length)[:, None] + axial)
+        span = fiber.end_fraction - fiber.start_fraction  # the centres, written out
+        centres = length * (fiber.start_fraction + (np.arange(16) + 0.5) * span / 16)
+        np.testing.assert_array_equal(fiber.centers_mm(length), centres)
+        np.testing.assert_array_equal(g.s_mm, centres[:, None] + axial)
         np.testing.assert_array_equal(g.r_mm, np.full((16, 5), fiber.radius_mm))
         np.testing.assert_array_equal(g.gain, np.full(16, fiber.helix_gain))
