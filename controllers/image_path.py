@@ -11,9 +11,11 @@ true image position of ``feature_mm`` (projected through the true tip pose with 
 camera) against the current path point, RMSE / mean / max per cycle (thesis Fig. 6.8), and,
 when the feedback is a relative image motion (``est.feedback.z_px``), the error the controller
 sees (image centre + ``z``, where the template starts, against the path, Fig. 6.6a / 6.7a).
+Each also comes ``settled`` (``pixel_error_settled_*``, ``measured_error_settled_*``): only
+the last control step on each path point (`dwell_ends`), one sample per point.
 With ``robot_mass_g`` > 0 the target carries the scenario's ``tip_mass`` schedule and the
 ``load.*`` metrics of `hil.tasks.load` score the error against the load's rate (§4.3.3.4,
-ch4-load).
+ch4-load); ``measured_load.*`` are the same figures in the controller's view.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
+from numpy.typing import NDArray
 
 from hil import paths
 from hil.components import AssemblyContext
@@ -147,6 +150,20 @@ def _error_stats(prefix: str, err: FloatArray, cycle: FloatArray,
     return out
 
 
+def dwell_ends(index: FloatArray, cycle: FloatArray) -> NDArray[np.bool_]:
+    """Mask of the last control step on each path point (before the target moves on).
+
+    The "settled" figures score only these: one sample per point, after the loop has moved
+    towards it, as a path is scored when each point gets one control step (the thesis's
+    §4.3.3.3 maximum, 11.5 px, is below the 15.7 px between its points, so its errors were
+    not taken just after a jump). The plain figures score every control step.
+    """
+    if len(index) == 0:
+        return np.zeros(0, dtype=bool)
+    moved = (index[1:] != index[:-1]) | (cycle[1:] != cycle[:-1])
+    return np.r_[moved, True]
+
+
 class ImagePathTask(Task):
     """A pixel path for visual servoing; metric: true image position of the feature vs path."""
 
@@ -177,15 +194,24 @@ class ImagePathTask(Task):
             & (seen[:, 1] >= 0) & (seen[:, 1] < cam.height_px)
         out = {"control_steps": float(np.count_nonzero(keep)),
                "feature_visible_fraction": float(np.mean(in_image)) if len(err) else 0.0}
-        out |= _error_stats("pixel_error_", err, cycle[keep], params.cycles)
+        cyc = cycle[keep]
+        settled = dwell_ends(table["target.index"][keep], cyc)
+        out |= _error_stats("pixel_error_", err, cyc, params.cycles)
+        out |= _error_stats("pixel_error_settled_", err[settled], cyc[settled], params.cycles)
         if "est.feedback.z_px[0]" in table:  # what the controller believed (relative motion)
             z = np.column_stack([table["est.feedback.z_px[0]"], table["est.feedback.z_px[1]"]])
             centre = np.array([cam.width_px, cam.height_px], dtype=float) / 2  # template start
-            believed = z[keep] + centre
-            out |= _error_stats("measured_error_", np.linalg.norm(believed - goal, axis=1),
-                                cycle[keep], params.cycles)
+            believed_err = np.linalg.norm(z[keep] + centre - goal, axis=1)
+            out |= _error_stats("measured_error_", believed_err, cyc, params.cycles)
+            out |= _error_stats("measured_error_settled_", believed_err[settled], cyc[settled],
+                                params.cycles)
         if params.robot_mass_g > 0 and "target.load_rate_g_s" in table:
-            out |= load_metrics(table["t_s"][keep], err, table["target.tip_load_g"][keep],
-                                table["target.load_rate_g_s"][keep], params.robot_mass_g,
-                                params.load_rate_pct_s, params.load_bound_px)
+            views = {"load.": err}
+            if "est.feedback.z_px[0]" in table:  # the same figures in the controller's view
+                views["measured_load."] = believed_err
+            for prefix, e in views.items():
+                figures = load_metrics(table["t_s"][keep], e, table["target.tip_load_g"][keep],
+                                       table["target.load_rate_g_s"][keep], params.robot_mass_g,
+                                       params.load_rate_pct_s, params.load_bound_px)
+                out |= {prefix + k.removeprefix("load."): v for k, v in figures.items()}
         return out
