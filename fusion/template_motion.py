@@ -19,7 +19,11 @@ another motion than the feature's, and the loop would drift by that difference e
 ``min_interval_s`` sets the estimation step (thesis §6.3.2: one estimate per actuation step,
 ~0.6 s for the 127-point Batman path at ~76 s per cycle); frames in between are skipped.
 
-Covariance (from beta only, never truth): per axis ``1/12 px^2`` (whole-pixel arg max) plus
+``subpixel = true`` refines each arg max by a parabola through its neighbours (off by default:
+Eq. 4.7 as printed).
+
+Covariance (from beta only, never truth): per axis ``1/12 px^2`` (whole-pixel arg max; 0.01
+px^2 refined) plus
 ``var_per_incoherence_px2 · (1 - beta)``, a heuristic map from incoherence to uncertainty
 (1 - beta of a few 1e-3 on a textured match, > 1e-2 on a featureless or dark one).
 """
@@ -41,6 +45,9 @@ from hil.node import Context, Node
 
 U8 = NDArray[np.uint8]
 QUANTISATION_VAR_PX2 = 1.0 / 12.0
+#: Per-axis variance of a parabola-refined peak (px^2): (0.1 px)^2, a heuristic for a sharp
+#: correlation peak on a textured block.
+SUBPIXEL_VAR_PX2 = 0.01
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -69,12 +76,22 @@ def to_gray(image: U8) -> U8:
     return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
 
 
+def _parabola_offset(left: float, centre: float, right: float) -> float:
+    """Sub-pixel offset (px, in [-0.5, 0.5]) of the peak of a parabola through three samples."""
+    curvature = left - 2.0 * centre + right
+    if not curvature < 0:  # not a maximum (flat or saturated response): stay on the pixel
+        return 0.0
+    return float(np.clip(0.5 * (left - right) / curvature, -0.5, 0.5))
+
+
 def match_block(previous: U8, current: U8, top_left: tuple[int, int], template_px: int,
-                search_px: int) -> tuple[FloatArray, float]:
+                search_px: int, subpixel: bool = False) -> tuple[FloatArray, float]:
     """Eq. 4.6-4.7: motion (2,) px of the block at ``top_left`` (u, v) and its coherence beta.
 
     The template is ``previous[v:v+T, u:u+T]``; it is searched in ``current`` within
     ``search_px`` of its old place (clipped to the image). Returns (dz = (du, dv), beta).
+    ``subpixel`` refines the arg max by a parabola through it and its two neighbours on each
+    axis (where it has both); otherwise whole pixels, as Eq. 4.7.
     """
     u0, v0 = top_left
     h, w = previous.shape[:2]
@@ -89,7 +106,14 @@ def match_block(previous: U8, current: U8, top_left: tuple[int, int], template_p
     _, beta, _, loc = cv2.minMaxLoc(response)
     if not math.isfinite(beta):  # an all-black window: no coherence at all
         return np.zeros(2), 0.0
-    return np.array([us + loc[0] - u0, vs + loc[1] - v0], dtype=float), float(beta)
+    dz = np.array([us + loc[0] - u0, vs + loc[1] - v0], dtype=float)
+    if subpixel:
+        x, y = loc
+        if 0 < x < response.shape[1] - 1:
+            dz[0] += _parabola_offset(*(float(r) for r in response[y, x - 1:x + 2]))
+        if 0 < y < response.shape[0] - 1:
+            dz[1] += _parabola_offset(*(float(r) for r in response[y - 1:y + 2, x]))
+    return dz, float(beta)
 
 
 @dataclass(frozen=True)
@@ -130,6 +154,9 @@ class TemplateMotionParams(MotionScoring):
     """Processing latency (s): the estimate is emitted this long after the frame arrives."""
     var_per_incoherence_px2: float = 2.0e4
     """Variance added per unit of incoherence 1 - beta (px^2), per axis."""
+    subpixel: bool = False
+    """Refine each match to a fraction of a pixel (a parabola through the response's peak);
+    off = whole pixels (Eq. 4.7, as the thesis), whose rounding accumulates in ``z_px``."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -178,15 +205,17 @@ class TemplateMotionNode(Node):
             return
         if msg.t_sample_s - s.t_previous_s < p.min_interval_s - 1e-9:
             return
-        dz, beta = match_block(s.previous, gray, s.top_left, p.template_px, p.search_px)
+        dz, beta = match_block(s.previous, gray, s.top_left, p.template_px, p.search_px,
+                               p.subpixel)
         s.z_px = s.z_px + dz
-        u, v = s.top_left[0] + int(dz[0]), s.top_left[1] + int(dz[1])
+        u, v = s.top_left[0] + round(dz[0]), s.top_left[1] + round(dz[1])
         box = frozen_array([u, v, p.template_px, p.template_px])
         h, w = gray.shape
         margin = p.search_px
         u = min(max(u, margin), w - p.template_px - margin)  # the nearest place whose whole
         v = min(max(v, margin), h - p.template_px - margin)  # search window is in the image
-        var = QUANTISATION_VAR_PX2 + p.var_per_incoherence_px2 * max(1.0 - beta, 0.0)
+        quantisation = SUBPIXEL_VAR_PX2 if p.subpixel else QUANTISATION_VAR_PX2
+        var = quantisation + p.var_per_incoherence_px2 * max(1.0 - beta, 0.0)
         est = Motion2dEstimate(t_sample_s=msg.t_sample_s, t_previous_s=s.t_previous_s,
                                dz_px=frozen_array(dz), beta=beta, z_px=frozen_array(s.z_px),
                                cov_px2=frozen_array(np.eye(2) * var), box_px=box)

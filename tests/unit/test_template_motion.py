@@ -128,3 +128,43 @@ def test_block_near_the_border_stays_by_the_feature() -> None:
     last = ctx.out[-1]
     np.testing.assert_array_equal(last.z_px, [200.0, 0.0])  # pure translation: exact
     assert ctx.state.top_left == (400 - 100 - 40, 150)  # clamped by the right border
+
+
+def _shifted(tex: np.ndarray, du: float, dv: float) -> np.ndarray:
+    """``tex`` with its content moved by (du, dv) px (bicubic resampling)."""
+    import cv2
+
+    m = np.array([[1.0, 0.0, du], [0.0, 1.0, dv]])
+    return cv2.warpAffine(tex, m, (tex.shape[1], tex.shape[0]), flags=cv2.INTER_CUBIC)
+
+
+@pytest.mark.parametrize("shift", [(0.3, -0.2), (2.45, 1.1), (-3.7, 0.5)])
+def test_subpixel_refinement_finds_a_fractional_shift(shift: tuple[float, float]) -> None:
+    tex = _texture(5)
+    current = _shifted(tex, *shift)
+    whole, _ = match_block(tex, current, (100, 100), 100, 20)
+    fine, beta = match_block(tex, current, (100, 100), 100, 20, subpixel=True)
+    assert np.all(whole == np.round(shift))  # Eq. 4.7: the nearest whole pixel
+    np.testing.assert_allclose(fine, shift, atol=0.15)
+    assert beta > 0.99
+
+
+def test_subpixel_tracking_does_not_accumulate_the_rounding() -> None:
+    """0.4 px per frame for 30 frames: whole-pixel steps round every one to 0 and the track
+    stays put; refined steps follow the 12 px within a fraction of a pixel."""
+    from devices.camera.messages import CameraFrame
+    from fusion.template_motion import TemplateMotionNode
+
+    tex = _texture(6, 400)
+    ends, var = {}, {}
+    for subpixel in (False, True):
+        node = TemplateMotionNode("t", TemplateMotionParams(template_px=100, search_px=20,
+                                                            latency_s=0.0, subpixel=subpixel))
+        ctx = _Ctx(node)
+        for k in range(31):
+            node._on_frame(ctx, CameraFrame(t_sample_s=0.1 * k,  # type: ignore[arg-type]
+                                            image=_shifted(tex, 0.4 * k, 0.0), frame_counter=k))
+        ends[subpixel], var[subpixel] = ctx.out[-1].z_px, ctx.out[-1].cov_px2[0, 0]
+    np.testing.assert_array_equal(ends[False], [0.0, 0.0])
+    np.testing.assert_allclose(ends[True], [12.0, 0.0], atol=1.0)
+    assert var[True] < var[False]  # the refined step claims less than 1/12 px^2 of rounding
