@@ -198,17 +198,16 @@ class ImagePathTask(Task):
         settled = dwell_ends(table["target.index"][keep], cyc)
         out |= _error_stats("pixel_error_", err, cyc, params.cycles)
         out |= _error_stats("pixel_error_settled_", err[settled], cyc[settled], params.cycles)
-        if "est.feedback.z_px[0]" in table:  # what the controller believed (relative motion)
+        views = {"load.": err}  # the true error, and what the controller believed
+        if "est.feedback.z_px[0]" in table:  # (relative motion: image centre + z)
             z = np.column_stack([table["est.feedback.z_px[0]"], table["est.feedback.z_px[1]"]])
             centre = np.array([cam.width_px, cam.height_px], dtype=float) / 2  # template start
             believed_err = np.linalg.norm(z[keep] + centre - goal, axis=1)
+            views["measured_load."] = believed_err
             out |= _error_stats("measured_error_", believed_err, cyc, params.cycles)
             out |= _error_stats("measured_error_settled_", believed_err[settled], cyc[settled],
                                 params.cycles)
         if params.robot_mass_g > 0 and "target.load_rate_g_s" in table:
-            views = {"load.": err}
-            if "est.feedback.z_px[0]" in table:  # the same figures in the controller's view
-                views["measured_load."] = believed_err
             for prefix, e in views.items():
                 figures = load_metrics(table["t_s"][keep], e, table["target.tip_load_g"][keep],
                                        table["target.load_rate_g_s"][keep], params.robot_mass_g,

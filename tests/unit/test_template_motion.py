@@ -156,7 +156,7 @@ def test_subpixel_tracking_does_not_accumulate_the_rounding() -> None:
     from fusion.template_motion import TemplateMotionNode
 
     tex = _texture(6, 400)
-    ends, var = {}, {}
+    ends, quantisation = {}, {}
     for subpixel in (False, True):
         node = TemplateMotionNode("t", TemplateMotionParams(template_px=100, search_px=20,
                                                             latency_s=0.0, subpixel=subpixel))
@@ -164,7 +164,11 @@ def test_subpixel_tracking_does_not_accumulate_the_rounding() -> None:
         for k in range(31):
             node._on_frame(ctx, CameraFrame(t_sample_s=0.1 * k,  # type: ignore[arg-type]
                                             image=_shifted(tex, 0.4 * k, 0.0), frame_counter=k))
-        ends[subpixel], var[subpixel] = ctx.out[-1].z_px, ctx.out[-1].cov_px2[0, 0]
+        last = ctx.out[-1]
+        incoherence = node.params.var_per_incoherence_px2 * max(1.0 - last.beta, 0.0)
+        ends[subpixel], quantisation[subpixel] = last.z_px, last.cov_px2[0, 0] - incoherence
     np.testing.assert_array_equal(ends[False], [0.0, 0.0])
     np.testing.assert_allclose(ends[True], [12.0, 0.0], atol=1.0)
-    assert var[True] < var[False]  # the refined step claims less than 1/12 px^2 of rounding
+    # the covariance's rounding term: 1/12 px^2 for whole pixels, 0.01 px^2 refined
+    assert quantisation[False] == pytest.approx(1.0 / 12.0, abs=1e-9)
+    assert quantisation[True] == pytest.approx(0.01, abs=1e-9)
