@@ -34,6 +34,7 @@ from threadpoolctl import threadpool_limits
 
 from hil.clock import SimClock
 from hil.graph import GraphBuilder
+from hil.messages import ActuatorTrack
 from hil.profile import Profiler
 from hil.runtime import Runtime
 from hil.scenario.assemble import RECORDER, assemble
@@ -67,7 +68,8 @@ RECORDING_SCENARIO = "ch6-occlusion"
 @dataclass
 class PlantLog:
     """What the plant node was asked, in order: (t_ns, "message", port, msg) / (t_ns, "sample",
-    output, None)."""
+    output, None) / (t_ns, "track", "actuator_track", msg): the drives' track the plant read
+    while it was sampled (logged before that sample, which it feeds)."""
 
     events: list[tuple[int, str, str, Any]] = field(default_factory=list)
 
@@ -80,13 +82,17 @@ class LoggingProfiler(Profiler):
         self.sim_clock, self.node, self.log = clock, node, PlantLog()
 
     def call(self, node: str, kind: str, fn: Any, *args: Any) -> Any:
+        events = self.log.events
         if node == self.node:
             if kind == "message":
-                self.log.events.append((self.sim_clock.now_ns, kind, args[0].name, args[1]))
+                events.append((self.sim_clock.now_ns, kind, args[0].name, args[1]))
             elif kind == "sample":
-                self.log.events.append((self.sim_clock.now_ns, kind, getattr(fn, "__name__", ""),
-                                        None))
-        return super().call(node, kind, fn, *args)
+                events.append((self.sim_clock.now_ns, kind, getattr(fn, "__name__", ""), None))
+            return super().call(node, kind, fn, *args)
+        out = super().call(node, kind, fn, *args)
+        if isinstance(out, ActuatorTrack):  # read by the plant's sample, the last event logged
+            events.insert(len(events) - 1, (self.sim_clock.now_ns, "track", "actuator_track", out))
+        return out
 
 
 @dataclass(frozen=True)
@@ -152,6 +158,8 @@ def replay_plant(sc: Scenario, log: PlantLog) -> float:
         clock._now_ns = t_ns  # the replay owns this clock: jump straight to the logged instant
         if kind == "message":
             ctx._deliver(node.inputs[name], msg)
+        elif kind == "track":
+            ctx._latest[name] = msg  # what the plant's next advance reads
         else:
             outputs[name].calc(ctx)  # type: ignore[misc]
     cpu = time.process_time() - t0

@@ -51,9 +51,10 @@ class Device(Component):
 
     ``role = "sensor"``: the outputs are measurements (traced as ``dev.<name>.<output>``).
     ``role = "actuator"`` (drives): ``add`` returns ``{"command": input path taking the
-    controller's ActuatorCommand, "actuators": output path of the ActuatorState the plant
-    follows (emulated drives only), "state": measured ActuatorState}`` and the assembler routes
-    the control loop through the device's bytes.
+    controller's ActuatorCommand, "actuator_track" (sampled ActuatorTrack) or "actuators"
+    (ActuatorState): output path of the rotor positions the plant follows (emulated drives
+    only), "state": measured ActuatorState}`` and the assembler routes the control loop
+    through the device's bytes.
     """
 
     Params: ClassVar[type[DeviceParams]] = DeviceParams

@@ -138,6 +138,23 @@ class ActuatorState(Message):
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
+class ActuatorTrack(Message):
+    """Actuator positions over time, from a device that moves them on a fixed tick grid.
+
+    Row ``i`` of ``position`` (m, n_actuators; plant units) holds from motion tick
+    ``ticks[i]`` (at ``ticks[i] * tick_ns`` ns) until the tick of the next row. The emulated
+    drives offer this as a sampled output, so that a lazily stepped plant can follow the rotors
+    tick by tick without a message per tick; it covers the ticks since the previous read (and
+    the row in force then), so it has one reader: the plant.
+    """
+
+    tick_ns: int
+    ticks: NDArray[np.int64]
+    position: FloatArray
+    trace_exclude: ClassVar[tuple[str, ...]] = ("ticks", "position")
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
 class Target(Message):
     """The current reference point (mm) with its index on the path and the path cycle number."""
 

@@ -7,8 +7,10 @@ catheter. ``link = "memory"`` adds the drives' emulator and joins it to the driv
 bus where ``hil serve stepper`` or real drives answer.
 
 Outputs returned by `add`: ``state`` (``NAME.state``, ActuatorState measured from the TPDOs)
-and, with the memory link, ``actuator_position`` (``NAME_emulator.actuator_position``, the rotor
-positions the plant must read). The controller feeds the input ``NAME.command``
+and, with the memory link, the rotor positions the plant must follow: ``actuator_track``
+(``NAME_emulator.actuator_track``, sampled: the lazy drives) or, with ``plant_stepping =
+"eager"``, ``actuators`` (``NAME_emulator.actuator_position``, one message per motion tick:
+the drives ticked as a fixed-step simulator would). The controller feeds the input ``NAME.command``
 (ActuatorCommand); the lead wires both.
 """
 
@@ -79,10 +81,14 @@ class Cia402Drives(Device):
                 silent_after_s=params.silent_after_s,
                 tpdo_drop_probability=params.tpdo_drop_probability,
                 stuck_position_after_s=params.stuck_position_after_s)
-            return DrivesEmulatorNode(emu, n, steps, faults, params.tick_s)
+            return DrivesEmulatorNode(emu, n, steps, faults, params.tick_s, lazy=lazy)
 
+        lazy = ctx.plant_stepping != "eager"
         emu = cls.add_pair(params, ctx, Cia402DriverNode(name, config, params.rate_hz), emulator)
         outputs = {"state": f"{name}.state", "command": f"{name}.command"}
         if emu is not None:
-            outputs["actuators"] = f"{emu}.actuator_position"
+            if lazy:
+                outputs["actuator_track"] = f"{emu}.actuator_track"
+            else:
+                outputs["actuators"] = f"{emu}.actuator_position"
         return outputs

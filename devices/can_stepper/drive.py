@@ -131,7 +131,9 @@ NO_OPS: set[tuple[State, Command]] = {
     (S.READY_TO_SWITCH_ON, C.SHUTDOWN), (S.SWITCHED_ON, C.SWITCH_ON),
     (S.OPERATION_ENABLED, C.ENABLE_OPERATION), (S.QUICK_STOP_ACTIVE, C.QUICK_STOP),
 }
-POWERED = {S.OPERATION_ENABLED, S.QUICK_STOP_ACTIVE, S.FAULT_REACTION_ACTIVE}
+#: A tuple, not a set: membership by identity, no Enum hash in the 1 kHz hot path.
+POWERED = (S.OPERATION_ENABLED, S.QUICK_STOP_ACTIVE, S.FAULT_REACTION_ACTIVE)
+_OE, _QS, _FRA = S.OPERATION_ENABLED, S.QUICK_STOP_ACTIVE, S.FAULT_REACTION_ACTIVE
 
 # statusword bits
 SW_VOLTAGE = 1 << 4
@@ -197,6 +199,7 @@ class Drive:
         self._quiet_window = False
         self._load = 0.0
         self._tau_s = 0.0
+        self._alpha_tau, self._alpha = math.nan, 1.0  # rotor alpha of a full sub-step, per tau
         self.load_fraction = load_fraction
         self._encoder_stuck_at: int | None = None
         self.errors: Counter[str] = Counter()
@@ -747,14 +750,16 @@ class Drive:
         """Move the stepper up to ``t_s`` and return what became due (EMCY, heartbeat, TPDOs)."""
         if not self._booted:
             return []
-        while t_s - self.t_s > 1e-9:
-            dt = min(MAX_SUBSTEP_S, t_s - self.t_s)
+        now = self.t_s  # (locals: this loop runs at every 1 ms tick of every drive)
+        while t_s - now > 1e-9:
+            gap = t_s - now
+            dt = MAX_SUBSTEP_S if gap >= MAX_SUBSTEP_S else gap  # min(MAX_SUBSTEP_S, gap)
             if not self._quiet:
                 self._substep(dt)
             elif self._quiet_window:
                 self._in_window_s += dt
-            self.t_s += dt
-        self.t_s = max(self.t_s, t_s)
+            now += dt
+        self.t_s = now if now >= t_s else t_s  # max(now, t_s)
         out = self._take_emcy() if self._pending_emcy else []
         if t_s >= self._next_heartbeat_s and self.nmt is not NmtState.BOOT_UP:
             out.append(codec.heartbeat_frame(self.node_id, self.nmt))
@@ -781,11 +786,33 @@ class Drive:
                     due = min(due, rt.last_sent_s + timer_ms / 1000.0)
         return max(due, self.t_s)
 
+    def next_frame_s(self) -> float:
+        """Earliest time an `advance` could return a frame (EMCY, heartbeat, event TPDO), if no
+        frame arrives before: ``t_s`` means at the next motion tick. For a moving drive, a
+        following-error fault needs the error beyond 0x6065 for 0x6066 ms, so none can come
+        sooner than that timeout while no error runs; a software limit or a running error is
+        checked at every tick. A lazy emulator advances the drive unseen until then."""
+        if not self._booted:
+            return math.inf
+        if self._quiet or self._pending_emcy:
+            return self.next_due_s()
+        due = self._next_heartbeat_s if self.nmt is not NmtState.BOOT_UP else math.inf
+        if self.nmt is NmtState.OPERATIONAL:
+            for n, inhibit_s, timer_ms in self._event_tpdos_on:  # moving: the payload changes
+                last = self._tpdo[n].last_sent_s
+                due = min(due, last + inhibit_s, last + timer_ms / 1000.0 if timer_ms > 0
+                          else math.inf)
+        if self.state is State.OPERATION_ENABLED:
+            if self._fe_s > 0.0 or self._lim_lo != self._lim_hi:
+                return self.t_s
+            due = min(due, self.t_s + self._fe_timeout_ms / 1000.0 - MAX_SUBSTEP_S)
+        return max(due, self.t_s)
+
     def _substep(self, dt: float) -> None:
         """One motion step of ``dt`` s (<= MAX_SUBSTEP_S): profile, rotor, supervision."""
         state = self.state
         x0, v0 = x, v = self._px, self._pv
-        oe = state is State.OPERATION_ENABLED
+        oe = state is _OE
         activated = False
         if oe and self._mode == PP_MODE:
             if self._cw & CW_HALT:
@@ -801,10 +828,10 @@ class Drive:
                                            self._decel, dt)
                 else:
                     x, v = target, 0.0
-        elif state is State.QUICK_STOP_ACTIVE or state is State.FAULT_REACTION_ACTIVE:
+        elif state is _QS or state is _FRA:
             x, v = brake_advance(x, v, self._qs_decel, dt)
             if v == 0.0:
-                self.state = (State.SWITCH_ON_DISABLED if state is State.QUICK_STOP_ACTIVE
+                self.state = (State.SWITCH_ON_DISABLED if state is _QS
                               else State.FAULT)
         elif not oe:
             x, v = self.actual_steps, 0.0  # power stage off: demand follows rotor
@@ -813,7 +840,12 @@ class Drive:
         actual = before
         if self.state in POWERED and self._load < 1.0:  # at >= 1 the rotor stalls
             tau = self._tau_s
-            alpha = 1.0 - math.exp(-dt / tau) if tau > 0 else 1.0
+            if dt == MAX_SUBSTEP_S and tau == self._alpha_tau:
+                alpha = self._alpha  # the full sub-step's, computed once per lag time
+            else:
+                alpha = 1.0 - math.exp(-dt / tau) if tau > 0 else 1.0
+                if dt == MAX_SUBSTEP_S:
+                    self._alpha_tau, self._alpha = tau, alpha
             actual = before + alpha * (x - before)
             self.actual_steps = actual
         velocity = (actual - before) / dt
@@ -837,7 +869,7 @@ class Drive:
             if a + alpha * (x - a) != a:  # alpha and the rounding are monotone in dt
                 return
         window = False
-        if self.state is State.OPERATION_ENABLED and not self._cw & CW_HALT:
+        if self.state is _OE and not self._cw & CW_HALT:
             window = self._motion_done() and \
                 abs(self.active_target - self.actual_steps) <= self._pos_window
             if window and not self.target_reached:
@@ -845,7 +877,7 @@ class Drive:
         self._quiet, self._quiet_window = True, window
 
     def _check_motion(self, dt: float) -> None:
-        if self.state is not State.OPERATION_ENABLED:
+        if self.state is not _OE:
             self._fe_s = 0.0
             self.target_reached = True
             return

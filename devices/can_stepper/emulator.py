@@ -96,6 +96,11 @@ class DriveBus:
         or event-TPDO timer (a frame in wakes the drives by itself: ``handle`` advances them)."""
         return min(d.next_due_s() for d in self.drives)
 
+    def next_frame_s(self) -> float:
+        """Earliest time a tick could put a frame on the bus, moving drives included
+        (`Drive.next_frame_s`): a lazy emulator must have ticked the bus by then."""
+        return min(d.next_frame_s() for d in self.drives)
+
     def _time_faults(self, t_s: float) -> None:
         after = self.faults.stuck_position_after_s
         if after is not None and t_s >= after:

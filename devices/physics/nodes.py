@@ -9,6 +9,7 @@ factories (``continuum_hil.plants``) build these from their scenario ``Params``.
 from __future__ import annotations
 
 import dataclasses
+from bisect import bisect_right
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -21,8 +22,8 @@ from devices.physics.state import RobotState
 from devices.physics.tendon_planar import TendonPlanarParams, TendonPlanarRobot
 from hil.clock import NS_PER_S, to_ns
 from hil.components import Plant, PlantInfo
-from hil.errors import HilError
-from hil.messages import ActuatorCommand, ActuatorState, Message, PlantState
+from hil.errors import GraphError, HilError
+from hil.messages import ActuatorCommand, ActuatorState, ActuatorTrack, Message, PlantState
 from hil.node import Context, Node
 
 
@@ -70,6 +71,11 @@ class PlantNode(Node):
     one is held), or when a reader samples ``state`` (the steps up to now run, then the
     outputs are evaluated). The step sequence is the same as stepping every 1/rate; a 1 kHz
     plant read at 20 Hz costs 20 output evaluations per second, not 1000 publishes.
+
+    With ``actuator_track`` connected (lazily emulated drives), each run of steps reads the
+    track first and steps with the rotor positions tick by tick: step j uses the row of the
+    last motion tick before t = j / rate, as it would after an ``actuator_position`` message
+    at every tick that moved a rotor.
     """
 
     def __init__(self, name: str, model: PlantModel, physics_rate_hz: float,
@@ -86,6 +92,7 @@ class PlantNode(Node):
         # when drives are emulated, the plant follows their measured rotor positions
         self.declare_input("actuator_position", ActuatorState, required=False,
                            on_message=self._on_setpoint, feedthrough=False)
+        self.declare_input("actuator_track", ActuatorTrack, required=False, feedthrough=False)
         self.declare_output("state", PlantState, calc=self._sample)
 
     def initial_state(self, rng: np.random.Generator) -> Any:
@@ -107,10 +114,39 @@ class PlantNode(Node):
         due = ctx.time_ns // self.dt_ns
         n = due - run.steps_done
         if n > 0:
-            target = run.target if run.target is not None else run.model_state.actuator_position
-            run.model_state = advance_model(self.model, run.model_state, target, n, self.dt_s)
+            track = ctx.latest("actuator_track")
+            if track is not None:
+                assert isinstance(track, ActuatorTrack)
+                self._follow(run, track, due)
+            else:
+                target = run.target if run.target is not None else \
+                    run.model_state.actuator_position
+                run.model_state = advance_model(self.model, run.model_state, target, n,
+                                                self.dt_s)
             run.steps_done = due
         return run.model_state
+
+    def _follow(self, run: PlantRun, track: ActuatorTrack, due: int) -> None:
+        """Steps ``steps_done + 1 .. due``: step j holds the row of tick
+        ``(j * dt_ns - 1) // tick_ns``, one model advance per run of steps on one row."""
+        dt_ns, tick_ns = self.dt_ns, track.tick_ns
+        ticks = track.ticks.tolist()
+        j = run.steps_done + 1
+        i = bisect_right(ticks, (j * dt_ns - 1) // tick_ns) - 1
+        if i < 0:
+            raise GraphError(f"{self.name}.actuator_track starts at tick {ticks[:1]}, after "
+                             f"the one physics step {j} needs (does a second node read it?)")
+        state, rows = run.model_state, track.position
+        while j <= due:
+            stop = due + 1
+            if i + 1 < len(ticks):
+                stop = min(stop, (ticks[i + 1] * tick_ns + dt_ns) // dt_ns)
+            if stop > j:  # (rows finer than the physics step: all but the last are skipped)
+                state = advance_model(self.model, state, rows[i], stop - j, self.dt_s)
+            if stop <= due:
+                i += 1
+            j = stop
+        run.model_state, run.target = state, rows[i]
 
     def _on_setpoint(self, ctx: Context, msg: Message) -> None:
         self.advance(ctx)  # steps up to now still use the previous set-point

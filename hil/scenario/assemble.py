@@ -136,7 +136,10 @@ def _wire_actuation(sc: Scenario, b: GraphBuilder, devs: _Devices, named: set[st
     b.connect("controller.command", act["command"])  # the link closes the loop
     # emulated drives (memory link) move the simulated plant with their rotor positions;
     # real drives (a real bus) move it with the position actual they report each SYNC
-    b.connect(act.get("actuators", act.get("state", "")), "plant.actuator_position")
+    if "actuator_track" in act:
+        b.connect(act["actuator_track"], "plant.actuator_track")
+    else:
+        b.connect(act.get("actuators", act.get("state", "")), "plant.actuator_position")
     if "state" in act:
         devs.taps[f"dev.{devs.actuator_name}.state"] = act["state"]
         if "actuator_state" in b.node("controller").inputs and \

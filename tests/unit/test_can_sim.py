@@ -5,28 +5,49 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import pytest
 
 from devices.can_stepper.device import Cia402Drives, Cia402Params
 from devices.can_stepper.driver import Phase
 from hil.clock import SimClock
 from hil.device import AssemblyContext
 from hil.graph import GraphBuilder
-from hil.messages import ActuatorCommand, ActuatorState, PlantState, frozen_array
+from hil.messages import ActuatorCommand, ActuatorState, ActuatorTrack, PlantState, frozen_array
 from hil.node import Context, Node
 from hil.runtime import Runtime
 
 
 class FakePlant(Node):
-    """Stands in for the plant: offers PlantState, records the drives' actuator positions."""
+    """Stands in for the plant: offers PlantState, records the drives' actuator positions,
+    pushed per motion tick (ticked drives) or read from their track every 20 ms (lazy)."""
 
     def __init__(self) -> None:
         super().__init__("plant")
         self.declare_output("state", PlantState)
         self.declare_input("actuators", ActuatorState, required=False,
                            on_message=lambda ctx, m: ctx.state.append(m))
+        self.declare_input("track", ActuatorTrack, required=False)
+        self.declare_periodic(0.02, self._read_track)
 
-    def initial_state(self, rng: np.random.Generator) -> list[ActuatorState]:
+    def initial_state(self, rng: np.random.Generator) -> list[Any]:
         return []
+
+    def _read_track(self, ctx: Context) -> None:
+        track = ctx.latest("track")
+        if isinstance(track, ActuatorTrack):
+            ctx.state.append(track)
+
+
+def track_rows(rt: Runtime) -> list[tuple[float, ...]]:
+    """(tick time s, *positions) per row the plant saw: tracks (each row once) or messages."""
+    rows: dict[int, tuple[float, ...]] = {}
+    for m in rt.contexts["plant"].state:
+        if isinstance(m, ActuatorTrack):
+            for k, pos in zip(m.ticks.tolist(), m.position.tolist(), strict=True):
+                rows[k * m.tick_ns] = tuple(pos)
+        else:
+            rows[round(m.t_sample_s * 1e9)] = tuple(m.position.tolist())
+    return [(t / 1e9, *pos) for t, pos in sorted(rows.items())]
 
 
 class Commander(Node):
@@ -48,14 +69,17 @@ class Commander(Node):
 
 
 def run(params: Cia402Params, targets: list[float], duration_s: float,
-        seed: int = 3) -> Runtime:
+        seed: int = 3, lazy: bool = False) -> Runtime:
     b = GraphBuilder()
     b.add(FakePlant())
     b.add(Commander(targets))
     ctx = AssemblyContext(b, "plant.state", ("stepper1_steps", "stepper2_steps", "stepper3_steps"),
-                          seed, {}, ".")
+                          seed, {}, ".", plant_stepping="lazy" if lazy else "eager")
     outs = Cia402Drives.add("drives", params, ctx)
-    b.connect(outs["actuators"], "plant.actuators")
+    if lazy:
+        b.connect(outs["actuator_track"], "plant.track")
+    else:
+        b.connect(outs["actuators"], "plant.actuators")
     b.connect(outs["state"], "ctrl.measured")
     b.connect("ctrl.command", "drives.command")  # the loop closes through the wire
     rt = Runtime(b.build(), SimClock(), seed)
@@ -141,3 +165,26 @@ def test_idle_bus_sends_the_plant_nothing() -> None:
     assert got[-1].t_sample_s < 2.0 and 20 < len(got) < 2000
     assert rt.contexts["ctrl"].state[-1].t_sample_s > 2.9
     assert rt.contexts["drives_emulator"].state.quiet
+
+
+@pytest.mark.parametrize("params", [
+    Cia402Params(steps_per_unit=(10.0, 10.0, 20.0), profile_velocity_steps_s=2000,
+                 profile_acceleration_steps_s2=4000),
+    Cia402Params(load_fraction=(0.0, 1.5, 0.0), fault_reset_after_s=0.5),
+    Cia402Params(tpdo_drop_probability=0.05, jitter_s=5e-5, silent_after_s=1.2),
+], ids=["moves", "following_error", "drops_then_silent"])
+def test_lazy_drives_send_and_move_as_ticked_ones(params: Cia402Params) -> None:
+    """The lazy emulator (ticks run only when needed) gives the ticked one's master trace,
+    EMCYs and rotor rows bit for bit, without a frame sent late."""
+    targets = [2000.0, 1500.0, -800.0]
+    ticked, lazy = run(params, targets, 2.5), run(params, targets, 2.5, lazy=True)
+    assert trace(lazy) == trace(ticked) and len(trace(lazy)) > 100
+    m_t, m_l = ticked.contexts["drives"].state.master, lazy.contexts["drives"].state.master
+    assert [(e.node_id, e.code) for e in m_l.emcy] == [(e.node_id, e.code) for e in m_t.emcy]
+    assert m_l.events == m_t.events and m_l.stats == m_t.stats
+    assert track_rows(lazy) == track_rows(ticked) and len(track_rows(lazy)) > 100
+    emu_t = ticked.contexts["drives_emulator"].state
+    emu_l = lazy.contexts["drives_emulator"].state
+    assert emu_l.late_frames == 0
+    assert emu_l.frames_out == emu_t.frames_out and emu_l.dropped == emu_t.dropped
+    assert [d.errors for d in emu_l.drives] == [d.errors for d in emu_t.drives]
