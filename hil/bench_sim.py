@@ -11,11 +11,12 @@ For each scenario (and variant) it runs three times in simulated time with the s
 
 It then replays that log on a fresh plant with no other node (the plant model stepped alone,
 as in the run) and reports the overhead of the engine, devices and trace on top of it:
-``(clean wall - plant alone - controller) / plant alone``. The controller is the algorithm
-under test, not overhead. For ch6-elephant, whose cost vision sets, it also prints camera
-rendering + VO against everything else (``VISION_NODES``). Targets are for the users'
-reference machine (2-core 2.0 GHz); ``--speed-ratio`` scales them to this machine (about 3.4
-here, measured from `make demo`).
+``(clean wall - plant alone - controller) / plant alone``; replayed once more eagerly, the
+log gives the physics' own lazy-vs-eager difference (tip, mm), free of the closed loop. The
+controller is the algorithm under test, not overhead. For ch6-elephant, whose cost vision
+sets, it also prints camera rendering + VO against everything else (``VISION_NODES``).
+Targets are for the users' reference machine (2-core 2.0 GHz); ``--speed-ratio`` scales them
+to this machine (about 3.4 here, measured from `make demo`).
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ import time
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
@@ -34,7 +37,7 @@ from threadpoolctl import threadpool_limits
 
 from hil.clock import SimClock
 from hil.graph import GraphBuilder
-from hil.messages import ActuatorTrack
+from hil.messages import ActuatorTrack, PlantState
 from hil.profile import Profiler
 from hil.runtime import Runtime
 from hil.scenario.assemble import RECORDER, assemble
@@ -111,6 +114,9 @@ class SimFigures:
     """CPU seconds of the same run with the plant stepped at every physics period."""
     fidelity: float = math.nan
     """Largest relative difference of any metric between the lazy and the eager run."""
+    physics_mm: float = math.nan
+    """Largest tip difference (mm) between the run's plant log replayed lazily and eagerly:
+    the physics alone, open loop (a closed loop through vision can amplify ulps)."""
 
     @property
     def rtf(self) -> float:
@@ -144,27 +150,40 @@ def _scenario(name: str, variant: str, overrides: list[str]) -> Scenario:
     return sc.variants[variant] if variant else sc
 
 
-def replay_plant(sc: Scenario, log: PlantLog) -> float:
-    """CPU seconds to redo the plant's logged work on a fresh plant node, with nothing else."""
-    node = assemble(sc).graph.nodes[PLANT]
+def replay_plant(sc: Scenario, log: PlantLog,
+                 eager: bool = False) -> tuple[float, NDArray[np.float64]]:
+    """Redo the plant's logged work on a fresh plant node, with nothing else: the CPU seconds
+    it took and the tip positions (n_samples, 3) mm it gave. ``eager``: stepped at every
+    physics period up to each logged instant, as ``plant_stepping = "eager"`` steps it."""
+    node: Any = assemble(sc).graph.nodes[PLANT]  # a lazy plant node: dt_ns, advance(ctx)
     b = GraphBuilder()
     b.add(node)
     clock = SimClock()
     rt = Runtime(b.build(), clock, sc.seed)
     ctx = rt.contexts[PLANT]
     outputs = {o.calc.__name__: o for o in node.outputs.values() if o.calc is not None}
+    tips: list[NDArray[np.float64]] = []
+    done = 0
     t0 = time.process_time()
     for t_ns, kind, name, msg in log.events:
+        if kind == "track":
+            ctx._latest[name] = msg  # what the plant's next advance reads
+            continue
+        if eager:  # one physics step per period, up to this instant
+            for k in range(done + 1, t_ns // node.dt_ns + 1):
+                clock._now_ns = k * node.dt_ns
+                node.advance(ctx)
+            done = max(done, t_ns // node.dt_ns)
         clock._now_ns = t_ns  # the replay owns this clock: jump straight to the logged instant
         if kind == "message":
             ctx._deliver(node.inputs[name], msg)
-        elif kind == "track":
-            ctx._latest[name] = msg  # what the plant's next advance reads
         else:
-            outputs[name].calc(ctx)  # type: ignore[misc]
+            out = outputs[name].calc(ctx)  # type: ignore[misc]
+            if isinstance(out, PlantState):
+                tips.append(out.tip_position_mm)
     cpu = time.process_time() - t0
     node.finish(ctx)
-    return cpu
+    return cpu, np.array(tips).reshape(-1, 3)
 
 
 def timed_run(sc: Scenario) -> tuple[float, float, dict[str, float]]:
@@ -241,10 +260,13 @@ def measure(name: str, variant: str, target_rtf: float, overrides: list[str],
     clock = SimClock()
     prof = LoggingProfiler(clock, PLANT)
     Runtime(assemble(sc).graph, clock, sc.seed, profiler=prof).run(sc.duration_s)
-    alone = min(replay_plant(sc, prof.log) for _ in range(max(repeat, 1)))
+    replays = [replay_plant(sc, prof.log) for _ in range(max(repeat, 1))]
+    alone = min(cpu for cpu, _ in replays)
+    tips, eager_tips = replays[0][1], replay_plant(sc, prof.log, eager=True)[1]
+    physics_mm = float(np.abs(tips - eager_tips).max()) if len(tips) else 0.0
     label = f"{name}" + (f" [{variant}]" if variant else "")
     return SimFigures(label, sc.duration_s, wall, cpu, alone, prof, target_rtf, eager_cpu,
-                      fidelity)
+                      fidelity, physics_mm)
 
 
 def _breakdown(console: Console, f: SimFigures) -> None:
@@ -301,7 +323,8 @@ def _bench(args: argparse.Namespace) -> int:
         _breakdown(console, f)
     t = Table(title=f"simulator speed (targets x{args.speed_ratio:g} for this machine)")
     for col in ("scenario", "sim s", "wall s", "CPU s", "x RT wall", "x RT CPU", "target", "",
-                "eager CPU s", "metrics vs eager", "plant alone s", "controller s", "overhead"):
+                "eager CPU s", "metrics vs eager", "tip vs eager mm", "plant alone s",
+                "controller s", "overhead"):
         t.add_column(col, justify="left" if col == "scenario" else "right")
     for f in figures:
         target_here = f.target_rtf * args.speed_ratio
@@ -310,13 +333,16 @@ def _bench(args: argparse.Namespace) -> int:
         t.add_row(escape(f.label), f"{f.simulated_s:g}", f"{f.wall_s:.2f}", f"{f.cpu_s:.2f}",
                   f"{f.rtf:.1f}x", f"{f.rtf_cpu:.1f}x",
                   f"{target_here:.0f}x" if f.target_rtf else "-", ok,
-                  f"{f.eager_cpu_s:.2f}", f"{100 * f.fidelity:.2g} %",
+                  f"{f.eager_cpu_s:.2f}", f"{100 * f.fidelity:.2g} %", f"{f.physics_mm:.1e}",
                   f"{f.plant_alone_s:.3f}", f"{f.controller_s:.3f}",
                   f"{f.overhead:.0%} ({over_ok})")
     console.print(t)
     console.print("eager = the same scenario and seed with plant_stepping = \"eager\" (the "
                   "plant stepped at every physics period, as a fixed-step simulator does); "
-                  "'metrics vs eager' is the largest relative difference of any metric.")
+                  "'metrics vs eager' is the largest relative difference of any metric. 'tip vs "
+                  "eager' is the physics alone, open loop: the largest tip difference between "
+                  "the run's plant log (its inputs and reads) replayed lazily and eagerly. A "
+                  "closed loop through the camera can amplify its ulps into different metrics.")
     console.print("x RT = simulated s per wall / CPU second (the CPU figure is what a machine "
                   "that is not shared gives; targets are judged on it). overhead = (CPU - plant "
                   "alone - controller) / plant alone: the engine, devices, task and trace on top "

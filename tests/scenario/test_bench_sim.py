@@ -24,3 +24,26 @@ def test_figures_split_the_run_by_node_and_replay_the_plant() -> None:
     assert f.profile.calls[("plant", "sample")] > 0  # ground truth is sampled, not pushed
     assert f.plant_alone_s > 0 and f.cpu_s > 0 and f.rtf_cpu > 0
     assert f.fidelity < 1e-6  # lazy and eager stepping agree
+    assert f.physics_mm == 0.0  # the CC body replayed lazily and eagerly: the same floats
+
+
+def test_plant_replay_follows_the_drive_track() -> None:
+    """The replay feeds the plant the drives' logged tracks: the plant alone moves as in the
+    run, not still (its inputs would be lost without them)."""
+    from hil.bench_sim import LoggingProfiler, _scenario, replay_plant
+    from hil.clock import SimClock
+    from hil.runtime import Runtime
+    from hil.scenario.assemble import assemble
+
+    sc = _scenario("ch3-cc-circle-drives", "", ["duration_s=3"])
+    clock = SimClock()
+    prof = LoggingProfiler(clock, "plant")
+    rt = Runtime(assemble(sc).graph, clock, sc.seed, profiler=prof)
+    rt.run(sc.duration_s)
+    assert any(kind == "track" for _, kind, _, _ in prof.log.events)
+    _, tips = replay_plant(sc, prof.log)
+    _, eager = replay_plant(sc, prof.log, eager=True)
+    truth = rt.contexts["plant"].state.published[1].tip_position_mm
+    assert tips.shape[0] > 10 and float(abs(tips[-1] - truth).max()) == 0.0
+    assert float(abs(tips - tips[0]).max()) > 1.0  # it moved (mm)
+    assert (tips == eager).all()
