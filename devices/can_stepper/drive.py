@@ -7,12 +7,12 @@ CAN frames the drive puts on the bus. What it does (``research/protocols.md`` §
   heartbeat producer (0x1017, ms);
 * an expedited SDO server with CiA 301 abort codes (unknown object / subindex, read-only,
   write-only, length mismatch, value range, PDO mapping checks) plus the segmented upload of
-  strings (0x1008, 0x100A);
+  strings (0x1008, 0x100A) (`sdo_server.SdoServer`);
 * RPDOs and TPDOs from the mapping objects 0x1400-0x1A03: transmission types 0..240 act on
   SYNC (RPDO data applied at the next SYNC, TPDO sent every n-th SYNC), 254/255 are
   event-driven (RPDO applied on reception, TPDO on change after the inhibit time);
-* the controlword state machine (0x6040 / 0x6041, Beckhoff SSC command masks), illegal
-  commands ignored and counted;
+* the controlword state machine (0x6040 / 0x6041, Beckhoff SSC command masks; its states
+  and transitions are `cia402`), illegal commands ignored and counted;
 * profile-position mode (0x6060 = 1): new-set-point (cw bit 4) / set-point-acknowledge (sw bit
   12), change-set-immediately (bit 5), relative (bit 6), halt (bit 8), target reached (sw bit
   10: |target - actual| <= 0x6067 for 0x6068 ms), profile velocity / acceleration limits;
@@ -29,6 +29,8 @@ reset) refreshes; the live objects (0x6041, 0x6062, 0x6064, 0x606C, 0x60F4) are 
 the OD lazily, when something reads it. A drive whose last sub-step was a fixed point (nothing
 moves, no timer runs that could change an output) is *quiet*: its sub-steps only keep the
 clock (and the target-reached window time), until a write, a fault or a load change wakes it.
+`next_frame_s` says how long a moving drive may advance unseen (lazy emulation,
+`devices.can_stepper.nodes`).
 """
 
 from __future__ import annotations
@@ -36,13 +38,30 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass
-from enum import Enum
 from typing import Any
 
 from canopen.objectdictionary import ODArray, ODRecord, ODVariable
 from canopen.objectdictionary.datatypes import SIGNED_TYPES, VISIBLE_STRING
 
 from devices.can_stepper import codec
+from devices.can_stepper.cia402 import (
+    CW_FAULT_RESET,
+    CW_HALT,
+    CW_IMMEDIATE,
+    CW_NEW_SETPOINT,
+    CW_RELATIVE,
+    NO_OPS,
+    POWERED,
+    SW_FOLLOWING_ERROR,
+    SW_LIMIT,
+    SW_REMOTE,
+    SW_SETPOINT_ACK,
+    SW_TARGET_REACHED,
+    SW_VOLTAGE,
+    TRANSITIONS,
+    State,
+    decode_command,
+)
 from devices.can_stepper.codec import (
     CanFrame,
     CanFrameError,
@@ -54,6 +73,7 @@ from devices.can_stepper.codec import (
     SdoAbort,
 )
 from devices.can_stepper.od import EDS_PATH, load_od
+from devices.can_stepper.sdo_server import SdoServer
 from devices.physics.stepper import (
     ProfileState,
     StepperParams,
@@ -66,88 +86,8 @@ from devices.physics.stepper import (
 MAX_SUBSTEP_S = 1e-3
 PP_MODE = 1
 PDO_COMM = (0x1400, 0x1401, 0x1402, 0x1403, 0x1800, 0x1801, 0x1802, 0x1803)
+_OE, _QS, _FRA = State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE
 
-
-class State(Enum):
-    """CiA 402 power states with their statusword bits (mask 0x6F / 0x4F patterns)."""
-
-    NOT_READY = 0x00
-    SWITCH_ON_DISABLED = 0x40
-    READY_TO_SWITCH_ON = 0x21
-    SWITCHED_ON = 0x23
-    OPERATION_ENABLED = 0x27
-    QUICK_STOP_ACTIVE = 0x07
-    FAULT_REACTION_ACTIVE = 0x0F
-    FAULT = 0x08
-
-
-class Command(Enum):
-    """Controlword commands, decoded with the Beckhoff SSC masks."""
-
-    DISABLE_VOLTAGE = "disable voltage"
-    QUICK_STOP = "quick stop"
-    SHUTDOWN = "shutdown"
-    SWITCH_ON = "switch on / disable operation"
-    ENABLE_OPERATION = "enable operation"
-
-
-def decode_command(cw: int) -> Command | None:
-    """The command in a controlword (None for bit patterns that are no command)."""
-    if cw & 0x82 == 0x00:
-        return Command.DISABLE_VOLTAGE
-    if cw & 0x86 == 0x02:
-        return Command.QUICK_STOP
-    if cw & 0x87 == 0x06:
-        return Command.SHUTDOWN
-    if cw & 0x8F == 0x07:
-        return Command.SWITCH_ON
-    if cw & 0x8F == 0x0F:
-        return Command.ENABLE_OPERATION
-    return None
-
-
-S, C = State, Command
-#: (state, command) -> new state, with the CiA 402 transition numbers.
-TRANSITIONS: dict[tuple[State, Command], State] = {
-    (S.SWITCH_ON_DISABLED, C.SHUTDOWN): S.READY_TO_SWITCH_ON,  # 2
-    (S.READY_TO_SWITCH_ON, C.SWITCH_ON): S.SWITCHED_ON,  # 3
-    (S.READY_TO_SWITCH_ON, C.ENABLE_OPERATION): S.OPERATION_ENABLED,  # 3 + 4
-    (S.SWITCHED_ON, C.ENABLE_OPERATION): S.OPERATION_ENABLED,  # 4
-    (S.OPERATION_ENABLED, C.SWITCH_ON): S.SWITCHED_ON,  # 5
-    (S.SWITCHED_ON, C.SHUTDOWN): S.READY_TO_SWITCH_ON,  # 6
-    (S.READY_TO_SWITCH_ON, C.DISABLE_VOLTAGE): S.SWITCH_ON_DISABLED,  # 7
-    (S.READY_TO_SWITCH_ON, C.QUICK_STOP): S.SWITCH_ON_DISABLED,  # 7
-    (S.OPERATION_ENABLED, C.SHUTDOWN): S.READY_TO_SWITCH_ON,  # 8
-    (S.OPERATION_ENABLED, C.DISABLE_VOLTAGE): S.SWITCH_ON_DISABLED,  # 9
-    (S.SWITCHED_ON, C.DISABLE_VOLTAGE): S.SWITCH_ON_DISABLED,  # 10
-    (S.SWITCHED_ON, C.QUICK_STOP): S.SWITCH_ON_DISABLED,  # 10
-    (S.OPERATION_ENABLED, C.QUICK_STOP): S.QUICK_STOP_ACTIVE,  # 11
-    (S.QUICK_STOP_ACTIVE, C.DISABLE_VOLTAGE): S.SWITCH_ON_DISABLED,  # 12
-    (S.QUICK_STOP_ACTIVE, C.ENABLE_OPERATION): S.OPERATION_ENABLED,  # 16
-}
-#: Commands that leave the state as it is without being an error.
-NO_OPS: set[tuple[State, Command]] = {
-    (S.SWITCH_ON_DISABLED, C.DISABLE_VOLTAGE), (S.SWITCH_ON_DISABLED, C.QUICK_STOP),
-    (S.READY_TO_SWITCH_ON, C.SHUTDOWN), (S.SWITCHED_ON, C.SWITCH_ON),
-    (S.OPERATION_ENABLED, C.ENABLE_OPERATION), (S.QUICK_STOP_ACTIVE, C.QUICK_STOP),
-}
-#: A tuple, not a set: membership by identity, no Enum hash in the 1 kHz hot path.
-POWERED = (S.OPERATION_ENABLED, S.QUICK_STOP_ACTIVE, S.FAULT_REACTION_ACTIVE)
-_OE, _QS, _FRA = S.OPERATION_ENABLED, S.QUICK_STOP_ACTIVE, S.FAULT_REACTION_ACTIVE
-
-# statusword bits
-SW_VOLTAGE = 1 << 4
-SW_REMOTE = 1 << 9
-SW_TARGET_REACHED = 1 << 10
-SW_LIMIT = 1 << 11
-SW_SETPOINT_ACK = 1 << 12
-SW_FOLLOWING_ERROR = 1 << 13
-# controlword bits
-CW_NEW_SETPOINT = 1 << 4
-CW_IMMEDIATE = 1 << 5
-CW_RELATIVE = 1 << 6
-CW_FAULT_RESET = 1 << 7
-CW_HALT = 1 << 8
 
 #: Objects mirrored in attributes (`Drive._refresh_hot`): motion parameters, bus settings.
 MOTION_INDICES = frozenset((0x6040, 0x6061, 0x6065, 0x6066, 0x6067, 0x6068, 0x607D, 0x607F,
@@ -174,7 +114,7 @@ class _TpdoRuntime:
     pending: bool = False
 
 
-class Drive:
+class Drive(SdoServer):
     """A CiA 402 profile-position stepper drive with node id ``node_id`` (1..127).
 
     ``load_fraction`` (load torque / holding torque) may be changed at any time: the following
@@ -438,84 +378,6 @@ class Drive:
         self.errors[what] += 1
         self.last_error = detail
 
-    # -- SDO server ------------------------------------------------------------------------
-    def _on_sdo(self, data: bytes) -> list[CanFrame]:
-        if len(data) != 8:
-            self._count("sdo_dlc", f"SDO request with dlc {len(data)}, expected 8: ignored")
-            return []
-        sdo = codec.decode_sdo(data)
-        reply = self._sdo_reply(sdo)
-        return [] if reply is None else [CanFrame(codec.SDO_TX_BASE + self.node_id, reply)]
-
-    def _sdo_reply(self, sdo: codec.SdoFrame) -> bytes | None:
-        ccs = sdo.ccs
-        if ccs == 4:  # abort from the client
-            self._segment = None
-            return None
-        if ccs == 3:  # upload segment request
-            return self._upload_segment(sdo)
-        if ccs == 2:
-            self._segment = None
-            return self._upload(sdo.index, sdo.subindex)
-        if ccs == 1:
-            self._segment = None
-            return self._download(sdo)
-        self._count("sdo_command", f"SDO command 0x{sdo.command:02X} not supported")
-        return codec.sdo_abort(sdo.index, sdo.subindex, SdoAbort.COMMAND_SPECIFIER)
-
-    def _abort(self, index: int, subindex: int, code: SdoAbort) -> bytes:
-        self.errors[f"sdo_abort_{code.name.lower()}"] += 1
-        return codec.sdo_abort(index, subindex, code)
-
-    def _upload(self, index: int, subindex: int) -> bytes:
-        var = self._var(index, subindex)
-        if isinstance(var, SdoAbort):
-            return self._abort(index, subindex, var)
-        if not var.readable:
-            return self._abort(index, subindex, SdoAbort.WRITE_ONLY)
-        raw = var.encode_raw(self.store[(index, subindex)])
-        if 1 <= len(raw) <= 4:
-            return codec.sdo_upload_response(index, subindex, raw)
-        # segmented upload (strings): initiate response with the size indicated
-        self._segment = (index, subindex, raw, 0, 0)
-        return codec.SDO_STRUCT.pack(0x41, index, subindex, len(raw).to_bytes(4, "little"))
-
-    def _upload_segment(self, sdo: codec.SdoFrame) -> bytes:
-        if self._segment is None:
-            return self._abort(0, 0, SdoAbort.COMMAND_SPECIFIER)
-        index, subindex, raw, offset, toggle = self._segment
-        if (sdo.command >> 4) & 1 != toggle:
-            self._segment = None
-            return self._abort(index, subindex, SdoAbort.TOGGLE_BIT)
-        chunk = raw[offset:offset + 7]
-        last = offset + 7 >= len(raw)
-        command = (toggle << 4) | ((7 - len(chunk)) << 1) | int(last)
-        self._segment = None if last else (index, subindex, raw, offset + 7, toggle ^ 1)
-        return bytes((command,)) + chunk.ljust(7, b"\0")
-
-    def _download(self, sdo: codec.SdoFrame) -> bytes:
-        index, sub = sdo.index, sdo.subindex
-        var = self._var(index, sub)
-        if isinstance(var, SdoAbort):
-            return self._abort(index, sub, var)
-        if not var.writable:
-            return self._abort(index, sub, SdoAbort.READ_ONLY)
-        if not sdo.command & 0x02:
-            return self._abort(index, sub, SdoAbort.COMMAND_SPECIFIER)  # segmented download
-        payload = codec.expedited_payload(sdo)
-        size = len(var) // 8
-        if sdo.command & 0x01 and len(payload) != size:
-            return self._abort(index, sub, SdoAbort.LENGTH_MISMATCH)
-        value = var.decode_raw(payload[:size])
-        if var.min is not None and value < var.min:
-            return self._abort(index, sub, SdoAbort.VALUE_TOO_LOW)
-        if var.max is not None and value > var.max:
-            return self._abort(index, sub, SdoAbort.VALUE_TOO_HIGH)
-        code = self._write(index, sub, value)
-        if code is not None:
-            return self._abort(index, sub, code)
-        return codec.sdo_download_ack(index, sub)
-
     def _write(self, index: int, sub: int, value: int) -> SdoAbort | None:
         """Write an object with its side effects; an abort code when it is refused."""
         if 0x1600 <= index <= 0x1603 or 0x1A00 <= index <= 0x1A03:
@@ -538,26 +400,6 @@ class Drive:
         elif index == 0x6060:
             self._set(0x6061, value)
         self._live_dirty = True
-        return None
-
-    def _check_mapping(self, index: int, sub: int, value: int) -> SdoAbort | None:
-        comm = index - 0x200  # 0x1600 -> 0x1400, 0x1A00 -> 0x1800
-        if not int(self.get(comm, 1)) & 0x8000_0000 and sub == 0:
-            return SdoAbort.DEVICE_STATE  # PDO must be disabled (cob-id bit 31) to re-map
-        if sub == 0:
-            if value > 8:
-                return SdoAbort.VALUE_TOO_HIGH
-            bits = 0
-            for k in range(1, value + 1):
-                m = MappedObject.from_entry(int(self.get(index, k)))
-                var = self._var(m.index, m.subindex)
-                if isinstance(var, SdoAbort) or not var.pdo_mappable or len(var) != m.bits:
-                    return SdoAbort.NOT_MAPPABLE
-                bits += m.bits
-            if bits > 64:
-                return SdoAbort.PDO_LENGTH
-        elif int(self.get(index, 0)) != 0:
-            return SdoAbort.DEVICE_STATE  # entries change only while sub0 == 0
         return None
 
     # -- PDOs ------------------------------------------------------------------------------
