@@ -1,6 +1,7 @@
 """Graph nodes: the drives' emulator (far side of the wire) and the CiA 402 master (near side).
 
-Contract (simulated time, ``link = "memory"``; real time drops the emulator node):
+Contract (``link = "memory"``: both nodes in one graph, in simulated or wall-clock time; any
+other link: the driver alone, against drives on a real bus):
 
 * ``<name>_emulator`` (`DrivesEmulatorNode`): link endpoint ``wire`` (one unit = one CAN frame,
   ``codec.encode_frame``), optional input ``plant`` (PlantState, not used by the drives). The
