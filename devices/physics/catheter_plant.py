@@ -12,6 +12,7 @@ also emits ``contact`` (`TissueContact`: force, impedance) for the ablation logi
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, NamedTuple
 
@@ -167,16 +168,60 @@ class CatheterRobot:
         the tendon, whose band grows with |dL| but whose edges dL -/+ half stay monotone in dL
         (friction < 2) while the knob stays where sin is monotone. Otherwise a scalar loop.
         """
-        p = self.params
         cmd = self._check(actuator_command, n_steps, dt_s)
         if n_steps == 0:
             return state
-        speed, lower, upper = p.max_actuator_speed, p.lower_limits, p.upper_limits
-        r, play_mm, friction = p.cam_radius_mm, p.tendon_play_mm, p.tendon_friction
+        pos, prev, y = self._floats_of(state)
+        q, y = self._advance_floats(pos, y, cmd, n_steps, dt_s)
+        return self._state_of(state, pos, prev, q, y, state.time_s + n_steps * dt_s)
+
+    def advance_rows(self, state: RobotState, commands: FloatArray, counts: list[int],
+                     dt_s: float) -> RobotState:
+        """``advance`` with ``commands[i]`` held for ``counts[i]`` steps, for each row in turn:
+        the same floats as those calls one after the other, without a state per row (the
+        plant node follows a drives' track this way, one row per 1 ms tick)."""
+        rows = np.asarray(commands, dtype=float)
+        if rows.ndim != 2 or rows.shape[1] != 3 or len(rows) != len(counts):
+            raise ValueError(f"commands must have shape ({len(counts)}, 3), got {rows.shape}")
+        if not np.isfinite(rows).all():
+            raise ValueError(f"actuator_command must be finite, got rows {rows.tolist()}")
+        if not (math.isfinite(dt_s) and dt_s >= 0):
+            raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
+        if any(not isinstance(n, int) or n < 0 for n in counts):
+            raise ValueError(f"counts must be integers >= 0, got {counts}")
+        pos, prev, y = self._floats_of(state)
+        q, t = pos, state.time_s
+        for cmd, n in zip(rows.tolist(), counts, strict=True):
+            if n:
+                q, y = self._advance_floats(q, y, cmd, n, dt_s)
+                t = t + n * dt_s
+        return state if t == state.time_s and not any(counts) else \
+            self._state_of(state, pos, prev, q, y, t)
+
+    def _floats_of(self, state: RobotState
+                   ) -> tuple[list[float], FloatArray | None, list[float]]:
+        """(handle positions, the distal array or None, distal values) of ``state``."""
         pos = state.actuator_position.tolist()
         prev = getattr(state, "distal", None)
-        y_dl, y_rot, y_ins = (prev.tolist() if prev is not None
-                              else [2.0 * r * math.sin(pos[0]), pos[1], pos[2]])
+        r = self.params.cam_radius_mm
+        y = prev.tolist() if prev is not None else [2.0 * r * math.sin(pos[0]), pos[1], pos[2]]
+        return pos, prev, y
+
+    def _state_of(self, state: RobotState, pos: list[float], prev: FloatArray | None,
+                  q: list[float], y: list[float], time_s: float) -> RobotState:
+        """The state after a run of steps: ``state``'s arrays where the values are the same."""
+        q_arr = reuse_or_new(state.actuator_position, pos, q)
+        d_arr = (reuse_or_new(prev, prev.tolist(), y)
+                 if prev is not None and type(state) is CatheterState else read_only(y))
+        return CatheterState.trusted(actuator_position=q_arr, time_s=time_s, distal=d_arr)
+
+    def _advance_floats(self, pos: list[float], y: list[float], cmd: Sequence[float],
+                        n_steps: int, dt_s: float) -> tuple[list[float], list[float]]:
+        """`advance` (``n_steps`` >= 1) on floats: (handle, distal [dL, rotation, insertion])."""
+        p = self.params
+        speed, lower, upper = p.max_actuator_speed, p.lower_limits, p.upper_limits
+        r, play_mm, friction = p.cam_radius_mm, p.tendon_play_mm, p.tendon_friction
+        y_dl, y_rot, y_ins = y
         # the first step as ``step`` does it, in floats
         q1 = [min(max(pos[i] + min(max(cmd[i] - pos[i], -speed[i] * dt_s), speed[i] * dt_s),
                       lower[i]), upper[i]) for i in range(3)]  # slew_scalar for one step
@@ -186,19 +231,11 @@ class CatheterRobot:
         y_ins = cath.play(y_ins, q1[2], 0.5 * p.insertion_play_mm)
         if n_steps == 1:  # the 1 kHz sampling case (a play is idempotent: applying it again
             # with the same input, as below, gives the same float)
-            q_arr = reuse_or_new(state.actuator_position, pos, q1)
-            d_new = [y_dl, y_rot, y_ins]
-            d_arr = (reuse_or_new(prev, prev.tolist(), d_new)
-                     if prev is not None and type(state) is CatheterState else read_only(d_new))
-            return CatheterState.trusted(actuator_position=q_arr, time_s=state.time_s + dt_s,
-                                         distal=d_arr)
+            return q1, [y_dl, y_rot, y_ins]
         rest = n_steps - 1
-        q = q1 if rest == 0 else [slew_scalar(q1[i], cmd[i], rest, speed[i] * dt_s, lower[i],
-                                              upper[i]) for i in range(3)]
-        half_pi = 0.5 * math.pi
-        if rest == 0:
-            pass
-        elif friction < 2.0 and max(abs(q1[0]), abs(q[0])) <= half_pi:
+        q = [slew_scalar(q1[i], cmd[i], rest, speed[i] * dt_s, lower[i], upper[i])
+             for i in range(3)]
+        if friction < 2.0 and max(abs(q1[0]), abs(q[0])) <= 0.5 * math.pi:
             dl = 2.0 * r * math.sin(q[0])
             y_dl = cath.play(y_dl, dl, 0.5 * (play_mm + friction * abs(dl)))
         else:  # non-monotone band edges: step the tendon play one step at a time
@@ -207,10 +244,8 @@ class CatheterRobot:
                 knob = min(max(knob + min(max(cmd[0] - knob, -d), d), lower[0]), upper[0])
                 dl = 2.0 * r * math.sin(knob)
                 y_dl = cath.play(y_dl, dl, 0.5 * (play_mm + friction * abs(dl)))
-        distal = [y_dl, cath.play(y_rot, q[1], 0.5 * p.rotation_play_rad),
-                  cath.play(y_ins, q[2], 0.5 * p.insertion_play_mm)]
-        return CatheterState(read_only(q), state.time_s + n_steps * dt_s,
-                             distal=read_only(distal))
+        return q, [y_dl, cath.play(y_rot, q[1], 0.5 * p.rotation_play_rad),
+                   cath.play(y_ins, q[2], 0.5 * p.insertion_play_mm)]
 
     def tip_bend_rad(self, state: RobotState) -> float:
         """True tip bend theta_n (rad) in the bending plane (0 when straight)."""

@@ -34,6 +34,8 @@ class PlantModel(Protocol):
 
     def actuator_limits(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]: ...
     def initial_state(self) -> RobotState: ...
+    # optional: ``advance(state, command, n_steps, dt_s)`` (n steps, held command) and
+    # ``advance_rows(state, commands (m, n), counts, dt_s)`` (row i held for counts[i] steps)
     def step(self, state: RobotState, actuator_command: ArrayLike, dt_s: float) -> RobotState: ...
     def tip_position_mm(self, state: RobotState) -> NDArray[np.float64]: ...
     def tip_rotation(self, state: RobotState) -> NDArray[np.float64]: ...
@@ -136,17 +138,28 @@ class PlantNode(Node):
         if i < 0:
             raise GraphError(f"{self.name}.actuator_track starts at tick {ticks[:1]}, after "
                              f"the one physics step {j} needs (does a second node read it?)")
-        state, rows = run.model_state, track.position
+        used: list[int] = []  # row of each run of steps, and the run's length
+        counts: list[int] = []
         while j <= due:
             stop = due + 1
             if i + 1 < len(ticks):
                 stop = min(stop, (ticks[i + 1] * tick_ns + dt_ns) // dt_ns)
             if stop > j:  # (rows finer than the physics step: all but the last are skipped)
-                state = advance_model(self.model, state, rows[i], stop - j, self.dt_s)
+                used.append(i)
+                counts.append(stop - j)
             if stop <= due:
                 i += 1
             j = stop
-        run.model_state, run.target = state, rows[i]
+        rows = track.position
+        many = getattr(self.model, "advance_rows", None)
+        if many is not None:  # one call for every run (the same floats, no state per row)
+            run.model_state = many(run.model_state, rows[used], counts, self.dt_s)
+        else:
+            state = run.model_state
+            for k, n in zip(used, counts, strict=True):
+                state = advance_model(self.model, state, rows[k], n, self.dt_s)
+            run.model_state = state
+        run.target = rows[i]
 
     def _on_setpoint(self, ctx: Context, msg: Message) -> None:
         self.advance(ctx)  # steps up to now still use the previous set-point

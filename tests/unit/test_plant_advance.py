@@ -237,3 +237,26 @@ def test_one_step_path_is_bit_identical_to_the_general_one(actuator: str,
     assert ticks == 40  # 100 Hz body ticks in 0.4 s
     fast_model.close(fast)
     general_model.close(general)
+
+
+@pytest.mark.parametrize("name", ["catheter", "catheter_wide_knob"])
+def test_advance_rows_equals_advance_row_by_row(name: str) -> None:
+    """The catheter's ``advance_rows`` (how the plant node follows a drives' track) gives the
+    floats of ``advance`` called once per row, from a start outside the limits too."""
+    model = MODELS[name]()
+    cmds = commands(model, 7)
+    lo, hi = model.actuator_limits()  # type: ignore[attr-defined]
+    for start in (model.initial_state(), RobotState(hi + 0.2 * (hi - lo))):  # type: ignore
+        for counts in ([1] * 40, [3, 1, 0, 17, 1, 1, 250, 2], [1]):
+            rows = np.array([next(cmds) for _ in counts])
+            many = model.advance_rows(start, rows, counts, DT)  # type: ignore[attr-defined]
+            one = start
+            for row, n in zip(rows, counts, strict=True):
+                one = model.advance(one, row, n, DT)  # type: ignore[attr-defined]
+            assert many.time_s == one.time_s
+            np.testing.assert_array_equal(many.actuator_position, one.actuator_position)
+            np.testing.assert_array_equal(many.distal, one.distal)  # type: ignore[attr-defined]
+    with pytest.raises(ValueError, match="finite"):
+        model.advance_rows(start, np.full((1, 3), np.nan), [1], DT)  # type: ignore[attr-defined]
+    with pytest.raises(ValueError, match="shape"):
+        model.advance_rows(start, np.zeros((2, 3)), [1], DT)  # type: ignore[attr-defined]
