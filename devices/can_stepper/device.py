@@ -74,6 +74,8 @@ class Cia402Drives(Device):
             heartbeat_ms=params.heartbeat_ms, heartbeat_timeout_s=params.heartbeat_timeout_s,
             fault_reset_after_s=params.fault_reset_after_s)
 
+        lazy = ctx.plant_stepping != "eager"  # eager: the drives ticked every tick_s too
+
         def emulator(emu: str) -> DrivesEmulatorNode:
             load = params.load_fraction
             faults = EmulatorFaults(
@@ -83,7 +85,6 @@ class Cia402Drives(Device):
                 stuck_position_after_s=params.stuck_position_after_s)
             return DrivesEmulatorNode(emu, n, steps, faults, params.tick_s, lazy=lazy)
 
-        lazy = ctx.plant_stepping != "eager"
         emu = cls.add_pair(params, ctx, Cia402DriverNode(name, config, params.rate_hz), emulator)
         outputs = {"state": f"{name}.state", "command": f"{name}.command"}
         if emu is not None:
