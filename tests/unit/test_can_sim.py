@@ -7,8 +7,12 @@ from typing import Any
 import numpy as np
 import pytest
 
+from devices.can_stepper import codec
+from devices.can_stepper.codec import CanFrame
 from devices.can_stepper.device import Cia402Drives, Cia402Params
 from devices.can_stepper.driver import Phase
+from devices.can_stepper.emulator import EmulatorFaults
+from devices.can_stepper.nodes import DrivesEmulatorNode
 from hil.clock import SimClock
 from hil.device import AssemblyContext
 from hil.graph import GraphBuilder
@@ -188,3 +192,73 @@ def test_lazy_drives_send_and_move_as_ticked_ones(params: Cia402Params) -> None:
     assert emu_l.late_frames == 0
     assert emu_l.frames_out == emu_t.frames_out and emu_l.dropped == emu_t.dropped
     assert [d.errors for d in emu_l.drives] == [d.errors for d in emu_t.drives]
+
+
+class ScriptMaster(Node):
+    """Sends timed CAN frames to the drives (SDO, NMT) and logs every frame they send."""
+
+    def __init__(self, script: list[tuple[float, list[CanFrame]]]) -> None:
+        super().__init__("master")
+        self.script = script
+        self.declare_link("wire", lambda ctx, data: ctx.state.append(
+            (ctx.time_ns, codec.decode_frame(data))))
+
+    def initial_state(self, rng: np.random.Generator) -> list[tuple[int, CanFrame]]:
+        return []
+
+    def start(self, ctx: Context) -> None:
+        for t_s, frames in self.script:
+            ctx.schedule(t_s, lambda c, fs=frames: [c.send("wire", codec.encode_frame(f))
+                                                    for f in fs])
+
+
+def _sdo(index: int, sub: int, value: int, size: int) -> CanFrame:
+    raw = value.to_bytes(size, "little", signed=value < 0)
+    return CanFrame(0x601, codec.sdo_download_request(index, sub, raw))
+
+
+def _move(target: int) -> list[CanFrame]:
+    return [_sdo(0x607A, 0, target, 4), _sdo(0x6040, 0, 0x3F, 2), _sdo(0x6040, 0, 0x0F, 2)]
+
+
+ENABLE = [_sdo(0x6040, 0, cw, 2) for cw in (0x06, 0x07, 0x0F)]
+#: Event-driven TPDO1 (inhibit 5 ms, event timer 30 ms), heartbeat, moves, a window-time
+#: change, software limits (checked every tick) that fault the drive, reset, enable, move.
+SCRIPT: list[tuple[float, list[CanFrame]]] = [
+    (0.01, [_sdo(0x1017, 0, 100, 2), _sdo(0x1800, 1, 0x8000_0181, 4), _sdo(0x1800, 2, 255, 1),
+            _sdo(0x1800, 3, 50, 2), _sdo(0x1800, 5, 30, 2), _sdo(0x1800, 1, 0x181, 4),
+            CanFrame(0, bytes((codec.NmtCommand.START, 0))), _sdo(0x6060, 0, 1, 1),
+            _sdo(0x6083, 0, 10000, 4), _sdo(0x6084, 0, 10000, 4), *ENABLE]),
+    (0.1, _move(400)), (0.9, _move(-150)), (1.7, [_sdo(0x6068, 0, 200, 2)]),
+    (2.4, _move(-150)), (3.1, [_sdo(0x607D, 1, -100, 4), _sdo(0x607D, 2, 100, 4)]),
+    (3.8, [_sdo(0x6040, 0, 0x80, 2), _sdo(0x607D, 2, -100, 4)]), (4.5, ENABLE),
+    (5.2, _move(500)),
+]
+
+
+def frames_out(lazy: bool, faults: EmulatorFaults) -> tuple[list[tuple[int, CanFrame]], Any]:
+    b = GraphBuilder()
+    b.add(ScriptMaster(SCRIPT))
+    b.add(DrivesEmulatorNode("drives", 1, (1.0,), faults, lazy=lazy))
+    b.memory_link("master.wire", "drives.wire")
+    rt = Runtime(b.build(), SimClock(), 5)
+    rt.run(6.5)
+    return rt.contexts["master"].state, rt.contexts["drives"].state
+
+
+@pytest.mark.parametrize("faults", [EmulatorFaults(), EmulatorFaults(load_fraction=1.5)],
+                         ids=["unloaded", "stalled"])
+def test_lazy_drive_sends_event_tpdos_heartbeats_and_emcys_as_a_ticked_one(
+        faults: EmulatorFaults) -> None:
+    """Frames the drive sends by itself (event TPDOs with inhibit time and event timer,
+    heartbeats, EMCYs of a limit or following-error fault) leave the lazy emulator at the
+    ticked one's instants, byte for byte."""
+    ticked, ticked_bus = frames_out(False, faults)
+    lazy, lazy_bus = frames_out(True, faults)
+    assert lazy == ticked
+    ids = {f.can_id for _, f in lazy}
+    assert {0x701, 0x181, 0x81} <= ids  # heartbeat, event TPDO1, EMCY
+    assert sum(f.can_id == 0x181 for _, f in lazy) > 50
+    assert lazy_bus.late_frames == 0
+    assert lazy_bus.drives[0].state == ticked_bus.drives[0].state
+    assert lazy_bus.drives[0].actual_steps == ticked_bus.drives[0].actual_steps
