@@ -28,6 +28,7 @@ from devices.physics.nodes import PlantNode, _info
 from devices.physics.state import (
     AdvanceCheck,
     RobotState,
+    check_rows,
     frozen,
     read_only,
     reuse_or_new,
@@ -180,15 +181,7 @@ class CatheterRobot:
         """``advance`` with ``commands[i]`` held for ``counts[i]`` steps, for each row in turn:
         the same floats as those calls one after the other, without a state per row (the
         plant node follows a drives' track this way, one row per 1 ms tick)."""
-        rows = np.asarray(commands, dtype=float)
-        if rows.ndim != 2 or rows.shape[1] != 3 or len(rows) != len(counts):
-            raise ValueError(f"commands must have shape ({len(counts)}, 3), got {rows.shape}")
-        if not np.isfinite(rows).all():
-            raise ValueError(f"actuator_command must be finite, got rows {rows.tolist()}")
-        if not (math.isfinite(dt_s) and dt_s >= 0):
-            raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
-        if any(not isinstance(n, int) or n < 0 for n in counts):
-            raise ValueError(f"counts must be integers >= 0, got {counts}")
+        rows = check_rows(commands, counts, 3, dt_s)
         pos, prev, y = self._floats_of(state)
         q, t = pos, state.time_s
         for cmd, n in zip(rows.tolist(), counts, strict=True):

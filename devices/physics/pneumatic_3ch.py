@@ -37,10 +37,12 @@ from devices.physics.state import (
     AdvanceCheck,
     RobotState,
     check_limits,
+    check_rows,
     read_only,
     reuse_or_new,
     slew_actuators,
     slew_advance,
+    slew_scalar,
     value_key,
 )
 from hil import kinematics
@@ -302,6 +304,35 @@ class Pneumatic3ChamberRobot:
                                   body_memo=memo if memo is not None else RodMemo())
         return SoftRobotState(steps, time_s, chamber=cham, actuator_handle=handle,
                               body_time_s=last, body_elongation_mm=elong, body_memo=memo)
+
+    def advance_rows(self, state: RobotState, commands: FloatArray, counts: list[int],
+                     dt_s: float) -> RobotState:
+        """``advance`` with ``commands[i]`` held for ``counts[i]`` steps, row after row (how the
+        plant node follows a drives' track): the same floats as those calls one by one. The
+        ideal actuator on the CC body slews on floats without a state per row; the others
+        take ``advance`` per row."""
+        rows = check_rows(commands, counts, 3, dt_s)
+        p = self.params
+        if not (p.actuator == "ideal" and p.body == "cc"):
+            for cmd, n in zip(rows, counts, strict=True):
+                state = self.advance(state, cmd, n, dt_s)
+            return state
+        speed, lower, upper = self._limits
+        pos = state.actuator_position.tolist()
+        q, t = pos, state.time_s
+        for cmd, n in zip(rows.tolist(), counts, strict=True):
+            if n == 1:  # ``advance``'s one-step slew, inline
+                d = self._step_sizes(dt_s)
+                q = [min(max(q[i] + min(max(cmd[i] - q[i], -d[i]), d[i]), lower[i]), upper[i])
+                     for i in range(3)]
+            elif n > 1:
+                q = [slew_scalar(q[i], cmd[i], n, speed[i] * dt_s, lower[i], upper[i])
+                     for i in range(3)]
+            t = t + n * dt_s
+        if t == state.time_s:
+            return state
+        return RobotState.trusted(actuator_position=reuse_or_new(state.actuator_position, pos, q),
+                                  time_s=t)
 
     def advance(self, state: RobotState, actuator_command: ArrayLike, n_steps: int,
                 dt_s: float) -> RobotState:

@@ -124,6 +124,22 @@ class AdvanceCheck:
         return cmd
 
 
+def check_rows(commands: ArrayLike, counts: Sequence[int], n: int, dt_s: float
+               ) -> NDArray[np.float64]:
+    """Validate an ``advance_rows`` call (rows of n commands, a count of steps per row);
+    return the rows as an (m, n) float array (ValueError naming what is wrong)."""
+    rows = np.asarray(commands, dtype=float)
+    if rows.ndim != 2 or rows.shape[1] != n or len(rows) != len(counts):
+        raise ValueError(f"commands must have shape ({len(counts)}, {n}), got {rows.shape}")
+    if not np.isfinite(rows).all():
+        raise ValueError(f"actuator_command must be finite, got rows {rows.tolist()}")
+    if not (math.isfinite(dt_s) and dt_s >= 0):
+        raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
+    if any(not isinstance(c, int) or c < 0 for c in counts):
+        raise ValueError(f"counts must be integers >= 0, got {list(counts)}")
+    return rows
+
+
 def slew_scalar(pos: float, cmd: float, n_steps: int, step: float, lo: float, hi: float
                 ) -> float:
     """``n_steps`` x (move ``pos`` towards ``cmd`` by at most ``step``, clamp to [lo, hi]).

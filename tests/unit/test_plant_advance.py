@@ -239,10 +239,10 @@ def test_one_step_path_is_bit_identical_to_the_general_one(actuator: str,
     general_model.close(general)
 
 
-@pytest.mark.parametrize("name", ["catheter", "catheter_wide_knob"])
+@pytest.mark.parametrize("name", ["catheter", "catheter_wide_knob", "ideal_cc", "native_cc"])
 def test_advance_rows_equals_advance_row_by_row(name: str) -> None:
-    """The catheter's ``advance_rows`` (how the plant node follows a drives' track) gives the
-    floats of ``advance`` called once per row, from a start outside the limits too."""
+    """``advance_rows`` (how the plant node follows a drives' track) gives the floats of
+    ``advance`` called once per row, from a start outside the limits too."""
     model = MODELS[name]()
     cmds = commands(model, 7)
     lo, hi = model.actuator_limits()  # type: ignore[attr-defined]
@@ -255,7 +255,12 @@ def test_advance_rows_equals_advance_row_by_row(name: str) -> None:
                 one = model.advance(one, row, n, DT)  # type: ignore[attr-defined]
             assert many.time_s == one.time_s
             np.testing.assert_array_equal(many.actuator_position, one.actuator_position)
-            np.testing.assert_array_equal(many.distal, one.distal)  # type: ignore[attr-defined]
+            if hasattr(one, "distal"):
+                np.testing.assert_array_equal(many.distal, one.distal)  # type: ignore
+            if getattr(one, "chamber", None) is not None:
+                for f in ("steps", "volume_mm3", "pressure_kpa"):
+                    np.testing.assert_array_equal(getattr(many.chamber, f),  # type: ignore
+                                                  getattr(one.chamber, f))  # type: ignore
     with pytest.raises(ValueError, match="finite"):
         model.advance_rows(start, np.full((1, 3), np.nan), [1], DT)  # type: ignore[attr-defined]
     with pytest.raises(ValueError, match="shape"):
