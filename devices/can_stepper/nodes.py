@@ -33,6 +33,10 @@ from hil.clock import NS_PER_S, to_ns
 from hil.messages import ActuatorCommand, ActuatorState, ActuatorTrack, PlantState, frozen_array
 from hil.node import Context, Node
 
+#: Rows a lazy emulator keeps for the plant's next read (~3 min of motion at 1 kHz). A plant
+#: read after more is a `GraphError` naming the missing ticks, not a slow run out of memory.
+MAX_TRACK_ROWS = 200_000
+
 
 class _EmulatedBus(DriveBus):
     """The emulator node's run state: the bus, what it last reported to the plant and, when
@@ -162,6 +166,8 @@ class DrivesEmulatorNode(Node):
                 bus.track_ticks.append(k)
                 bus.track_rows.append(row[0])
         bus.last_tick = max(bus.last_tick, last)
+        if len(bus.track_ticks) > MAX_TRACK_ROWS:  # nobody reads the plant: bound the memory
+            del bus.track_ticks[:-MAX_TRACK_ROWS], bus.track_rows[:-MAX_TRACK_ROWS]
         return frames
 
     def _reschedule(self, ctx: Context) -> None:

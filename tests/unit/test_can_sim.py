@@ -262,3 +262,15 @@ def test_lazy_drive_sends_event_tpdos_heartbeats_and_emcys_as_a_ticked_one(
     assert lazy_bus.late_frames == 0
     assert lazy_bus.drives[0].state == ticked_bus.drives[0].state
     assert lazy_bus.drives[0].actual_steps == ticked_bus.drives[0].actual_steps
+
+
+def test_a_track_nobody_reads_stays_bounded(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Without a plant reading the rotor track, the lazy emulator keeps at most
+    MAX_TRACK_ROWS rows (the oldest go); the drives still answer the master."""
+    from devices.can_stepper import nodes
+
+    monkeypatch.setattr(nodes, "MAX_TRACK_ROWS", 50)
+    log, bus = frames_out(True, EmulatorFaults())
+    assert 0 < len(bus.track_rows) <= 50 and len(bus.track_ticks) == len(bus.track_rows)
+    assert bus.track_ticks[-1] > 5000  # the newest rows are the ones kept
+    assert sum(f.can_id == 0x181 for _, f in log) > 50
