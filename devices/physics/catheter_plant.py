@@ -182,14 +182,15 @@ class CatheterRobot:
         the same floats as those calls one after the other, without a state per row (the
         plant node follows a drives' track this way, one row per 1 ms tick)."""
         rows = check_rows(commands, counts, 3, dt_s)
+        if not any(counts):
+            return state
         pos, prev, y = self._floats_of(state)
         q, t = pos, state.time_s
         for cmd, n in zip(rows.tolist(), counts, strict=True):
             if n:
                 q, y = self._advance_floats(q, y, cmd, n, dt_s)
                 t = t + n * dt_s
-        return state if t == state.time_s and not any(counts) else \
-            self._state_of(state, pos, prev, q, y, t)
+        return self._state_of(state, pos, prev, q, y, t)
 
     def _floats_of(self, state: RobotState
                    ) -> tuple[list[float], FloatArray | None, list[float]]:

@@ -159,7 +159,6 @@ class PlantNode(Node):
             for k, n in zip(used, counts, strict=True):
                 state = advance_model(self.model, state, rows[k], n, self.dt_s)
             run.model_state = state
-        run.target = rows[i]
 
     def _on_setpoint(self, ctx: Context, msg: Message) -> None:
         self.advance(ctx)  # steps up to now still use the previous set-point

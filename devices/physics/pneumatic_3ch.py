@@ -312,6 +312,8 @@ class Pneumatic3ChamberRobot:
         ideal actuator on the CC body slews on floats without a state per row; the others
         take ``advance`` per row."""
         rows = check_rows(commands, counts, 3, dt_s)
+        if not any(counts):
+            return state
         p = self.params
         if not (p.actuator == "ideal" and p.body == "cc"):
             for cmd, n in zip(rows, counts, strict=True):
@@ -329,8 +331,6 @@ class Pneumatic3ChamberRobot:
                 q = [slew_scalar(q[i], cmd[i], n, speed[i] * dt_s, lower[i], upper[i])
                      for i in range(3)]
             t = t + n * dt_s
-        if t == state.time_s:
-            return state
         return RobotState.trusted(actuator_position=reuse_or_new(state.actuator_position, pos, q),
                                   time_s=t)
 
