@@ -3,6 +3,8 @@ hybrid controller with the spline map), not its figures (those are in the scenar
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from hil.clock import SimClock
@@ -12,7 +14,8 @@ from hil.scenario.assemble import RECORDER, assemble
 from hil.scenario.loader import load
 
 
-def test_quick_run_fuses_every_estimator_and_switches_to_hybrid() -> None:
+def test_quick_run_fuses_every_estimator_and_switches_to_hybrid(
+        stepper_limits: Callable[..., None]) -> None:
     sc = load("ch6-elephant", quick=True)
     assert sc.feedback == "gtsam.pose" and sc.reference.approach_s > 0
     assembly = assemble(sc)
@@ -25,9 +28,7 @@ def test_quick_run_fuses_every_estimator_and_switches_to_hybrid() -> None:
         assert np.isfinite(scores[name]["position_rmse_mm"]), name
     ctl = rt.contexts["controller"].state
     assert ctl["compensating"] and ctl["spline_fitted"]  # CC first, hybrid from cycle 2
-    cmds = np.column_stack([table[f"cmd.position[{i}]"] for i in range(3)])
-    assert np.all((cmds >= 0.0) & (cmds <= 1500.0))
-    assert np.all(np.abs(np.diff(cmds, axis=0)) <= 50.0 + 1e-9)
+    stepper_limits(table, 50.0, 1500.0, 1000.0)
     metrics = assembly.task.metrics(table, assembly.task_params, sc.metrics, assembly.path_mm,
                                     assembly.closed)
     for key in ("cycle1.tracking_error_mean_mm", "cycle3.tracking_error_mean_mm",

@@ -3,6 +3,8 @@ plant with EM feedback runs CC and hybrid at the same Kp within the steppers' li
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import pytest
 
@@ -22,14 +24,12 @@ def test_every_kp_is_a_cc_and_hybrid_pair(name: str) -> None:
     assert kps == {(kp, mode) for kp in (0.05, 0.06, 0.08, 0.10) for mode in (True, False)}
 
 
-def test_short_closed_loop_cc_and_hybrid() -> None:
+def test_short_closed_loop_cc_and_hybrid(stepper_limits: Callable[..., None]) -> None:
     sc = load("ch6-hybrid-pentagram", QUICK)
     runs = {"": sc, "cc": sc.variants["cc"]}
     results = {n: run_scenario(s) for n, s in runs.items()}
     for r in results.values():
-        cmds = np.column_stack([r.table[f"cmd.position[{i}]"] for i in range(3)])
-        assert np.all(cmds >= 0.0) and np.all(cmds <= 1500.0)
-        assert np.all(np.abs(np.diff(cmds, axis=0)) <= 50.0 + 1e-9)
+        stepper_limits(r.table, 50.0, 1500.0, 1000.0)
         assert np.isfinite(r.metrics["tracking_error_mean_mm"])
     rows = kp_rows({n: (runs[n], r.metrics) for n, r in results.items()})
     assert [kp for kp, _, _ in rows] == [0.08]
