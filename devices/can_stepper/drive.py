@@ -632,8 +632,9 @@ class Drive(SdoServer):
         """Earliest time an `advance` could return a frame (EMCY, heartbeat, event TPDO), if no
         frame arrives before: ``t_s`` means at the next motion tick. For a moving drive, a
         following-error fault needs the error beyond 0x6065 for 0x6066 ms, so none can come
-        sooner than that timeout while no error runs; a software limit or a running error is
-        checked at every tick. A lazy emulator advances the drive unseen until then."""
+        sooner than that timeout while no error runs, nor before a running error has lasted it
+        (one sub-step early: the error time is a float sum); a software limit is checked at
+        every tick. A lazy emulator advances the drive unseen until then."""
         if not self._booted:
             return math.inf
         if self._quiet or self._pending_emcy:
@@ -645,9 +646,9 @@ class Drive(SdoServer):
                 due = min(due, last + inhibit_s, last + timer_ms / 1000.0 if timer_ms > 0
                           else math.inf)
         if self.state is State.OPERATION_ENABLED:
-            if self._fe_s > 0.0 or self._lim_lo != self._lim_hi:
+            if self._lim_lo != self._lim_hi:
                 return self.t_s
-            due = min(due, self.t_s + self._fe_timeout_ms / 1000.0 - MAX_SUBSTEP_S)
+            due = min(due, self.t_s + self._fe_timeout_ms / 1000.0 - self._fe_s - MAX_SUBSTEP_S)
         return max(due, self.t_s)
 
     def _substep(self, dt: float) -> None:
