@@ -16,9 +16,11 @@ What goes in and out (Eq. 4.5, §4.2.3.1):
 A control step is taken when an image sampled at least ``settle_s`` after the last command
 has arrived (quasi-static: §4.3.2 captures "after the equilibrium is reached"); between steps
 the command is held and re-sent at each target tick. After each step the executed sample
-``x = [u(k-1), dz(k-1)]`` (dz measured by the camera), ``y = du(k-1)`` (as applied) updates the
-local models (Algorithm 2) when it passes the Eq. 4.12 filter and ``online`` is on (a step
-that executed nothing, inside ``deadband_px``, teaches nothing and is skipped).
+``x = [u(k-1), dz(k-1)]`` (dz measured by the camera: from the estimate's ``z_chain_px`` when
+it has one, so that an anchored estimator's drift corrections are not learned as motion),
+``y = du(k-1)`` (as applied) updates the local models (Algorithm 2) when it passes the Eq. 4.12
+filter and ``online`` is on (a step that executed nothing, inside ``deadband_px``, teaches
+nothing and is skipped).
 
 Pre-training (§4.3.2): ``mode = "explore"`` makes the same node a random explorer that keeps
 its samples. §4.3.2 explores with "a uniformly distributed actuation input set", so the default
@@ -143,6 +145,8 @@ class LgprState:
     t_command_s: float = -math.inf
     z: np.ndarray | None = None
     """Feature position (px) at the last step."""
+    moved: np.ndarray | None = None
+    """The estimator's cumulative motion (px) at the last step (`LgprNode._step`)."""
     u_before: np.ndarray | None = None
     du: np.ndarray | None = None
     """u before the last step's command and the increment applied there."""
@@ -192,14 +196,19 @@ class LgprNode(Node):
         z_px = getattr(fb, "z_px", None)
         if fb is not None and z_px is not None and fb.t_sample_s >= s.t_command_s + \
                 self.params.settle_s - 1e-9:
+            chain = getattr(fb, "z_chain_px", None)
             self._step(ctx, s, np.asarray(self.params.feature_start_px) + np.asarray(z_px),
-                       np.asarray(msg.pixel_uv, dtype=float))
+                       np.asarray(msg.pixel_uv, dtype=float),
+                       np.asarray(z_px if chain is None else chain, dtype=float))
         ctx.emit("command", ActuatorCommand(t_sample_s=ctx.time_s, position=frozen_array(s.u)))
 
-    def _step(self, ctx: Context, s: LgprState, z: np.ndarray, target: np.ndarray) -> None:
+    def _step(self, ctx: Context, s: LgprState, z: np.ndarray, target: np.ndarray,
+              moved: np.ndarray) -> None:
+        """One step at feature position ``z`` (px); ``moved`` (px): the estimator's cumulative
+        motion that the samples learn from (its ``z_chain_px``, else ``z_px``)."""
         p = self.params
         if s.z is not None and s.du is not None and s.u_before is not None and np.any(s.du):
-            x, y = np.concatenate([s.u_before, z - s.z]), s.du.copy()
+            x, y = np.concatenate([s.u_before, moved - s.moved]), s.du.copy()
             if not nonredundant_mask(s.u_before, p.zero_tol_steps)[0]:
                 s.filtered += 1  # Eq. 4.12: a redundant configuration teaches nothing
             elif p.mode == "explore":
@@ -220,13 +229,13 @@ class LgprNode(Node):
             dz = target - z
             norm = float(np.linalg.norm(dz))
             if norm <= p.deadband_px:
-                s.u_before, s.du, s.z = s.u.copy(), np.zeros_like(s.u), z.copy()
+                s.u_before, s.du, s.z, s.moved = s.u.copy(), np.zeros_like(s.u), z.copy(), moved
                 return  # on target: hold (nothing executed, nothing to learn)
             if norm > p.max_dz_px:
                 dz = dz * (p.max_dz_px / norm)
             du = s.lgpr.predict(np.concatenate([s.u, dz]))
             u_next = self.limit(s.u, du)
-        s.u_before, s.du, s.z = s.u.copy(), u_next - s.u, z.copy()
+        s.u_before, s.du, s.z, s.moved = s.u.copy(), u_next - s.u, z.copy(), moved
         s.u, s.t_command_s = u_next, ctx.time_s
 
 

@@ -22,6 +22,17 @@ another motion than the feature's, and the loop would drift by that difference e
 ``subpixel = true`` refines each arg max by a parabola through its neighbours (off by default:
 Eq. 4.7 as printed).
 
+``anchor = true`` (not the thesis's: Eq. 4.7 chains frame to frame) keeps the first frame's
+block, which is the tracked feature itself, and looks for it again in every processed frame
+within ``search_px`` of where ``z_px`` puts it. Where it is found (``TM_CCOEFF_NORMED`` >=
+``anchor_coherence``, a peak inside the search window: the zero-mean score, unlike
+``TM_CCORR_NORMED``, falls well below 1 on another place or a rotated view), ``z_px`` becomes
+that block's offset from its start, whole pixels, and the chained matches' drift is gone; the
+step's ``dz_px`` carries the correction, so that ``z_px`` stays the sum of the steps, and
+``z_chain_px`` keeps the chained matches' own sum. Where it is not found near there (a snap
+beyond the search window) it is looked for in the whole image; where it is not found at all
+(the feature near the border, the view turned or scaled too far) the chain goes on.
+
 Covariance (from beta only, never truth): per axis ``1/12 px^2`` (whole-pixel arg max; 0.01
 px^2 refined) plus
 ``var_per_incoherence_px2 · (1 - beta)``, a heuristic map from incoherence to uncertainty
@@ -58,7 +69,9 @@ class Motion2dEstimate(Message):
     since the first frame; ``beta``: coherence of the match in [0, 1] (NaN if not from a camera
     match); ``cov_px2``: covariance of ``dz_px`` (2, 2). ``box_px``: where the tracked block
     was found in the new frame, (u, v, width, height) px of its top-left corner and size, for
-    display (None when not from a camera match; not a trace column).
+    display (None when not from a camera match; not a trace column). ``z_chain_px``: with an
+    anchored ``z_px``, the cumulative of the frame-to-frame matches alone (their motion, free of
+    the anchor's corrections: what a learner of motions should see); None = ``z_px``.
     """
 
     t_previous_s: float
@@ -67,6 +80,7 @@ class Motion2dEstimate(Message):
     z_px: FloatArray
     cov_px2: FloatArray
     box_px: FloatArray | None = None
+    z_chain_px: FloatArray | None = None
 
     trace_exclude: ClassVar[tuple[str, ...]] = ("box_px",)
 
@@ -116,6 +130,33 @@ def match_block(previous: U8, current: U8, top_left: tuple[int, int], template_p
     return dz, float(beta)
 
 
+def find_block(block: U8, current: U8, near: tuple[int, int] | None, search_px: int,
+               min_score: float) -> tuple[int, int] | None:
+    """Top-left (u, v) of ``block`` in ``current`` within ``search_px`` of ``near`` (None:
+    anywhere in the image), or None if it is not found there.
+
+    Found means a ``TM_CCOEFF_NORMED`` peak >= ``min_score`` that is not on the edge of the
+    searched window (there the best place may lie outside it), with the whole window of at
+    least one step each way inside the image.
+    """
+    h, w = current.shape[:2]
+    t = block.shape[0]
+    if near is None:
+        us, vs, ue, ve = 0, 0, w, h
+    else:
+        us, vs = max(near[0] - search_px, 0), max(near[1] - search_px, 0)
+        ue, ve = min(near[0] + t + search_px, w), min(near[1] + t + search_px, h)
+    if ue - us < t + 2 or ve - vs < t + 2:
+        return None
+    response = cv2.matchTemplate(current[vs:ve, us:ue], block, cv2.TM_CCOEFF_NORMED)
+    _, score, _, (x, y) = cv2.minMaxLoc(response)
+    if not (math.isfinite(score) and score >= min_score):
+        return None
+    if not (0 < x < response.shape[1] - 1 and 0 < y < response.shape[0] - 1):
+        return None
+    return us + x, vs + y
+
+
 @dataclass(frozen=True)
 class MotionScoring:
     """How a 2-D motion estimator is scored against the true image motion (never used to
@@ -157,12 +198,21 @@ class TemplateMotionParams(MotionScoring):
     subpixel: bool = False
     """Refine each match to a fraction of a pixel (a parabola through the response's peak);
     off = whole pixels (Eq. 4.7, as the thesis), whose rounding accumulates in ``z_px``."""
+    anchor: bool = False
+    """Re-anchor ``z_px`` on the first frame's block wherever it is found again (see the
+    module docstring); off = the thesis's chain of frame-to-frame matches."""
+    anchor_coherence: float = 0.8
+    """Smallest ``TM_CCOEFF_NORMED`` score at which the first block counts as found. On
+    ch4-infinity's LEGO frames the blocks found at >= 0.8 lay within 1 px of the true feature
+    in 95 % of the frames (at >= 0.7: 3 px), measured once against the trace's truth."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.template_px < 8 or self.search_px < 1:
             raise ValueError(f"template_px must be >= 8 and search_px >= 1, got "
                              f"{self.template_px}, {self.search_px}")
+        if not 0 < self.anchor_coherence < 1:
+            raise ValueError(f"anchor_coherence must be in (0, 1), got {self.anchor_coherence}")
         for name in ("min_interval_s", "latency_s", "var_per_incoherence_px2"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
@@ -175,6 +225,10 @@ class _Track:
     t_previous_s: float = math.nan
     top_left: tuple[int, int] = (0, 0)
     z_px: FloatArray = field(default_factory=lambda: np.zeros(2))
+    origin: U8 | None = None  # the first frame's block (anchor = true)
+    origin_top_left: tuple[int, int] = (0, 0)
+    anchored: int = 0  # processed frames whose z_px came from the first block
+    z_chain_px: FloatArray = field(default_factory=lambda: np.zeros(2))
 
 
 class TemplateMotionNode(Node):
@@ -202,13 +256,28 @@ class TemplateMotionNode(Node):
         gray = to_gray(msg.image)
         if s.previous is None:
             s.previous, s.t_previous_s, s.top_left = gray, msg.t_sample_s, self._centred(gray)
+            if p.anchor:
+                (u, v), t = s.top_left, p.template_px
+                s.origin, s.origin_top_left = gray[v:v + t, u:u + t].copy(), s.top_left
             return
         if msg.t_sample_s - s.t_previous_s < p.min_interval_s - 1e-9:
             return
         dz, beta = match_block(s.previous, gray, s.top_left, p.template_px, p.search_px,
                                p.subpixel)
-        s.z_px = s.z_px + dz
         u, v = s.top_left[0] + round(dz[0]), s.top_left[1] + round(dz[1])
+        if s.origin is not None:
+            s.z_chain_px = s.z_chain_px + dz
+            u0, v0 = s.origin_top_left
+            z = s.z_px + dz
+            found = find_block(s.origin, gray, (u0 + round(z[0]), v0 + round(z[1])),
+                               p.search_px, p.anchor_coherence)
+            if found is None:  # lost (a snap beyond the search window): look everywhere
+                found = find_block(s.origin, gray, None, p.search_px, p.anchor_coherence)
+            if found is not None:
+                u, v = found
+                dz = np.array([u - u0, v - v0], dtype=float) - s.z_px
+                s.anchored += 1
+        s.z_px = s.z_px + dz
         box = frozen_array([u, v, p.template_px, p.template_px])
         h, w = gray.shape
         margin = p.search_px
@@ -218,7 +287,9 @@ class TemplateMotionNode(Node):
         var = quantisation + p.var_per_incoherence_px2 * max(1.0 - beta, 0.0)
         est = Motion2dEstimate(t_sample_s=msg.t_sample_s, t_previous_s=s.t_previous_s,
                                dz_px=frozen_array(dz), beta=beta, z_px=frozen_array(s.z_px),
-                               cov_px2=frozen_array(np.eye(2) * var), box_px=box)
+                               cov_px2=frozen_array(np.eye(2) * var), box_px=box,
+                               z_chain_px=None if s.origin is None
+                               else frozen_array(s.z_chain_px))
         s.previous, s.t_previous_s, s.top_left = gray, msg.t_sample_s, (u, v)
         if p.latency_s > 0:
             ctx.schedule(p.latency_s, lambda c: c.emit("motion", est))

@@ -199,3 +199,24 @@ def test_waypoint_exploration_covers_the_configuration_space() -> None:
         reach[walk] = np.percentile(us_arr.max(axis=1), 90)
     assert reach["waypoints"] > 300.0  # most of the range, often
     assert reach["steps"] < reach["waypoints"]
+
+
+def test_explore_samples_learn_the_chained_motion_not_the_anchor_correction() -> None:
+    """An anchored estimate's z_px jumps by the drift it corrects; the samples take dz from
+    z_chain_px (the matches' own motion), the feature position from z_px."""
+    from types import SimpleNamespace
+
+    from controllers.lgpr_controller import LgprState
+
+    params = LgprParams(mode="explore", explore_samples=10, max_step=(50.0, 50.0, 50.0))
+    node = LgprNode("controller", params, None, np.zeros(3), np.zeros(3), np.full(3, 1500.0))
+    s = LgprState(u=np.zeros(3), lgpr=None, rng=np.random.default_rng(2))
+    steps = [(np.array([0.0, 0.0]), np.array([0.0, 0.0])),
+             (np.array([3.0, 1.0]), np.array([13.0, 1.0])),  # z_px: a 10 px correction
+             (np.array([5.0, 4.0]), np.array([15.0, 4.0]))]
+    ctx = SimpleNamespace(time_s=0.0)
+    for chain, z in steps:
+        node._step(ctx, s, np.array([200.0, 200.0]) + z, np.zeros(2), chain)  # type: ignore[arg-type]
+    learned = np.array(s.samples_x)[:, 3:]
+    np.testing.assert_allclose(learned, [[3.0, 1.0], [2.0, 3.0]])
+    np.testing.assert_allclose(s.z, [215.0, 204.0])

@@ -172,3 +172,50 @@ def test_subpixel_tracking_does_not_accumulate_the_rounding() -> None:
     # the covariance's rounding term: 1/12 px^2 for whole pixels, 0.01 px^2 refined
     assert quantisation[False] == pytest.approx(1.0 / 12.0, abs=1e-9)
     assert quantisation[True] == pytest.approx(0.01, abs=1e-9)
+
+
+def _track(frames: list[np.ndarray], **params: object) -> tuple[list[object], object]:
+    """Run a TemplateMotionNode over grey frames 0.1 s apart: its estimates and state."""
+    from devices.camera.messages import CameraFrame
+    from fusion.template_motion import TemplateMotionNode
+
+    node = TemplateMotionNode("t", TemplateMotionParams(latency_s=0.0, **params))  # type: ignore[arg-type]
+    ctx = _Ctx(node)
+    for k, img in enumerate(frames):
+        node._on_frame(ctx, CameraFrame(t_sample_s=0.1 * k, image=img,  # type: ignore[arg-type]
+                                        frame_counter=k))
+    return ctx.out, ctx.state
+
+
+def test_find_block_finds_the_block_and_refuses_what_it_cannot_see() -> None:
+    from fusion.template_motion import find_block
+
+    tex = _texture(7, 400)
+    block = tex[150:250, 150:250]
+    moved = _shifted(tex, 13.0, -6.0)
+    assert find_block(block, moved, (150, 150), 30, 0.8) == (163, 144)
+    assert find_block(block, moved, None, 30, 0.8) == (163, 144)  # the whole image
+    assert find_block(block, moved, (150, 150), 10, 0.8) is None  # beyond the window: an edge peak
+    other = _texture(8, 400)
+    assert find_block(block, other, None, 30, 0.8) is None  # not in this image
+
+
+def test_anchor_removes_the_chain_rounding_and_finds_the_feature_after_a_snap() -> None:
+    """0.4 px per frame for 20 frames, then a 60 px snap, then still: the chain rounds every
+    step to 0 and loses the snap (beyond search_px); the anchor sees the first block again
+    and ends on the true 68 px, while z_chain_px keeps the chain's own sum."""
+    tex = _texture(6, 500)
+    shifts = [0.4 * k for k in range(21)] + [68.0, 68.0]
+    frames = [_shifted(tex, s, 0.0)[50:450, 50:450] for s in shifts]
+    chain, _ = _track(frames, template_px=100, search_px=20)
+    anchored, state = _track(frames, template_px=100, search_px=20, anchor=True)
+    assert abs(chain[-1].z_px[0] - 68.0) > 20  # type: ignore[attr-defined]
+    np.testing.assert_allclose(anchored[-1].z_px, [68.0, 0.0], atol=1.0)  # type: ignore[attr-defined]
+    for k, est in enumerate(anchored, start=1):  # every step within a pixel of the truth
+        assert abs(est.z_px[0] - shifts[k]) <= 1.0, k  # type: ignore[attr-defined]
+    np.testing.assert_allclose(np.sum([e.dz_px for e in anchored], axis=0),  # type: ignore[attr-defined]
+                               anchored[-1].z_px, atol=1e-9)  # type: ignore[attr-defined]
+    assert anchored[-1].z_chain_px is not None and chain[-1].z_chain_px is None  # type: ignore[attr-defined]
+    assert state.anchored == len(anchored)  # type: ignore[attr-defined]
+    with pytest.raises(ValueError, match="anchor_coherence"):
+        TemplateMotionParams(anchor_coherence=1.0)
