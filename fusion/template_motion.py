@@ -30,8 +30,10 @@ within ``search_px`` of where ``z_px`` puts it. Where it is found (``TM_CCOEFF_N
 that block's offset from its start, whole pixels, and the chained matches' drift is gone; the
 step's ``dz_px`` carries the correction, so that ``z_px`` stays the sum of the steps, and
 ``z_chain_px`` keeps the chained matches' own sum. Where it is not found near there (a snap
-beyond the search window) it is looked for in the whole image; where it is not found at all
-(the feature near the border, the view turned or scaled too far) the chain goes on.
+beyond the search window) it is looked for in the whole image (~2 ms on a 400 x 400 frame,
+against ~0.4 ms near); where it is not found at all (the feature near the border, the view
+turned or scaled too far) the chain goes on. ``cov_px2`` stays that of the match: a step that
+carries a correction is not described by it (no consumer of an anchored estimate fuses it).
 
 Covariance (from beta only, never truth): per axis ``1/12 px^2`` (whole-pixel arg max; 0.01
 px^2 refined) plus
