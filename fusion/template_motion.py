@@ -83,8 +83,10 @@ class Motion2dEstimate(Message):
     cov_px2: FloatArray
     box_px: FloatArray | None = None
     z_chain_px: FloatArray | None = None
+    anchored: bool = False
+    """True when ``z_px`` came from finding the first block again (``anchor = true``)."""
 
-    trace_exclude: ClassVar[tuple[str, ...]] = ("box_px",)
+    trace_exclude: ClassVar[tuple[str, ...]] = ("box_px", "anchored")
 
 
 def to_gray(image: U8) -> U8:
@@ -267,6 +269,7 @@ class TemplateMotionNode(Node):
         dz, beta = match_block(s.previous, gray, s.top_left, p.template_px, p.search_px,
                                p.subpixel)
         u, v = s.top_left[0] + round(dz[0]), s.top_left[1] + round(dz[1])
+        anchored = False
         if s.origin is not None:
             s.z_chain_px = s.z_chain_px + dz
             u0, v0 = s.origin_top_left
@@ -279,6 +282,7 @@ class TemplateMotionNode(Node):
                 u, v = found
                 dz = np.array([u - u0, v - v0], dtype=float) - s.z_px
                 s.anchored += 1
+                anchored = True
         s.z_px = s.z_px + dz
         box = frozen_array([u, v, p.template_px, p.template_px])
         h, w = gray.shape
@@ -291,7 +295,7 @@ class TemplateMotionNode(Node):
                                dz_px=frozen_array(dz), beta=beta, z_px=frozen_array(s.z_px),
                                cov_px2=frozen_array(np.eye(2) * var), box_px=box,
                                z_chain_px=None if s.origin is None
-                               else frozen_array(s.z_chain_px))
+                               else frozen_array(s.z_chain_px), anchored=anchored)
         s.previous, s.t_previous_s, s.top_left = gray, msg.t_sample_s, (u, v)
         if p.latency_s > 0:
             ctx.schedule(p.latency_s, lambda c: c.emit("motion", est))
@@ -313,7 +317,13 @@ class TemplateMotion(Estimator):
 
     @classmethod
     def metrics(cls, name: str, params: Any, run: Any) -> dict[str, float | int | str]:
-        """Accumulated image-space error of ``z_px`` against the true image motion."""
+        """Accumulated image-space error of ``z_px`` against the true image motion; with
+        ``anchor``, the fraction of processed frames whose ``z_px`` came from the first block."""
         from fusion.motion_fusion import score_run
 
-        return score_run(run, f"{name}.motion", params)
+        out: dict[str, float | int | str] = dict(score_run(run, f"{name}.motion", params))
+        if params.anchor:
+            msgs = [m for m in run.messages(f"{name}.motion") if isinstance(m, Motion2dEstimate)]
+            out["anchored_fraction"] = float(np.mean([m.anchored for m in msgs])) if msgs \
+                else float("nan")
+        return out

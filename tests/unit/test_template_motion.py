@@ -217,5 +217,6 @@ def test_anchor_removes_the_chain_rounding_and_finds_the_feature_after_a_snap() 
                                anchored[-1].z_px, atol=1e-9)  # type: ignore[attr-defined]
     assert anchored[-1].z_chain_px is not None and chain[-1].z_chain_px is None  # type: ignore[attr-defined]
     assert state.anchored == len(anchored)  # type: ignore[attr-defined]
+    assert all(e.anchored for e in anchored) and not any(e.anchored for e in chain)  # type: ignore[attr-defined]
     with pytest.raises(ValueError, match="anchor_coherence"):
         TemplateMotionParams(anchor_coherence=1.0)
