@@ -231,7 +231,6 @@ class _Track:
     z_px: FloatArray = field(default_factory=lambda: np.zeros(2))
     origin: U8 | None = None  # the first frame's block (anchor = true)
     origin_top_left: tuple[int, int] = (0, 0)
-    anchored: int = 0  # processed frames whose z_px came from the first block
     z_chain_px: FloatArray = field(default_factory=lambda: np.zeros(2))
 
 
@@ -281,7 +280,6 @@ class TemplateMotionNode(Node):
             if found is not None:
                 u, v = found
                 dz = np.array([u - u0, v - v0], dtype=float) - s.z_px
-                s.anchored += 1
                 anchored = True
         s.z_px = s.z_px + dz
         box = frozen_array([u, v, p.template_px, p.template_px])

@@ -319,17 +319,16 @@ class Pneumatic3ChamberRobot:
             for cmd, n in zip(rows, counts, strict=True):
                 state = self.advance(state, cmd, n, dt_s)
             return state
-        speed, lower, upper = self._limits
+        _, lower, upper = self._limits
+        d = self._step_sizes(dt_s)  # max_actuator_speed * dt_s per stepper
         pos = state.actuator_position.tolist()
         q, t = pos, state.time_s
         for cmd, n in zip(rows.tolist(), counts, strict=True):
             if n == 1:  # ``advance``'s one-step slew, inline
-                d = self._step_sizes(dt_s)
                 q = [min(max(q[i] + min(max(cmd[i] - q[i], -d[i]), d[i]), lower[i]), upper[i])
                      for i in range(3)]
             elif n > 1:
-                q = [slew_scalar(q[i], cmd[i], n, speed[i] * dt_s, lower[i], upper[i])
-                     for i in range(3)]
+                q = [slew_scalar(q[i], cmd[i], n, d[i], lower[i], upper[i]) for i in range(3)]
             t = t + n * dt_s
         return RobotState.trusted(actuator_position=reuse_or_new(state.actuator_position, pos, q),
                                   time_s=t)

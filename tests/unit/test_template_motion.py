@@ -208,7 +208,7 @@ def test_anchor_removes_the_chain_rounding_and_finds_the_feature_after_a_snap() 
     shifts = [0.4 * k for k in range(21)] + [68.0, 68.0]
     frames = [_shifted(tex, s, 0.0)[50:450, 50:450] for s in shifts]
     chain, _ = _track(frames, template_px=100, search_px=20)
-    anchored, state = _track(frames, template_px=100, search_px=20, anchor=True)
+    anchored, _ = _track(frames, template_px=100, search_px=20, anchor=True)
     assert abs(chain[-1].z_px[0] - 68.0) > 20  # type: ignore[attr-defined]
     np.testing.assert_allclose(anchored[-1].z_px, [68.0, 0.0], atol=1.0)  # type: ignore[attr-defined]
     for k, est in enumerate(anchored, start=1):  # every step within a pixel of the truth
@@ -216,7 +216,7 @@ def test_anchor_removes_the_chain_rounding_and_finds_the_feature_after_a_snap() 
     np.testing.assert_allclose(np.sum([e.dz_px for e in anchored], axis=0),  # type: ignore[attr-defined]
                                anchored[-1].z_px, atol=1e-9)  # type: ignore[attr-defined]
     assert anchored[-1].z_chain_px is not None and chain[-1].z_chain_px is None  # type: ignore[attr-defined]
-    assert state.anchored == len(anchored)  # type: ignore[attr-defined]
+    assert sum(e.anchored for e in anchored) == len(anchored)  # type: ignore[attr-defined]
     assert all(e.anchored for e in anchored) and not any(e.anchored for e in chain)  # type: ignore[attr-defined]
     with pytest.raises(ValueError, match="anchor_coherence"):
         TemplateMotionParams(anchor_coherence=1.0)
