@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from typing import Any
 
 import numpy as np
@@ -32,6 +33,7 @@ class ReferenceNode(Node):
         seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
         self._walk = pts
         self._s = np.concatenate([[0.0], np.cumsum(seg)])
+        self._s_list: list[float] = self._s.tolist()  # bisect on floats: no numpy per call
         self.declare_output("target", Target)
         self.declare_periodic(1.0 / spec.rate_hz, self._tick)
 
@@ -45,20 +47,21 @@ class ReferenceNode(Node):
             t_walk = min(t_s, spec.approach_s + spec.cycles * spec.period_s)
             cycle = min(max(int((t_walk - spec.approach_s) // spec.period_s), 0),
                         spec.cycles - 1)
-            s = (t_walk / spec.period_s - int(t_walk // spec.period_s)) * self._s[-1]
+            s = (t_walk / spec.period_s - int(t_walk // spec.period_s)) * self._s_list[-1]
             pos, index = self._point(s)
             return pos, index, cycle
         cycle = int(t_s // spec.period_s)
         if cycle >= spec.cycles:
             return self._walk[-1], n - 1 if not self.closed else 0, spec.cycles - 1
-        s = (t_s / spec.period_s - cycle) * self._s[-1]
+        s = (t_s / spec.period_s - cycle) * self._s_list[-1]
         pos, index = self._point(s)
         return pos, index, cycle
 
     def _point(self, s: float) -> tuple[NDArray[np.float64], int]:
         """(position (3,) mm, path index) at arc length ``s`` mm along the walk."""
-        i = int(np.clip(np.searchsorted(self._s, s, side="right") - 1, 0, len(self._s) - 2))
-        f = (s - self._s[i]) / max(self._s[i + 1] - self._s[i], 1e-12)
+        arc = self._s_list
+        i = min(max(bisect_right(arc, s) - 1, 0), len(arc) - 2)
+        f = (s - arc[i]) / max(arc[i + 1] - arc[i], 1e-12)
         return self._walk[i] * (1 - f) + self._walk[i + 1] * f, i % len(self.path_mm)
 
     def _tick(self, ctx: Context) -> None:
