@@ -102,9 +102,10 @@ def test_orb_tries_the_strict_fast_threshold_first_and_falls_back_in_dim_light()
     np.testing.assert_array_equal(off(bright).uv_px, plain(20, bright))
 
 
-def _frames(n: int, dark: range = range(0)) -> list[tuple[np.ndarray, np.ndarray]]:
+def _frames(n: int, dark: range = range(0), noise_seed: int = 1,
+            ) -> list[tuple[np.ndarray, np.ndarray]]:
     scene = CameraScene("lego", robot_length_mm=ROBOT_LENGTH_MM)
-    rng = np.random.default_rng(1)
+    rng = np.random.default_rng(noise_seed)
     out = []
     for k in range(n):
         p, rot = circle_pose(k / 30.0)
@@ -117,10 +118,12 @@ def _frames(n: int, dark: range = range(0)) -> list[tuple[np.ndarray, np.ndarray
     return out
 
 
-def test_vo_recovers_the_trajectory_within_its_covariance() -> None:
+def _scored_run(noise_seed: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """One run on the circle: errors (n, 3) mm and stated covariances (n, 3, 3) mm² of the
+    frames after the alignment, and the Sim(3)'s scale."""
     tracker = Tracker(K_NOMINAL, 400, 400)
     truth, centres, covs = [], [], []
-    for p, img in _frames(210):
+    for p, img in _frames(210, noise_seed=noise_seed):
         res = tracker.process(img)
         if res.state == TRACKING:
             assert res.centre is not None and res.centre_cov is not None
@@ -132,17 +135,31 @@ def test_vo_recovers_the_trajectory_within_its_covariance() -> None:
     # the first 90 tracked frames align the SLAM frame (as the node does), the rest is scored
     fit = fit_alignment(centres[:90], truth[:90])
     sim = fit.transform
-    assert sim.scale == pytest.approx(150.0, rel=0.15)  # map unit: the first view's distance
     map_var = smooth_variance(sim.apply(centres[:90]) - truth[:90])
     err = sim.apply(centres[90:]) - truth[90:]
     cov = np.array([sim.scale ** 2 * sim.rotation @ c @ sim.rotation.T + np.eye(3) * map_var
                     + fit.position_cov(p) for c, p in zip(covs[90:], sim.apply(centres[90:]),
                                                            strict=True)])
-    rmse = float(np.sqrt(np.mean(np.sum(err ** 2, axis=1))))
-    assert rmse < 1.5, rmse
+    return err, cov, sim.scale
+
+
+def test_vo_recovers_the_trajectory_within_its_covariance() -> None:
+    """Consistency is a statistical claim, so it is tested as one: over several independent
+    runs (sensor-noise seeds) pooled, as a Monte-Carlo NEES test does. One run's errors are
+    a slow map drift, so its ~120 frames are a handful of independent samples: single runs
+    (seeds 1-6) put 68-100 % of their frames inside the 99 % bound."""
+    errs, covs = [], []
+    for noise_seed in (1, 2, 3, 4):
+        err, cov, scale = _scored_run(noise_seed)
+        assert scale == pytest.approx(150.0, rel=0.15)  # map unit: the first view's distance
+        rmse = float(np.sqrt(np.mean(np.sum(err ** 2, axis=1))))
+        assert rmse < 1.5, (noise_seed, rmse)
+        errs.append(err)
+        covs.append(cov)
+    err, cov = np.concatenate(errs), np.concatenate(covs)
     nees = np.einsum("ni,nij,nj->n", err, np.linalg.inv(cov), err)
     inside = np.mean(nees < chi2.ppf(0.99, 3))
-    assert inside > 0.8, (inside, rmse, np.sqrt(np.mean(cov[:, [0, 1, 2], [0, 1, 2]])))
+    assert inside > 0.8, (inside, np.sqrt(np.mean(cov[:, [0, 1, 2], [0, 1, 2]])))
 
 
 def test_black_frames_lose_track_and_relocalise_afterwards() -> None:
