@@ -28,11 +28,13 @@ def draw_sensor(canvas: Canvas, tap: Tap, msg: EmSensorPose) -> None:
                                         level="WARN" if bad else "INFO"))
     if bad or not np.all(np.isfinite(msg.position_mm)):
         return
+    canvas.scalar(f"metrics/em/{sensor}/rms_error_mm", msg.rms_error_mm)
+    if not canvas.scene_due(entity):
+        return
     w, x, y, z = np.asarray(msg.quaternion_wxyz, dtype=float)
     canvas.rec.log(entity, rr.Transform3D(translation=msg.position_mm,
                                           quaternion=rr.Quaternion(xyzw=[x, y, z, w])),
                    rr.Points3D([[0.0, 0.0, 0.0]], radii=0.7, colors=[(255, 200, 0)]))
-    canvas.scalar(f"metrics/em/{sensor}/rms_error_mm", msg.rms_error_mm)
 
 
 DRAWINGS = Drawings(messages={EmSensorPose: draw_sensor})

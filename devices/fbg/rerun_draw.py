@@ -45,11 +45,13 @@ def draw_peaks(canvas: Canvas, tap: Tap, msg: FbgPeaks) -> None:
     gt = canvas.latest.get("gt")
     if not isinstance(gt, PlantState) or gt.backbone_mm.ndim != 2 or len(gt.backbone_mm) < 2:
         return
+    entity = qualified("world/fiber", tap.component, "fbg") + "/gratings"
+    if not canvas.scene_due(entity):
+        return
     bb = gt.backbone_mm
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(bb, axis=0), axis=1))])
     s = np.linspace(0, arc[-1], len(strain) + 2)[1:-1]
     pts = np.column_stack([np.interp(s, arc, bb[:, i]) for i in range(3)])
-    entity = qualified("world/fiber", tap.component, "fbg") + "/gratings"
     canvas.log(entity, rr.Points3D(pts, radii=1.0, colors=_colours(strain)))
 
 

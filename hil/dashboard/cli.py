@@ -24,6 +24,9 @@ def add_run_options(run: argparse.ArgumentParser) -> None:
                      help="web viewer port for --serve (default: a free one)")
     run.add_argument("--video-hz", type=float, default=5.0, metavar="HZ",
                      help="camera frames drawn per second of run time (default 5)")
+    run.add_argument("--scene-hz", type=float, default=10.0, metavar="HZ",
+                     help="3-D scene updates (robot, target, estimates, sensors) per second of "
+                     "run time (default 10; the time series keep 20)")
     run.add_argument("--memory-limit", default=MEMORY_LIMIT, metavar="SIZE",
                      help=f"viewer / server memory limit, e.g. 512MiB, 2GB, 25%% "
                      f"(default {MEMORY_LIMIT}); the oldest data goes first")
@@ -53,6 +56,8 @@ def check_run_options(args: argparse.Namespace) -> None:
             raise HilError(f"--rrd {args.rrd}: expected a .rrd file name")
     if not args.video_hz > 0 or args.video_hz > 1000:
         raise HilError(f"--video-hz {args.video_hz}: expected a rate in (0, 1000] Hz")
+    if not args.scene_hz > 0 or args.scene_hz > 1000:
+        raise HilError(f"--scene-hz {args.scene_hz}: expected a rate in (0, 1000] Hz")
     if not 0 <= args.serve_port <= 65535:
         raise HilError(f"--serve-port {args.serve_port}: expected a port in 0..65535")
     _check_limit(args.memory_limit)
@@ -93,7 +98,8 @@ def open_session(args: argparse.Namespace, realtime: bool, echo: Any) -> Session
         sinks.append(rr.GrpcSink(viewer.grpc_url))
         echo(f"dashboard: {viewer.url}")
     try:
-        recorder = Recorder(sinks, realtime=realtime, video_hz=args.video_hz)
+        recorder = Recorder(sinks, realtime=realtime, video_hz=args.video_hz,
+                            scene_hz=args.scene_hz)
     except BaseException:
         if viewer is not None:
             viewer.stop()

@@ -107,6 +107,12 @@ class Canvas:
         self._due_s[key] = now + 1.0 / rate_hz if rate_hz > 0 else now
         return True
 
+    def scene_due(self, entity: str) -> bool:
+        """`due` at the 3-D scene rate, ``state["scene_hz"]`` (0 or absent: every message).
+        The 3-D entities are most of a recording's cost, and a tip moving a few mm/s looks
+        the same at 10 Hz; the time series beside them keep the series rate."""
+        return self.due(entity, self.state.get("scene_hz", 0.0))
+
     def style(self, entity: str, name: str | None = None,
               colour: tuple[int, int, int] | None = None) -> None:
         """The legend name and colour of the series ``entity`` (static, once per entity)."""
@@ -289,11 +295,12 @@ red (the targets) or grey (the robot)."""
 def draw_plant_state(canvas: Canvas, tap: Tap, msg: PlantState) -> None:
     """Ground truth: backbone polyline, tip frame, the actuators' true positions."""
     canvas.latest["gt"] = msg
-    if msg.backbone_mm.ndim == 2 and len(msg.backbone_mm) > 1:
-        canvas.log("world/robot/backbone", rr.LineStrips3D(
-            [msg.backbone_mm], colors=[(200, 200, 200)], radii=BACKBONE_RADIUS))
-    canvas.log("world/robot/tip", rr.Transform3D(translation=msg.tip_position_mm,
-                                                 mat3x3=msg.tip_rotation))
+    if canvas.scene_due("world/robot"):
+        if msg.backbone_mm.ndim == 2 and len(msg.backbone_mm) > 1:
+            canvas.log("world/robot/backbone", rr.LineStrips3D(
+                [msg.backbone_mm], colors=[(200, 200, 200)], radii=BACKBONE_RADIUS))
+        canvas.log("world/robot/tip", rr.Transform3D(translation=msg.tip_position_mm,
+                                                     mat3x3=msg.tip_rotation))
     if not canvas.state.get("tip_marker"):  # static child: drawn wherever the tip frame is
         canvas.state["tip_marker"] = True
         canvas.log("world/robot/tip/marker", rr.Points3D([[0.0, 0.0, 0.0]], radii=1.2,
@@ -311,8 +318,9 @@ def draw_plant_state(canvas: Canvas, tap: Tap, msg: PlantState) -> None:
 
 def draw_target(canvas: Canvas, tap: Tap, msg: Target) -> None:
     canvas.latest["target"] = msg
-    canvas.log("world/targets", rr.Points3D([msg.position_mm], radii=1.5,
-                                            colors=[(255, 60, 60)]))
+    if canvas.scene_due("world/targets"):
+        canvas.log("world/targets", rr.Points3D([msg.position_mm], radii=1.5,
+                                                colors=[(255, 60, 60)]))
 
 
 def draw_command(canvas: Canvas, tap: Tap, msg: ActuatorCommand) -> None:
@@ -333,8 +341,13 @@ def estimate_entity(tap: Tap) -> str:
 def draw_pose_estimate(canvas: Canvas, tap: Tap, msg: TipPose) -> None:
     """A pose estimate: its frame, a labelled marker and its 2-sigma covariance ellipsoid
     (one call; none while larger than ``state["ellipsoid_max_mm"]``, a quarter of the scene),
-    and its error against the latest truth."""
+    and its error against the latest truth; the 3-D shapes at the scene rate
+    (`Canvas.scene_due`), the error series at every message drawn."""
     entity = estimate_entity(tap)
+    gt = canvas.latest.get("gt")
+    if not canvas.scene_due(entity):
+        _estimate_error(canvas, tap, msg, gt, entity)
+        return
     colours = canvas.state.setdefault("estimate_colours", {})
     name = entity.removeprefix("world/estimates/")
     colour = colours.get(entity)
@@ -353,10 +366,15 @@ def draw_pose_estimate(canvas: Canvas, tap: Tap, msg: TipPose) -> None:
                                             quaternions=np.zeros((0, 4)))
     canvas.rec.log(entity, rr.Transform3D(translation=msg.position_mm, mat3x3=msg.rotation),
                    shape)
-    gt = canvas.latest.get("gt")
+    _estimate_error(canvas, tap, msg, gt, entity)
+
+
+def _estimate_error(canvas: Canvas, tap: Tap, msg: TipPose, gt: Any, entity: str) -> None:
+    """The estimate's error (mm) against the latest truth, in its marker's colour."""
     if isinstance(gt, PlantState):
         series = f"metrics/estimate_error_mm/{tap.component}"
-        canvas.style(series, name, colour)
+        colour = canvas.state["estimate_colours"].get(entity)
+        canvas.style(series, entity.removeprefix("world/estimates/"), colour)
         canvas.scalar(series,
                       float(np.linalg.norm(msg.position_mm - gt.tip_position_mm)))
 

@@ -164,11 +164,13 @@ class Recorder:
 
     ``sinks`` are rerun sinks (`rr.FileSink`, `rr.GrpcSink`). Call `attach` on the assembly
     before the run (it adds the tap and logs the static geometry and the blueprint), `close`
-    after it (drains the queue, flushes; returns the number of dropped messages).
+    after it (drains the queue, flushes; returns the number of dropped messages). Rates per
+    simulated second: ``video_hz`` camera frames, ``series_hz`` messages of every other
+    stream (their time series drawn whole), ``scene_hz`` updates of the 3-D scene.
     """
 
     def __init__(self, sinks: list[Any], *, realtime: bool, video_hz: float = 5.0,
-                 series_hz: float = 20.0, queue_size: int = 4096,
+                 series_hz: float = 20.0, scene_hz: float = 10.0, queue_size: int = 4096,
                  application_id: str = "continuum-hil", recording_id: str | None = None,
                  drawings: Drawings | None = None) -> None:
         self.rec = rr.RecordingStream(application_id, recording_id=recording_id,
@@ -180,6 +182,7 @@ class Recorder:
         self.drawings = drawings or load_drawings()
         self.canvas = Canvas(self.rec)
         self.canvas.state["video_hz"] = video_hz
+        self.canvas.state["scene_hz"] = scene_hz
         self.queue = LogQueue(self._draw, maxsize=queue_size, drop_when_full=realtime)
         self._taps: dict[str, Tap] = {"gt": Tap("gt", "plant", "state"),
                                       "target": Tap("target", "task", "target"),

@@ -79,19 +79,21 @@ def test_entities_and_row_counts(recorded: tuple[Path, dict, dict]) -> None:
     steps = len(table["t_s"])
     assert steps == 81  # 4 s at the 20 Hz control rate, t = 0 included
     entities = read_entities(rrd)
-    per_step = ["world/robot/tip", "world/robot/backbone", "world/targets",
-                "metrics/tracking_error_mm", "metrics/path_deviation_mm",
+    per_step = ["metrics/tracking_error_mm", "metrics/path_deviation_mm",
                 *(f"metrics/actuator/{i}/{kind}" for i in range(3)
                   for kind in ("command", "position"))]
-    for entity in per_step:
+    for entity in per_step:  # the time series: every step
         assert entities[f"/{entity}"].num_rows == steps, entity
         assert entities[f"/{entity}"]["step"].to_pylist() == list(range(steps)), entity
+    for entity in ["world/robot/tip", "world/robot/backbone", "world/targets"]:
+        # the 3-D scene at the default --scene-hz 10: every other 20 Hz step
+        assert entities[f"/{entity}"]["step"].to_pylist() == list(range(0, steps, 2)), entity
     statics = read_entities(rrd, static=True)
     assert statics["/world/reference/path"].num_rows == 1  # static, logged once
     path = np.asarray(statics["/world/reference/path"]["LineStrips3D:strips"][0].as_py()[0])
     assert path.shape == (401, 3)  # the 400-point circle, closed
     sim = np.asarray(entities["/world/robot/tip"]["sim_time"].cast(pa.int64()).to_pylist())
-    np.testing.assert_array_equal(sim, np.round(table["t_s"] * 1e9).astype(np.int64))
+    np.testing.assert_array_equal(sim, np.round(table["t_s"][::2] * 1e9).astype(np.int64))
 
 
 def test_tip_pose_equals_the_trace_ground_truth(recorded: tuple[Path, dict, dict]) -> None:
@@ -99,8 +101,9 @@ def test_tip_pose_equals_the_trace_ground_truth(recorded: tuple[Path, dict, dict
     tip = read_entities(rrd)["/world/robot/tip"]
     translation = np.array([row[0] for row in tip["Transform3D:translation"].to_pylist()])
     rotation = np.array([row[0] for row in tip["Transform3D:mat3x3"].to_pylist()])
-    gt_pos = np.column_stack([table[f"gt.tip_position_mm[{i}]"] for i in range(3)])
-    gt_rot = np.column_stack([table[f"gt.tip_rotation[{i}]"] for i in range(9)])
+    rows = np.asarray(tip["step"].to_pylist())  # the trace row of each drawn tip
+    gt_pos = np.column_stack([table[f"gt.tip_position_mm[{i}]"] for i in range(3)])[rows]
+    gt_rot = np.column_stack([table[f"gt.tip_rotation[{i}]"] for i in range(9)])[rows]
     # rerun stores Vec3D / Mat3x3 as float32 (Mat3x3 column-major): equal to the last bit there
     np.testing.assert_array_equal(translation, gt_pos.astype(np.float32))
     col_major = gt_rot.reshape(-1, 3, 3).transpose(0, 2, 1).reshape(-1, 9)
@@ -157,7 +160,7 @@ def test_slam_features_and_em_sensor_on_a_camera_run(tmp_path: Path) -> None:
     em_pos = np.array([r[0] for r in em["Transform3D:translation"].to_pylist()])
     gt = np.column_stack([result.table[f"gt.tip_position_mm[{i}]"] for i in range(3)])
     gap = np.linalg.norm(em_pos - gt[np.asarray(em["step"].to_pylist())], axis=1)
-    assert len(em_pos) >= 30 and np.median(gap) < 8.0, np.median(gap)  # 40 Hz drawn at 20
+    assert len(em_pos) >= 15 and np.median(gap) < 8.0, np.median(gap)  # 40 Hz drawn at 10
 
 
 def test_template_box_and_motion_arrow(tmp_path: Path) -> None:
@@ -223,6 +226,7 @@ def test_drawings_registered_by_the_families() -> None:
     (["--rrd", "{tmp}"], "is a directory"),
     (["--rrd", "{tmp}/out.txt"], "expected a .rrd file name"),
     (["--rrd", "{tmp}/x.rrd", "--video-hz", "0"], "--video-hz 0.0"),
+    (["--rrd", "{tmp}/x.rrd", "--scene-hz", "-1"], "--scene-hz -1.0"),
     (["--serve", "--memory-limit", "lots"], "--memory-limit lots"),
 ])
 def test_bad_dashboard_options_exit_2_before_the_run(
