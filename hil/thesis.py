@@ -23,6 +23,8 @@ run: its figures are not the thesis comparison and never go into the README).
 A ``[[calibration]]`` entry (``name``, ``file``, ``scenarios``) names a ``hil calibrate NAME``
 that those scenarios load: when its file is missing (a fresh machine) the bench runs it first,
 in the file's order, unless ``--quick`` or ``--no-calibrate``.
+``--jobs N`` runs N scenarios at a time, each in its own process (a run depends only on its
+scenario and seed, so the documents are those of one at a time, bit for bit).
 """
 
 from __future__ import annotations
@@ -267,6 +269,16 @@ def run_scenario_doc(name: str, quick: bool, png: Path | None) -> dict[str, Any]
     return doc
 
 
+def _scenario_job(name: str, quick: bool, png: Path) -> tuple[dict[str, Any] | str, float]:
+    """`run_scenario_doc` in a worker process: its document, or the first line of the
+    `HilError` that stopped it (e.g. a calibration file not made yet), and its wall seconds."""
+    t0 = time.perf_counter()
+    try:
+        return run_scenario_doc(name, quick, png), time.perf_counter() - t0
+    except HilError as exc:
+        return str(exc).splitlines()[0], time.perf_counter() - t0
+
+
 def plot_thesis_run(out: Path, sc: Any, runs: dict[str, tuple[Any, Any]],
                     path_mm: np.ndarray) -> None:
     """Trajectory against the goal, and the task's error over time with the cycles marked.
@@ -377,7 +389,12 @@ def main(argv: list[str]) -> int:
                     help="also put the table between the markers in FILE (not with --quick)")
     ap.add_argument("--no-calibrate", action="store_true",
                     help="do not run the [[calibration]]s whose file is missing")
+    ap.add_argument("--jobs", type=int, default=1, metavar="N",
+                    help="scenarios run at a time, one process each (default 1; the results "
+                    "are the same)")
     args = ap.parse_args(argv)
+    if not 1 <= args.jobs <= 64:
+        raise HilError(f"--jobs {args.jobs}: expected 1..64 processes")
     console = Console()
     claims = load_claims(args.claims)
     if args.readme and args.quick:
@@ -402,19 +419,34 @@ def main(argv: list[str]) -> int:
                   TextColumn("{task.completed}/{task.total} scenarios"), TimeElapsedColumn(),
                   console=console) as bar:
         task = bar.add_task("thesis scenarios", total=len(names))
-        for i, name in enumerate(names):
-            bar.update(task, description=f"thesis: {name}")
-            if not console.is_terminal:  # a log file shows no bar: one line per scenario
-                console.print(f"[{i + 1}/{len(names)}] {name} ({time.perf_counter() - t0:.0f} s)",
-                              highlight=False)
-            try:
-                doc = run_scenario_doc(name, args.quick, out / f"{name}.png")
-                docs[name] = doc
-                (out / f"{name}.json").write_text(json.dumps(doc, indent=1, sort_keys=True))
-            except HilError as exc:  # e.g. a calibration file not made yet: say so in the row
-                docs[name] = str(exc).splitlines()[0]
-                console.print(f"[yellow]{name}: not run:[/] {exc}", highlight=False)
+
+        def done(name: str, result: dict[str, Any] | str, wall_s: float) -> None:
+            docs[name] = result
+            if isinstance(result, dict):
+                (out / f"{name}.json").write_text(json.dumps(result, indent=1, sort_keys=True))
+            else:  # e.g. a calibration file not made yet: say so in the row
+                console.print(f"[yellow]{name}: not run:[/] {result}", highlight=False)
             bar.advance(task)
+            if not console.is_terminal:  # a log file shows no bar: one line per scenario
+                console.print(f"[{len(docs)}/{len(names)}] {name}: {wall_s:.0f} s "
+                              f"({time.perf_counter() - t0:.0f} s)", highlight=False)
+
+        if args.jobs == 1:
+            for name in names:
+                bar.update(task, description=f"thesis: {name}")
+                done(name, *_scenario_job(name, args.quick, out / f"{name}.png"))
+        else:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor, as_completed
+
+            bar.update(task, description=f"thesis: {len(names)} scenarios, {args.jobs} at a time")
+            with ProcessPoolExecutor(args.jobs,
+                                     mp_context=multiprocessing.get_context("spawn")) as pool:
+                futures = {pool.submit(_scenario_job, name, args.quick, out / f"{name}.png"):
+                           name for name in names}
+                for future in as_completed(futures):
+                    done(futures[future], *future.result())
+        docs = {name: docs[name] for name in names}  # the claims' order, however they ended
     if args.only:  # the other rows: from this folder's JSON of an earlier full run, if any
         for name in dict.fromkeys(c.scenario for c in claims.claims):
             earlier = out / f"{name}.json"
