@@ -38,7 +38,7 @@ from threadpoolctl import threadpool_limits
 from hil.clock import SimClock
 from hil.graph import GraphBuilder
 from hil.messages import ActuatorTrack, PlantState
-from hil.profile import Profiler
+from hil.profile import REFERENCE_SPEED_RATIO, Profiler
 from hil.runtime import Runtime
 from hil.scenario.assemble import RECORDER, assemble
 from hil.scenario.loader import load
@@ -289,8 +289,9 @@ def main(argv: list[str]) -> int:
     """Print the simulator figures; returns 0 (targets are reported, not enforced)."""
     ap = argparse.ArgumentParser(prog="hil bench sim", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--speed-ratio", type=float, default=3.4,
-                    help="this machine's speed / the 2-core 2.0 GHz reference (default 3.4)")
+    ap.add_argument("--speed-ratio", type=float, default=REFERENCE_SPEED_RATIO,
+                    help="this machine's speed / the 2-core 2.0 GHz reference "
+                    f"(default {REFERENCE_SPEED_RATIO:g})")
     ap.add_argument("--only", default="", help="run only scenarios whose label contains this")
     ap.add_argument("--repeat", type=int, default=3,
                     help="clean runs per scenario; the best is reported (default 3)")

@@ -15,6 +15,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+#: This machine's speed over the users' 2-core 2.0 GHz reference machine (the same code timed on
+#: both: ``make demo`` at 2.2x real time there). The benches scale the issues' reference targets
+#: by it (``--speed-ratio`` changes it).
+REFERENCE_SPEED_RATIO = 3.4
+
 #: Event kinds: ``periodic`` updates, ``message`` deliveries, ``bytes`` from a link,
 #: ``sample`` (a sampled output's calc), ``scheduled`` one-shots, ``start`` / ``finish``.
 KINDS = ("periodic", "message", "bytes", "sample", "scheduled", "start", "finish")

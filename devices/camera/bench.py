@@ -46,12 +46,12 @@ from hil.clock import WallClock
 from hil.graph import GraphBuilder
 from hil.node import Context, Node
 from hil.process import served
+from hil.profile import REFERENCE_SPEED_RATIO
 from hil.runtime import Runtime
 
 #: Issue 8: render time per 400 x 400 frame on the 2-core 2.0 GHz reference machine (ms).
 REFERENCE_TARGET_MS = 5.0
-#: This machine's speed over the reference machine's (same code, measured on both).
-SPEED_RATIO = 3.4
+SPEED_RATIO = REFERENCE_SPEED_RATIO
 #: The long blur of the last render column: image motion (px) during the exposure, at 45 deg.
 LONG_BLUR_PX = 30.0
 

@@ -7,7 +7,10 @@ with sensor noise and a JPEG round trip as on the camera link. The tip moves on 
 robot's circle (position and tilt together). Prints the mean / median / p95 / max CPU ms
 (process time, so other load on a shared machine counts less) per frame of
 ``Tracker.process`` (ORB, matching, PnP; a keyframe's local bundle adjustment is counted in
-the frame that makes it); the target is 15 ms on a 2-core 2.0 GHz machine.
+the frame that makes it), and the mean wall ms, with OpenCV on one thread and on its default
+threads (``--cv-threads``): more threads cut the wall time of a frame (what real time at 30 fps
+needs) and add to its CPU (what a simulated-time run pays). The target is 15 ms on a 2-core
+2.0 GHz machine.
 """
 
 from __future__ import annotations
@@ -24,8 +27,12 @@ from rich.console import Console
 from rich.table import Table
 
 from fusion.vo.tracker import TRACKING, Tracker, TrackerConfig
+from hil.profile import REFERENCE_SPEED_RATIO
 
 F64 = NDArray[np.float64]
+
+#: Issue 9: VO time per 400 x 400 frame on the 2-core 2.0 GHz reference machine (ms).
+REFERENCE_TARGET_MS = 15.0
 
 #: Nominal intrinsics of the 400x400, 90° diagonal FOV tip camera (datasheet).
 SIZE_PX = 400
@@ -97,6 +104,28 @@ def frames(n: int, seed: int = 0, noise_std_dn: float = 2.0, rate_hz: float = 30
     return out
 
 
+def _run(data: list[tuple[F64, F64, NDArray[np.uint8]]], config: TrackerConfig, repeat: int,
+         ) -> tuple[NDArray[np.float64], float, int, int]:
+    """The best of ``repeat`` runs by mean CPU: CPU ms per frame, mean wall ms, tracked
+    frames, keyframes."""
+    best: tuple[NDArray[np.float64], float, int, int] | None = None
+    for _ in range(repeat):
+        tracker = Tracker(K_NOMINAL, SIZE_PX, SIZE_PX, config)
+        cpu, wall, tracked, keyframes = [], [], 0, 0
+        for _, _, img in data:
+            c0, t0 = time.process_time(), time.perf_counter()
+            res = tracker.process(img)
+            cpu.append(time.process_time() - c0)
+            wall.append(time.perf_counter() - t0)
+            tracked += res.state == TRACKING
+            keyframes += res.keyframe
+        ms = np.array(cpu) * 1e3
+        if best is None or ms.mean() < best[0].mean():
+            best = (ms, float(np.mean(wall)) * 1e3, tracked, keyframes)
+    assert best is not None
+    return best
+
+
 def main(argv: list[str]) -> int:
     """Print the per-frame time of the VO; returns 0."""
     ap = argparse.ArgumentParser(prog="hil bench estimators.vo", description=__doc__)
@@ -106,31 +135,35 @@ def main(argv: list[str]) -> int:
                     help="ORB features per frame")
     ap.add_argument("--levels", type=int, default=TrackerConfig.n_levels,
                     help="ORB pyramid levels")
+    ap.add_argument("--cv-threads", type=int, nargs="+", default=[1, 0], metavar="N",
+                    help="OpenCV thread counts to run with (0: OpenCV's default)")
+    ap.add_argument("--speed-ratio", type=float, default=REFERENCE_SPEED_RATIO,
+                    help="this machine's speed / the 2-core 2.0 GHz reference "
+                    f"(default {REFERENCE_SPEED_RATIO:g})")
     args = ap.parse_args(argv)
     config = TrackerConfig(n_features=args.features, n_levels=args.levels)
     data = frames(args.frames)
-    best: tuple[float, NDArray[np.float64], int, int] | None = None
-    for _ in range(args.repeat):
-        tracker = Tracker(K_NOMINAL, SIZE_PX, SIZE_PX, config)
-        times, tracked, keyframes = [], 0, 0
-        for _, _, img in data:
-            t0 = time.process_time()
-            res = tracker.process(img)
-            times.append(time.process_time() - t0)
-            tracked += res.state == TRACKING
-            keyframes += res.keyframe
-        ms = np.array(times) * 1e3
-        if best is None or ms.mean() < best[1].mean():
-            best = (0.0, ms, tracked, keyframes)
-    assert best is not None
-    _, ms, tracked, keyframes = best
     table = Table(title=f"mono_slam VO, {SIZE_PX}x{SIZE_PX} frames, {args.features} ORB "
                         f"features on {args.levels} levels, best of {args.repeat} runs")
-    for col in ("frames", "tracked", "keyframes", "mean ms", "median ms", "p95 ms", "max ms"):
+    for col in ("cv threads", "frames", "tracked", "keyframes", "mean CPU ms", "median",
+                "p95", "max", "mean wall ms"):
         table.add_column(col, justify="right")
-    table.add_row(str(len(ms)), str(tracked), str(keyframes), f"{ms.mean():.2f}",
-                  f"{np.median(ms):.2f}", f"{np.percentile(ms, 95):.2f}", f"{ms.max():.2f}")
-    Console(width=max(Console().width, 110)).print(table)
+    before = cv2.getNumThreads()
+    try:
+        for n in args.cv_threads:
+            cv2.setNumThreads(n if n > 0 else -1)  # -1: OpenCV's default
+            ms, wall_ms, tracked, keyframes = _run(data, config, args.repeat)
+            table.add_row(str(n) if n > 0 else f"default ({cv2.getNumThreads()})", str(len(ms)),
+                          str(tracked), str(keyframes), f"{ms.mean():.2f}",
+                          f"{np.median(ms):.2f}", f"{np.percentile(ms, 95):.2f}",
+                          f"{ms.max():.2f}", f"{wall_ms:.2f}")
+    finally:
+        cv2.setNumThreads(before)
+    console = Console(width=max(Console().width, 110))
+    console.print(table)
+    console.print(f"target (issue 9): <= {REFERENCE_TARGET_MS:g} ms per frame on the 2-core "
+                  f"2.0 GHz reference = <= {REFERENCE_TARGET_MS / args.speed_ratio:.1f} ms here, "
+                  f"assuming this machine is {args.speed_ratio:g}x faster (--speed-ratio)")
     return 0
 
 
