@@ -229,6 +229,57 @@ def _run_slam(frames: list[tuple[np.ndarray, np.ndarray]], **variants: MonoSlamP
     return {name: rt.contexts[f"{name}_out"].state for name in variants}
 
 
+class _NoisyReference(_Playback):
+    """The playback with an EM-like reference: the true tip plus white noise of a stated
+    ``sigma_mm`` (the node's covariance is calibrated against it, as against the EM)."""
+
+    def __init__(self, frames: list[tuple[np.ndarray, np.ndarray]], seed: int,
+                 sigma_mm: float = 0.3) -> None:
+        super().__init__(frames)
+        self.rng = np.random.default_rng(100 + seed)
+        self.sigma_mm = sigma_mm
+
+    def _step(self, ctx: Context) -> None:
+        k = round(ctx.time_s * 30.0)
+        if k >= len(self.frames):
+            return
+        p, img = self.frames[k]
+        t = k / 30.0
+        ctx.emit("reference", PoseEstimate(
+            t_sample_s=t, position_mm=frozen_array(p + self.rng.normal(0, self.sigma_mm, 3)),
+            position_cov_mm2=frozen_array(np.eye(3) * self.sigma_mm ** 2)))
+        ctx.emit("frames", CameraFrame(t_sample_s=t, image=img, frame_counter=k))
+
+
+def test_the_node_s_stated_covariance_is_consistent_over_independent_runs() -> None:
+    """What the node states to the fusion: the tracker's covariance through the Sim(3) plus the
+    map error calibrated against a noisy reference, scored against the truth over four runs
+    (sensor- and reference-noise seeds) pooled. Measured: mean NEES 3.5 (3 if consistent),
+    0.98 of the poses inside the 99 % bound; single runs 2.8-4.3."""
+    nees = []
+    for seed in (1, 2, 3, 4):
+        frames = _frames(300, noise_seed=seed)
+        b = GraphBuilder()
+        b.add(_NoisyReference(frames, seed))
+        b.add(MonoSlamNode("slam", MonoSlamParams(align_duration_s=3.0,
+                                                  align_min_spread_mm=1.0)))
+        b.add(_Record("out"))
+        for src, dst in (("playback.frames", "slam.frames"),
+                         ("playback.reference", "slam.reference"),
+                         ("slam.pose", "out.pose"), ("slam.status", "out.status")):
+            b.connect(src, dst)
+        rt = Runtime(b.build(), SimClock(), 1)
+        rt.run(len(frames) / 30.0 + 0.2)
+        poses = rt.contexts["out"].state[0]
+        assert len(poses) > 150, (seed, len(poses))
+        err = np.array([p.position_mm - frames[round(p.t_sample_s * 30)][0] for p in poses])
+        cov = np.array([p.position_cov_mm2 for p in poses])
+        nees.append(np.einsum("ni,nij,nj->n", err, np.linalg.inv(cov), err))
+    pooled = np.concatenate(nees)
+    assert 1.5 < pooled.mean() < 6.0, pooled.mean()  # neither over- nor under-confident 2x
+    assert np.mean(pooled < chi2.ppf(0.99, 3)) > 0.9
+
+
 def test_a_map_lost_for_good_is_kept_and_relocalises_with_its_alignment() -> None:
     # 6-8 s black (a hand over the whole view): lost at 6 s, a new map started at 7 s; the
     # view back at 8 s. The kept map relocalises at once and its poses flow through its own
