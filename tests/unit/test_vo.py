@@ -195,8 +195,11 @@ class _Playback(Node):
             return
         p, img = self.frames[k]
         t = k / 30.0
-        ctx.emit("reference", PoseEstimate(t_sample_s=t, position_mm=frozen_array(p)))
+        ctx.emit("reference", self._reference(t, p))
         ctx.emit("frames", CameraFrame(t_sample_s=t, image=img, frame_counter=k))
+
+    def _reference(self, t_s: float, p: np.ndarray) -> PoseEstimate:
+        return PoseEstimate(t_sample_s=t_s, position_mm=frozen_array(p))
 
 
 class _Record(Node):
@@ -239,16 +242,10 @@ class _NoisyReference(_Playback):
         self.rng = np.random.default_rng(100 + seed)
         self.sigma_mm = sigma_mm
 
-    def _step(self, ctx: Context) -> None:
-        k = round(ctx.time_s * 30.0)
-        if k >= len(self.frames):
-            return
-        p, img = self.frames[k]
-        t = k / 30.0
-        ctx.emit("reference", PoseEstimate(
-            t_sample_s=t, position_mm=frozen_array(p + self.rng.normal(0, self.sigma_mm, 3)),
-            position_cov_mm2=frozen_array(np.eye(3) * self.sigma_mm ** 2)))
-        ctx.emit("frames", CameraFrame(t_sample_s=t, image=img, frame_counter=k))
+    def _reference(self, t_s: float, p: np.ndarray) -> PoseEstimate:
+        return PoseEstimate(
+            t_sample_s=t_s, position_mm=frozen_array(p + self.rng.normal(0, self.sigma_mm, 3)),
+            position_cov_mm2=frozen_array(np.eye(3) * self.sigma_mm ** 2))
 
 
 def test_the_node_s_stated_covariance_is_consistent_over_independent_runs() -> None:
