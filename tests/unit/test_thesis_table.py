@@ -128,3 +128,22 @@ def test_table_and_readme_markers(tmp_path: Path) -> None:
     assert "old table" not in new and md in new and new.endswith(f"{MARKER_END}\nrest\n")
     with pytest.raises(HilError, match="expected the markers"):
         replace_between_markers("no markers", md, "README.md")
+
+
+def test_jobs_give_the_same_documents_and_table(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                ) -> None:
+    from hil.thesis import main
+
+    monkeypatch.chdir(ROOT)  # scenario names resolve against the checkout
+    f = tmp_path / "c.toml"
+    f.write_text('[[claim]]\nscenario = "ch3-cc-square"\nexperiment = "square"\nthesis = "-"\n'
+                 'ours = "{metrics.tracking_error_mean_mm}"\nunit = "mm"\n'
+                 '[[claim]]\nscenario = "ch3-cc-circle"\nexperiment = "circle"\nthesis = "-"\n'
+                 'ours = "{metrics.tracking_error_mean_mm}"\nunit = "mm"\n')
+    for jobs in ("1", "2"):
+        assert main(["--claims", str(f), "--quick", "--out", str(tmp_path / jobs),
+                     "--jobs", jobs]) == 0
+    for name in ("ch3-cc-square.json", "ch3-cc-circle.json", "thesis.md"):
+        assert (tmp_path / "1" / name).read_bytes() == (tmp_path / "2" / name).read_bytes()
+    with pytest.raises(HilError, match="--jobs 0"):
+        main(["--claims", str(f), "--quick", "--jobs", "0"])
