@@ -446,7 +446,6 @@ def main(argv: list[str]) -> int:
                            name for name in names}
                 for future in as_completed(futures):
                     done(futures[future], *future.result())
-        docs = {name: docs[name] for name in names}  # the claims' order, however they ended
     if args.only:  # the other rows: from this folder's JSON of an earlier full run, if any
         for name in dict.fromkeys(c.scenario for c in claims.claims):
             earlier = out / f"{name}.json"

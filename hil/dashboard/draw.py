@@ -344,9 +344,8 @@ def draw_pose_estimate(canvas: Canvas, tap: Tap, msg: TipPose) -> None:
     and its error against the latest truth; the 3-D shapes at the scene rate
     (`Canvas.scene_due`), the error series at every message drawn."""
     entity = estimate_entity(tap)
-    gt = canvas.latest.get("gt")
     if not canvas.scene_due(entity):
-        _estimate_error(canvas, tap, msg, gt, entity)
+        _estimate_error(canvas, tap, msg, entity)
         return
     colours = canvas.state.setdefault("estimate_colours", {})
     name = entity.removeprefix("world/estimates/")
@@ -366,14 +365,15 @@ def draw_pose_estimate(canvas: Canvas, tap: Tap, msg: TipPose) -> None:
                                             quaternions=np.zeros((0, 4)))
     canvas.rec.log(entity, rr.Transform3D(translation=msg.position_mm, mat3x3=msg.rotation),
                    shape)
-    _estimate_error(canvas, tap, msg, gt, entity)
+    _estimate_error(canvas, tap, msg, entity)
 
 
-def _estimate_error(canvas: Canvas, tap: Tap, msg: TipPose, gt: Any, entity: str) -> None:
+def _estimate_error(canvas: Canvas, tap: Tap, msg: TipPose, entity: str) -> None:
     """The estimate's error (mm) against the latest truth, in its marker's colour."""
+    gt = canvas.latest.get("gt")
     if isinstance(gt, PlantState):
         series = f"metrics/estimate_error_mm/{tap.component}"
-        colour = canvas.state["estimate_colours"].get(entity)
+        colour = canvas.state.get("estimate_colours", {}).get(entity)
         canvas.style(series, entity.removeprefix("world/estimates/"), colour)
         canvas.scalar(series,
                       float(np.linalg.norm(msg.position_mm - gt.tip_position_mm)))
