@@ -171,6 +171,48 @@ class ActuationSweep:
 
 
 @dataclass(frozen=True)
+class PushSweep:
+    """Optional lateral tip loads during the sweep (not the thesis's: its sweep had none).
+
+    A seeded random sequence of force targets: every segment (``segment_s`` long, drawn
+    uniformly) a force across the robot axis (base x-y plane) of random heading and magnitude
+    uniform in [0, ``max_force_n``], reached from the previous target over ``ramp_s``: slow,
+    so that template matching still labels the motion (§6.2.2.1's "slow and smooth
+    manipulation"). Written as ``push`` disturbances that each add the change of target (they
+    sum in the plant), so the force moves smoothly, with no snap a template could not follow.
+    ``max_force_n`` = 0 (the default) gives none. Its own random stream: the actuation walk
+    of a seed is the same with or without pushes.
+    """
+
+    max_force_n: float = 0.0
+    segment_s: tuple[float, float] = (5.0, 10.0)
+    ramp_s: float = 4.0
+    start_s: float = 6.0
+
+    def pushes(self, duration_s: float, seed: int) -> list[tuple[float, float, float]]:
+        """Rows (start_s, fx_n, fy_n): each a change of the lateral force target."""
+        if self.max_force_n <= 0:
+            return []
+        rng = np.random.default_rng([seed, 1])
+        t, last, rows = self.start_s, np.zeros(2), []
+        while t < duration_s:
+            heading = rng.uniform(0.0, 2 * math.pi)
+            target = rng.uniform(0.0, self.max_force_n) * np.array(
+                [math.cos(heading), math.sin(heading)])
+            rows.append((t, *(float(v) for v in target - last)))
+            last = target
+            t += float(rng.uniform(*self.segment_s))
+        return rows
+
+    def toml(self, duration_s: float, seed: int) -> str:
+        """The ``[[disturbances]]`` tables of the pushes (empty without)."""
+        return "".join(
+            f'\n[[disturbances]]\nkind = "push"\nstart_s = {t:.4f}\nend_s = {duration_s + 1.0}\n'
+            f"force_n = [{fx:.6f}, {fy:.6f}, 0.0]\nramp_s = {self.ramp_s}\n"
+            for t, fx, fy in self.pushes(duration_s, seed))
+
+
+@dataclass(frozen=True)
 class Sweep:
     """What a training sweep logged: the pairs, and (diagnostic only) the true motion."""
 
@@ -206,7 +248,8 @@ class Sweep:
 
 
 def collect_pairs(duration_s: float, seed: int, scene: str, scene_distance_mm: float,
-                  step_s: float, sweep: ActuationSweep, workdir: Path) -> Sweep:
+                  step_s: float, sweep: ActuationSweep, workdir: Path,
+                  push: PushSweep | None = None) -> Sweep:
     """Run the training sweep in simulated time; the (camera step, FBG) pairs it logged."""
     from hil.estimates import EstimateRun
     from hil.progress import sim_progress
@@ -219,7 +262,8 @@ def collect_pairs(duration_s: float, seed: int, scene: str, scene_distance_mm: f
     toml = workdir / "fbg-motion-train.toml"
     toml.write_text(SCENARIO.format(seed=seed, duration_s=duration_s, scene=scene,
                                     scene_distance_mm=scene_distance_mm, step_s=step_s,
-                                    waypoints=waypoints, length_mm=ROBOT_LENGTH_MM))
+                                    waypoints=waypoints, length_mm=ROBOT_LENGTH_MM)
+                    + (push.toml(duration_s, seed) if push is not None else ""))
     sc = load(str(toml))
     assembly = assemble(sc)
     runtime = Runtime(assembly.graph, make_clock(False), sc.seed)
@@ -328,6 +372,10 @@ def main(argv: list[str] | None = None) -> int:
                     metavar=("LO", "HI"), help="range of the common mode (extension, steps)")
     ap.add_argument("--max-speed-steps-s", type=float, default=default.max_speed_steps_s,
                     help="fastest differential actuation speed of a segment (steps/s)")
+    ap.add_argument("--push-max-n", type=float, default=0.0,
+                    help="lateral tip loads during the sweep: random force targets up to this "
+                         "(N), ramped over 4 s, a new one every 5-10 s (default 0: none, as the "
+                         "thesis's sweep)")
     ap.add_argument("--hidden", default="32,32",
                     help="hidden layer sizes of the network, comma-separated")
     args = ap.parse_args(argv)
@@ -335,6 +383,9 @@ def main(argv: list[str] | None = None) -> int:
         hidden = tuple(int(h) for h in args.hidden.split(","))
     except ValueError:
         hidden = ()
+    if not (math.isfinite(args.push_max_n) and args.push_max_n >= 0):
+        print(f"error: --push-max-n must be >= 0, got {args.push_max_n}", file=sys.stderr)
+        return 2
     checks = {"--scene-distance-mm": args.scene_distance_mm,
               "--radius-steps": args.radius_steps, "--max-speed-steps-s": args.max_speed_steps_s}
     for option, value in checks.items():
@@ -355,7 +406,8 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         with tempfile.TemporaryDirectory() as tmp:
             sweep = collect_pairs(args.duration_s, args.seed, args.scene,
-                                  args.scene_distance_mm, args.step_s, plan, Path(tmp))
+                                  args.scene_distance_mm, args.step_s, plan, Path(tmp),
+                                  PushSweep(args.push_max_n, start_s=args.settle_s))
         keep = usable(sweep.pairs, args.settle_s, TemplateMotionParams.search_px)
         pairs = [p for p, k in zip(sweep.pairs, keep, strict=True) if k]
         label_error = sweep.label_error_px(keep)
@@ -373,6 +425,7 @@ def main(argv: list[str] | None = None) -> int:
                                    "common_speed_steps_s": plan.common_speed_steps_s,
                                    "segment_s": list(plan.segment_s),
                                    "settle_s": args.settle_s,
+                                   "push_max_n": args.push_max_n,
                                    "steps_dropped": len(sweep.pairs) - len(pairs),
                                    "beta_mean": float(np.mean([p.beta for p in pairs])),
                                    "label_step_rms_px": np.sqrt(np.mean(dz**2, axis=0)).tolist(),

@@ -129,3 +129,31 @@ def test_actuation_sweep_covers_its_disc_at_every_speed_from_rest() -> None:
     assert speed.max() <= 60.0 + 1e-6 and speed.min() < 6.0 and speed.max() > 50.0
     heading = np.arctan2(*np.diff(bend, axis=0).T[::-1])
     assert np.histogram(heading, bins=8, range=(-np.pi, np.pi))[0].min() > 0
+
+
+def test_push_sweep_moves_a_bounded_lateral_force_between_random_targets() -> None:
+    """The optional loads: changes of target that sum (in the plant) to each target in turn,
+    lateral, within the bound, every heading; none by default; a seed's walk is unchanged."""
+    import tomllib
+
+    from devices.physics import disturbances as dist
+    from fusion.fbg_motion_train import PushSweep
+    from hil.scenario.model import Disturbance
+
+    assert PushSweep().pushes(600.0, seed=3) == [] and PushSweep().toml(600.0, 3) == ""
+    sweep = PushSweep(max_force_n=0.1, start_s=6.0)
+    rows = np.array(sweep.pushes(600.0, seed=3))
+    assert np.array_equal(rows, np.array(sweep.pushes(600.0, seed=3)))
+    assert rows[0, 0] == 6.0 and rows[-1, 0] < 600.0 and np.all(np.diff(rows[:, 0]) >= 5.0)
+    targets = np.cumsum(rows[:, 1:], axis=0)
+    magnitude = np.linalg.norm(targets, axis=1)
+    assert magnitude.max() <= 0.1 and magnitude.max() > 0.08
+    assert np.histogram(np.arctan2(targets[:, 1], targets[:, 0]), bins=8,
+                        range=(-np.pi, np.pi))[0].min() > 0
+    tables = tomllib.loads(sweep.toml(600.0, 3))["disturbances"]
+    events = dist.parse({"push": [Disturbance(t["kind"], t["start_s"], t["end_s"],
+                                              {"force_n": t["force_n"], "ramp_s": t["ramp_s"]})
+                                  for t in tables]}, ["push"])
+    k = 5  # after its ramp, the plant's summed force is target k, in the base x-y plane
+    force = dist.soft_robot_loads(events, rows[k, 0] + 4.5, np.zeros(3)).tip_force_n
+    assert np.allclose(force, [*targets[k], 0.0], atol=1e-5)
