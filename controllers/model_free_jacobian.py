@@ -94,6 +94,16 @@ def secant_update(jac: FloatArray, du: FloatArray, dz: FloatArray,
     return jac + np.outer(r, w2 * du) / denom
 
 
+def jacobian_rank(jac: FloatArray) -> int:
+    """Numerical rank of J (m, n): singular values above 1e-9 of the largest (0 if J = 0 or
+    not finite)."""
+    jac = np.asarray(jac, dtype=float)
+    if not np.all(np.isfinite(jac)):
+        return 0
+    sv = np.linalg.svd(jac, compute_uv=False)
+    return int(np.sum(sv > 1e-9 * sv[0])) if len(sv) and sv[0] > 0 else 0
+
+
 def damped_pinv(jac: FloatArray, damping: float) -> FloatArray:
     """J^T (J J^T + lambda^2 I)^-1 with lambda = damping * sigma_max(J) (n, m)."""
     jac = np.asarray(jac, dtype=float)
@@ -292,6 +302,14 @@ class ModelFreeJacobianNode(Node):
         steps = moved if self.params.init_settle_steps > 0 and np.all(
             np.abs(moved) > 0.1 * np.abs(self.init_step)) else self.init_step
         s.jac = initial_jacobian(steps, np.stack(s.init_dz))
+        if jacobian_rank(s.jac) < min(s.jac.shape):
+            raise HilError(
+                f"{self.name}: the initialisation (Eq. 6.9) saw the feedback move in fewer than "
+                f"{min(s.jac.shape)} independent directions: displacements "
+                f"{np.round(np.stack(s.init_dz), 3).tolist()} for the increments "
+                f"{steps.tolist()}; expected each actuator to move it (is the camera or "
+                "estimator following the robot? a whole-pixel template at a short "
+                "min_interval_s sees no motion between frames; a larger init_step moves more)")
         s.w = weighting(s.jac) if self.params.weighted else None
         s.phase = "servo"
 
@@ -311,6 +329,12 @@ class ModelFreeJacobianNode(Node):
         s.z_prev, s.u_prev = z, u_now
         s.jac = secant_update(s.jac, du, dz, s.w, self.params.secant_tolerance)
         s.updates += 1
+        if not np.any(s.jac):
+            raise HilError(
+                f"{self.name}: the secant updates (Eq. 6.10) made the Jacobian zero after "
+                f"{s.updates} updates: the feedback stopped moving while the actuators moved "
+                f"(last du {np.round(du, 3).tolist()}, dz {np.round(dz, 3).tolist()}); is the "
+                "camera or estimator following the robot?")
 
     def _servo(self, ctx: Context, s: _State, z: FloatArray, goal: FloatArray,
                u_now: FloatArray) -> None:

@@ -12,10 +12,12 @@ from controllers.model_free_jacobian import (
     ModelFreeJacobianParams,
     damped_pinv,
     initial_jacobian,
+    jacobian_rank,
     limit_step,
     secant_update,
     weighting,
 )
+from hil.errors import HilError
 from hil.messages import ActuatorCommand, Message, Target, frozen_array
 
 
@@ -264,3 +266,19 @@ def test_accumulated_secant_keeps_its_reference_while_skipping() -> None:
     ctx2, node2 = _lagging_init(settle=5, accumulate=False)
     node2._learn(ctx2.state, A @ (u - 500), u)
     assert np.array_equal(ctx2.state.u_prev, u)  # one-step secants: the reference moves on
+
+
+def test_an_initialisation_that_sees_too_little_motion_is_a_clear_error() -> None:
+    """Feedback that only one actuator moves (a whole-pixel template between frames sees the
+    others' small steps as 0): J has rank 1 < 2 task coordinates, and the run says so instead
+    of failing later in a singular inverse."""
+    assert jacobian_rank(A) == 2 and jacobian_rank(np.zeros((2, 3))) == 0
+    assert jacobian_rank(np.array([[0.0, -0.4, 0.0], [0.0, 0.2, 0.0]])) == 1
+    assert jacobian_rank(np.full((2, 3), np.nan)) == 0
+    params = ModelFreeJacobianParams(init_step=(10.0, 10.0, 10.0),
+                                     start_position=(500.0, 500.0, 500.0), max_step=(40.0,) * 3,
+                                     feedback_origin=(200.0, 200.0))
+    one_column = np.array([[0.0, -0.4, 0.0], [0.0, 0.2, 0.0]])
+    with pytest.raises(HilError, match=r"c: the initialisation \(Eq. 6.9\) saw the feedback "
+                                       r"move in fewer than 2 independent directions"):
+        _run(params, one_column, np.array([230.0, 185.0]), 20)
