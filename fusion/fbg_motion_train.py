@@ -405,9 +405,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         t0 = time.perf_counter()
         with tempfile.TemporaryDirectory() as tmp:
+            push = PushSweep(args.push_max_n, start_s=args.settle_s)
             sweep = collect_pairs(args.duration_s, args.seed, args.scene,
-                                  args.scene_distance_mm, args.step_s, plan, Path(tmp),
-                                  PushSweep(args.push_max_n, start_s=args.settle_s))
+                                  args.scene_distance_mm, args.step_s, plan, Path(tmp), push)
         keep = usable(sweep.pairs, args.settle_s, TemplateMotionParams.search_px)
         pairs = [p for p, k in zip(sweep.pairs, keep, strict=True) if k]
         label_error = sweep.label_error_px(keep)
@@ -425,7 +425,9 @@ def main(argv: list[str] | None = None) -> int:
                                    "common_speed_steps_s": plan.common_speed_steps_s,
                                    "segment_s": list(plan.segment_s),
                                    "settle_s": args.settle_s,
-                                   "push_max_n": args.push_max_n,
+                                   "push_max_n": push.max_force_n,
+                                   "push_segment_s": list(push.segment_s),
+                                   "push_ramp_s": push.ramp_s,
                                    "steps_dropped": len(sweep.pairs) - len(pairs),
                                    "beta_mean": float(np.mean([p.beta for p in pairs])),
                                    "label_step_rms_px": np.sqrt(np.mean(dz**2, axis=0)).tolist(),
