@@ -12,7 +12,8 @@ Kinds (scenario ``[[disturbances]]`` with ``kind``, ``start_s``, ``end_s`` and p
   4 bar, raised to 6 bar in 0.5 s mid-cycle). The force on the tip follows a free round jet: the
   momentum flux ``2 p A_nozzle`` spreads in a cone (``spread_deg``); the tip intercepts the part
   of it hitting its frontal area, along the line from the nozzle to the tip — so magnitude and
-  direction change as the robot moves through the jet.
+  direction change as the robot moves through the jet. ``nozzle_diameter_mm`` sets the flux
+  (default 1 mm); ch6-wind's 0.41 mm is sized by ``scenarios/data/place_wind_nozzle.py``.
 * ``stiffness_drift`` — material fatigue: the body stiffness falls linearly by ``drop`` (fraction)
   between ``start_s`` and ``end_s`` and stays there.
 * ``pulsatile_flow`` — catheter only: the tip is pushed periodically at ``heart_rate_bpm`` with
