@@ -77,8 +77,7 @@ class CCModelParams:
             raise ValueError(f"beta must be >= 0, got {self.beta}")
         if any(s <= 0 for s in self.max_step):
             raise ValueError(f"max_step values must be > 0, got {self.max_step}")
-        if self.model == "catheter_cc":
-            self.kinematic_model()  # its own checks (lengths > 0)
+        self.kinematic_model()  # its own checks (lengths > 0)
 
     def kinematic_model(self) -> KinematicModel:
         if self.model == "tendon_planar":

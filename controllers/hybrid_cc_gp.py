@@ -114,6 +114,7 @@ class HybridParams:
             raise ValueError(f"error_gain must be >= 0, got {self.error_gain}")
         if self.spline_knots < 4 or self.spline_samples < 2 * self.spline_knots:
             raise ValueError("spline_knots must be >= 4 and spline_samples >= 2 * spline_knots")
+        ChamberCCModel(self.length_mm, self.chamber_offset_mm, self.steps_per_mm)  # its checks
 
 
 # ----------------------------------------------------------------------------- online GP

@@ -25,12 +25,23 @@ class KinematicModel(Protocol):
     def jacobian(self, q: FloatArray) -> FloatArray: ...
 
 
+def _check_positive(model: object, *names: str) -> None:
+    """ValueError naming the first of ``names`` that is not > 0 (a zero or negative length
+    divides by zero or mirrors the model, and the run would end with garbage, not an error)."""
+    for name in names:
+        if not getattr(model, name) > 0:
+            raise ValueError(f"{name} must be > 0, got {getattr(model, name)}")
+
+
 @dataclass(frozen=True)
 class TendonCCModel:
     """2-tendon robot with insertion and rotation: q = [insertion_mm, rotation_rad, tendon_mm]."""
 
     length_mm: float = 65.0
     tendon_spacing_mm: float = 2.0
+
+    def __post_init__(self) -> None:
+        _check_positive(self, "length_mm", "tendon_spacing_mm")
 
     def tip_position_mm(self, q: FloatArray) -> FloatArray:
         return kinematics.tendon_tip_position(q, self.length_mm, self.tendon_spacing_mm)
@@ -46,6 +57,11 @@ class ChamberCCModel:
     length_mm: float = 90.0
     chamber_offset_mm: float = 4.0
     steps_per_mm: tuple[float, float, float] = (100.0, 100.0, 100.0)
+
+    def __post_init__(self) -> None:
+        _check_positive(self, "length_mm", "chamber_offset_mm")
+        if not all(s > 0 for s in self.steps_per_mm):
+            raise ValueError(f"steps_per_mm must be > 0, got {self.steps_per_mm}")
 
     def _lengths(self, q: FloatArray) -> FloatArray:
         return self.length_mm + np.asarray(q, dtype=float) / np.asarray(self.steps_per_mm)
@@ -148,6 +164,9 @@ class NominalModelParams:
     """Knob cam radius r_cam (mm), catheter model only."""
     tip_length_mm: float = 14.0
     """Rigid tip d0 (mm), catheter model only."""
+
+    def __post_init__(self) -> None:
+        self.build()  # the model's own checks (lengths > 0), at load time rather than mid-run
 
     def build(self) -> KinematicModel:
         if self.model == "tendon_planar":
