@@ -44,6 +44,7 @@ import copy
 import json
 import math
 import sys
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Literal
@@ -256,12 +257,15 @@ class LgprNode(Node):
 def load_samples(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """x (N, m + 2), y (N, m) of a pre-training file; HilError naming the file otherwise."""
     try:
-        with np.load(path) as data:
+        data = np.load(path)
+        if not isinstance(data, np.lib.npyio.NpzFile):  # a bare .npy array
+            raise ValueError("a single array, not an .npz archive")
+        with data:
             x, y = np.asarray(data["x"], float), np.asarray(data["y"], float)
     except FileNotFoundError:
         raise HilError(f"controller.pretrain: {path} does not exist (make it with "
                        "`hil calibrate lgpr-explore`)") from None
-    except (OSError, ValueError, KeyError) as exc:
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
         raise HilError(f"controller.pretrain: {path} is not an LGPR sample file with arrays "
                        f"x and y ({exc})") from None
     if x.ndim != 2 or y.ndim != 2 or len(x) != len(y) or x.shape[1] != y.shape[1] + 2 \

@@ -4,11 +4,14 @@ no run, fast."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from hil.errors import ScenarioError
+from controllers.lgpr_controller import load_samples
+from hil.errors import HilError, ScenarioError
 from hil.scenario import load
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -34,3 +37,32 @@ def test_a_cc_model_length_must_be_positive(scenario: str, override: str, key: s
         load(_scenario(scenario), [override], quick=True)
     assert info.value.key == key
     assert "> 0" in info.value.expected
+
+
+def _truncated_npz(tmp: Path) -> Path:
+    good = tmp / "good.npz"
+    np.savez(good, x=np.zeros((4, 5)), y=np.zeros((4, 3)))
+    bad = tmp / "truncated.npz"
+    bad.write_bytes(good.read_bytes()[:200])
+    return bad
+
+
+def _bare_npy(tmp: Path) -> Path:
+    bad = tmp / "bare.npz"
+    with bad.open("wb") as f:
+        np.save(f, np.zeros((4, 5)))
+    return bad
+
+
+def _empty(tmp: Path) -> Path:
+    bad = tmp / "empty.npz"
+    bad.write_bytes(b"")
+    return bad
+
+
+@pytest.mark.parametrize("make", [_truncated_npz, _bare_npy, _empty])
+def test_a_broken_lgpr_pretrain_file_is_named(tmp_path: Path, make: Callable[[Path], Path]) -> None:
+    """A truncated, empty or bare-array file raised BadZipFile / EOFError / TypeError."""
+    path = make(tmp_path)
+    with pytest.raises(HilError, match=f"controller.pretrain: {path}.* is not an LGPR sample"):
+        load_samples(path)
