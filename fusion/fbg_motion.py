@@ -123,6 +123,7 @@ class FbgMotionModel:
             raise HilError(f"fbg-motion calibration {p}: bad numbers ({exc})") from None
         shapes_ok = (arrays["x_mean"].shape == arrays["x_std"].shape == (2 * n,)
                      and arrays["y_mean"].shape == arrays["y_std"].shape == (2,)
+                     and all(w.ndim == 2 for w in weights) and all(b.ndim == 1 for b in biases)
                      and len(weights) == len(biases) >= 1 and weights[0].shape[0] == 2 * n
                      and weights[-1].shape[1] == 2
                      and all(w.shape[1] == b.shape[0] for w, b in zip(weights, biases,
@@ -130,8 +131,24 @@ class FbgMotionModel:
         if not shapes_ok or not np.all(arrays["x_std"] > 0):
             raise HilError(f"fbg-motion calibration {p}: field 'weights'/'x_mean' shapes do "
                            f"not fit {n} gratings (inputs 2 x {n}, outputs 2) or x_std <= 0")
+        named = [*arrays.items(), *((f"weights[{i}]", w) for i, w in enumerate(weights)),
+                 *((f"biases[{i}]", b) for i, b in enumerate(biases))]
+        for key, a in named:
+            if not np.all(np.isfinite(a)):
+                raise HilError(f"fbg-motion calibration {p}: field {key!r}: expected finite "
+                               "numbers, got NaN or inf")
+        if arrays["residual_px"].shape != (2,) or not np.all(arrays["residual_px"] >= 0):
+            raise HilError(f"fbg-motion calibration {p}: field 'residual_px': expected 2 RMS "
+                           f"values >= 0 (px), got {arrays['residual_px'].tolist()}")
+        if not (math.isfinite(step_s) and step_s > 0):
+            raise HilError(f"fbg-motion calibration {p}: field 'step_s': expected a time > 0 "
+                           f"s, got {step_s}")
+        info = doc.get("info", {})
+        if not isinstance(info, dict):
+            raise HilError(f"fbg-motion calibration {p}: field 'info': expected a table, "
+                           f"got {info!r}")
         return cls(n, arrays["x_mean"], arrays["x_std"], arrays["y_mean"], arrays["y_std"],
-                   weights, biases, arrays["residual_px"], step_s, dict(doc.get("info", {})))
+                   weights, biases, arrays["residual_px"], step_s, dict(info))
 
 
 def load_model(calibration: str, scenario_dir: str, who: str) -> FbgMotionModel:

@@ -4,6 +4,8 @@ no run, fast."""
 
 from __future__ import annotations
 
+import json
+import re
 from collections.abc import Callable
 from pathlib import Path
 
@@ -11,6 +13,7 @@ import numpy as np
 import pytest
 
 from controllers.lgpr_controller import load_samples
+from fusion.fbg_motion import FbgMotionModel
 from hil.errors import HilError, ScenarioError
 from hil.scenario import load
 
@@ -66,3 +69,27 @@ def test_a_broken_lgpr_pretrain_file_is_named(tmp_path: Path, make: Callable[[Pa
     path = make(tmp_path)
     with pytest.raises(HilError, match=f"controller.pretrain: {path}.* is not an LGPR sample"):
         load_samples(path)
+
+
+MOTION_MODEL = ROOT / "scenarios" / "data" / "fbg-motion.json"
+
+
+@pytest.mark.parametrize(("edit", "field"), [
+    (lambda d: d.__setitem__("info", 5), "info"),
+    (lambda d: d["weights"].__setitem__(0, [0.0] * 32), "weights"),
+    (lambda d: d["weights"].__setitem__(-1, [0.0, 0.0]), "weights"),
+    (lambda d: d["weights"][0][0].__setitem__(0, float("nan")), "weights[0]"),
+    (lambda d: d.__setitem__("step_s", 0.0), "step_s"),
+    (lambda d: d.__setitem__("residual_px", [1.0, 2.0, 3.0]), "residual_px"),
+])
+def test_a_broken_fbg_motion_model_names_its_field(tmp_path: Path, edit: Callable[[dict], None],
+                                                   field: str) -> None:
+    """A 1-D weight matrix or a non-table info raised IndexError / TypeError; NaN weights or a
+    zero step loaded silently (NaN motion, an estimate at every scan)."""
+    doc = json.loads(MOTION_MODEL.read_text())
+    edit(doc)
+    path = tmp_path / "model.json"
+    path.write_text(json.dumps(doc))
+    with pytest.raises(HilError, match=f"calibration {path}: field '{re.escape(field)}"):
+        FbgMotionModel.load(path)
+    FbgMotionModel.load(MOTION_MODEL)  # the shipped model still loads
