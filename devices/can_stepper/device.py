@@ -23,7 +23,11 @@ from devices.can_stepper.driver import MasterConfig
 from devices.can_stepper.emulator import EmulatorFaults
 from devices.can_stepper.nodes import Cia402DriverNode, DrivesEmulatorNode
 from hil.device import AssemblyContext, Device, DeviceParams
-from hil.errors import HilError
+from hil.errors import HilError, ParamError
+
+#: Ranges of the CiA 301 / 402 objects the master writes (UNSIGNED16, UNSIGNED32).
+U16_MAX = 0xFFFF
+U32_MAX = 0xFFFF_FFFF
 
 
 @dataclass(frozen=True)
@@ -48,6 +52,25 @@ class Cia402Params(DeviceParams):
     silent_after_s: float | None = None
     tpdo_drop_probability: float = 0.0
     stuck_position_after_s: float | None = None
+
+    def __post_init__(self) -> None:
+        """Values the master writes by SDO must fit their CiA objects (an overflow was a
+        traceback at start-up); a zero profile would never move the drives."""
+        if not 0 <= self.nodes <= 127:
+            raise ParamError("nodes", "1..127 drives (or 0 = one per plant actuator)", self.nodes)
+        for name in ("profile_velocity_steps_s", "profile_acceleration_steps_s2"):
+            if not 0 < getattr(self, name) <= U32_MAX:  # 0x6081 / 0x6083-0x6084, UNSIGNED32
+                raise ParamError(name, f"an integer in 1..{U32_MAX}", getattr(self, name))
+        if not 0 <= self.heartbeat_ms <= U16_MAX:  # 0x1017, UNSIGNED16; 0 = no heartbeat
+            raise ParamError("heartbeat_ms", f"a period in 0..{U16_MAX} ms (0 = off)",
+                             self.heartbeat_ms)
+        if not self.heartbeat_timeout_s > 0:
+            raise ParamError("heartbeat_timeout_s", "a time > 0 s", self.heartbeat_timeout_s)
+        loads = self.load_fraction if isinstance(self.load_fraction, tuple) \
+            else (self.load_fraction,)
+        if any(v < 0 for v in loads):
+            raise ParamError("load_fraction", "load torque / holding torque >= 0 (>= 1 stalls)",
+                             self.load_fraction)
 
 
 class Cia402Drives(Device):

@@ -93,3 +93,21 @@ def test_a_broken_fbg_motion_model_names_its_field(tmp_path: Path, edit: Callabl
     with pytest.raises(HilError, match=f"calibration {path}: field '{re.escape(field)}"):
         FbgMotionModel.load(path)
     FbgMotionModel.load(MOTION_MODEL)  # the shipped model still loads
+
+
+@pytest.mark.parametrize(("override", "key"), [
+    ("heartbeat_ms=-1", "heartbeat_ms"),
+    ("heartbeat_ms=70000", "heartbeat_ms"),
+    ("profile_acceleration_steps_s2=-1", "profile_acceleration_steps_s2"),
+    ("profile_acceleration_steps_s2=0", "profile_acceleration_steps_s2"),
+    ("profile_velocity_steps_s=0", "profile_velocity_steps_s"),
+    ("heartbeat_timeout_s=-1.0", "heartbeat_timeout_s"),
+    ("load_fraction=[0.0, -1.0, 0.0]", "load_fraction"),
+    ("nodes=200", "nodes"),
+])
+def test_drive_settings_fit_their_canopen_objects(override: str, key: str) -> None:
+    """A negative or too large heartbeat / acceleration was an OverflowError traceback when the
+    master wrote it by SDO; a zero acceleration looked like a silent bus."""
+    with pytest.raises(ScenarioError) as info:
+        load(_scenario("ch3-cc-circle-drives"), [f"devices.drives.{override}"], quick=True)
+    assert info.value.key == f"devices.drives.{key}"
