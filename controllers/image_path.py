@@ -88,6 +88,7 @@ class ImagePathParams:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {v}")
+        self.camera()  # the scoring camera's own checks, at load rather than after the run
 
     def camera(self) -> ImageTargetParams:
         return ImageTargetParams(feature_mm=self.feature_mm, width_px=self.width_px,

@@ -28,6 +28,7 @@ from devices.camera.emulator import (
 )
 from devices.camera.nodes import CameraDriverNode, CameraEmulatorNode
 from hil.device import AssemblyContext, Device, DeviceParams
+from hil.errors import ParamError
 
 
 @dataclass(frozen=True)
@@ -65,6 +66,15 @@ class TipCameraParams(DeviceParams):
     stuck_start_s: float = -1.0
     stuck_end_s: float = -1.0
     frame_latency_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        """Ranges the renderer would otherwise read silently (a negative noise or exposure as
+        none, a negative scene distance as the default one)."""
+        for name in ("noise_std_dn", "exposure_s", "scene_distance_mm"):
+            if not getattr(self, name) >= 0:
+                raise ParamError(name, "a value >= 0", getattr(self, name))
+        if not self.robot_length_mm > 0:
+            raise ParamError("robot_length_mm", "a length > 0 mm", self.robot_length_mm)
 
     def faults(self) -> CameraFaults:
         return CameraFaults(self.frame_drop_probability, tuple(self.cut_at_s), self.cut_every_s,

@@ -9,6 +9,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from hil.components import AssemblyContext
+from hil.errors import ParamError
 from hil.messages import Message, frozen_array
 from hil.metrics import Table
 from hil.node import Context, Node
@@ -47,8 +48,15 @@ class ImageTargetParams:
             raise ValueError("targets_px must be a non-empty list of [u, v] pixels")
         if not np.all(np.isfinite(np.asarray(self.targets_px, dtype=float))):
             raise ValueError("targets_px must be finite")
-        if not (self.dwell_s > 0 and self.rate_hz > 0 and 0 < self.fov_diag_deg < 180):
-            raise ValueError("dwell_s and rate_hz must be > 0, fov_diag_deg in (0, 180)")
+        if not self.dwell_s > 0:
+            raise ParamError("dwell_s", "a time > 0 s", self.dwell_s)
+        if not self.rate_hz > 0:
+            raise ParamError("rate_hz", "a rate > 0 Hz", self.rate_hz)
+        if not 0 < self.fov_diag_deg < 180:
+            raise ParamError("fov_diag_deg", "an angle in (0, 180) deg", self.fov_diag_deg)
+        for name in ("width_px", "height_px"):
+            if not getattr(self, name) > 0:
+                raise ParamError(name, "a size > 0 px", getattr(self, name))
 
     def project(self, tip_mm: FloatArray, rotation: FloatArray) -> FloatArray:
         """Pixels (n, 2) of ``feature_mm`` seen from tip poses (n, 3), (n, 3, 3); NaN behind."""

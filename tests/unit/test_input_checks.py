@@ -111,3 +111,21 @@ def test_drive_settings_fit_their_canopen_objects(override: str, key: str) -> No
     with pytest.raises(ScenarioError) as info:
         load(_scenario("ch3-cc-circle-drives"), [f"devices.drives.{override}"], quick=True)
     assert info.value.key == f"devices.drives.{key}"
+
+
+@pytest.mark.parametrize(("scenario", "override", "key"), [
+    ("ch4-force", "task.width_px=0", "task.width_px"),
+    ("ch4-force", "task.fov_diag_deg=0.0", "task.fov_diag_deg"),  # was reported as dwell_s
+    ("ch6-liver", "task.height_px=-1", "task.height_px"),
+    ("ch4-force", "devices.camera.noise_std_dn=-1.0", "devices.camera.noise_std_dn"),
+    ("ch4-force", "devices.camera.exposure_s=-1.0", "devices.camera.exposure_s"),
+    ("ch4-force", "devices.camera.robot_length_mm=0.0", "devices.camera.robot_length_mm"),
+    ("ch4-force", "devices.camera.scene_distance_mm=-1.0", "devices.camera.scene_distance_mm"),
+])
+def test_camera_and_image_task_sizes_name_their_key(scenario: str, override: str,
+                                                    key: str) -> None:
+    """A zero image width scored every frame 200 px off; a negative noise or exposure rendered
+    as none; all ran to exit 0."""
+    with pytest.raises(ScenarioError) as info:
+        load(_scenario(scenario), [override], quick=True)
+    assert info.value.key == key
