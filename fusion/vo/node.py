@@ -184,8 +184,11 @@ class MonoSlamParams:
         if not 0.0 < self.residual_forgetting < 1.0:
             raise ValueError(f"residual_forgetting must be in (0, 1), got "
                              f"{self.residual_forgetting}")
+        if not (math.isfinite(self.focal_error_px) and self.focal_error_px >= 0):
+            raise ValueError(f"focal_error_px must be finite and >= 0, got "
+                             f"{self.focal_error_px}")
         for name in ("n_features", "n_levels", "fast_threshold", "min_inliers",
-                     "max_keyframes"):
+                     "max_keyframes", "width_px", "height_px"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 

@@ -129,3 +129,19 @@ def test_camera_and_image_task_sizes_name_their_key(scenario: str, override: str
     with pytest.raises(ScenarioError) as info:
         load(_scenario(scenario), [override], quick=True)
     assert info.value.key == key
+
+
+@pytest.mark.parametrize(("scenario", "override", "key"), [
+    ("ch6-liver", "estimators.template.truth_plane_z_mm=0.0",
+     "estimators.template.truth_plane_z_mm"),
+    ("ch6-liver", "estimators.enhanced.truth_focal_px=-1.0",
+     "estimators.enhanced.truth_focal_px"),
+    ("ch6-slam", "estimators.slam.width_px=0", "estimators.slam.width_px"),
+    ("ch6-slam", "estimators.slam.focal_error_px=-1.0", "estimators.slam.focal_error_px"),
+])
+def test_estimator_camera_figures_name_their_key(scenario: str, override: str, key: str) -> None:
+    """A zero truth plane or focal length dropped the estimator's scores silently; a zero SLAM
+    image width gave a camera matrix centred at -0.5 px."""
+    with pytest.raises(ScenarioError) as info:
+        load(_scenario(scenario), [override], quick=True)
+    assert info.value.key == key
