@@ -386,7 +386,10 @@ def main(argv: list[str] | None = None) -> int:
     if not (math.isfinite(args.push_max_n) and args.push_max_n >= 0):
         print(f"error: --push-max-n must be >= 0, got {args.push_max_n}", file=sys.stderr)
         return 2
-    checks = {"--scene-distance-mm": args.scene_distance_mm,
+    if not (math.isfinite(args.settle_s) and args.settle_s > 1.0):  # the approach is 1 s less
+        print(f"error: --settle-s must be > 1 s, got {args.settle_s}", file=sys.stderr)
+        return 2
+    checks = {"--step-s": args.step_s, "--scene-distance-mm": args.scene_distance_mm,
               "--radius-steps": args.radius_steps, "--max-speed-steps-s": args.max_speed_steps_s}
     for option, value in checks.items():
         if not (math.isfinite(value) and value > 0):
