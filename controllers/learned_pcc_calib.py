@@ -34,6 +34,7 @@ from controllers.pcc_model import (
     segment_bends_rad,
     training_targets,
 )
+from hil.errors import HilError
 
 DEFAULT_OUT = "out/catheter_pcc_model.json"
 DEFAULT_SHAPE_CAL = "out/fbg_shape_calibration.json"
@@ -181,6 +182,12 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--turns needs at least 2 turning points (a reversal)")
     if not (math.isfinite(args.speed_rad_s) and args.speed_rad_s > 0):
         ap.error("--speed-rad-s must be > 0")
+    from hil.run import check_writable
+
+    try:
+        check_writable(args.out, "--out")  # before the recording, so that nothing is lost
+    except HilError as exc:
+        ap.exit(2, f"hil calibrate catheter-pcc: {exc}\n")
     cal = Path(args.shape_calibration)
     if not cal.is_file():
         ap.exit(2, f"hil calibrate catheter-pcc: {cal}: no fbg_shape calibration; run "

@@ -321,11 +321,15 @@ def explore_main(argv: list[str]) -> int:
                     help="extra scenario overrides")
     args = ap.parse_args(argv)
     from hil.progress import sim_progress
+    from hil.run import check_writable
     from hil.runtime import Runtime, make_clock
     from hil.scenario.assemble import assemble
     from hil.scenario.loader import load
 
     try:
+        if args.samples < 1:
+            raise HilError(f"--samples: expected an integer >= 1, got {args.samples}")
+        check_writable(args.out, "--out")  # before the run, so that no sample is lost
         probe = load(args.scenario, list(args.set))
         if probe.controller.type != "lgpr":
             raise HilError(f"{args.scenario}: controller.type is {probe.controller.type!r}, "

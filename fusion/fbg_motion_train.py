@@ -403,6 +403,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: --hidden must be positive integers like 32,32, got {args.hidden!r}",
               file=sys.stderr)
         return 2
+    from hil.run import check_writable
+
+    try:
+        check_writable(args.out, "--out")  # before the sweep, so that nothing is lost
+    except HilError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     plan = ActuationSweep(radius_steps=args.radius_steps, common_steps=(lo, hi),
                           max_speed_steps_s=args.max_speed_steps_s, settle_s=args.settle_s)
     try:

@@ -37,6 +37,7 @@ from fusion.fbg_shape_math import (
     core_wavelengths_nm,
     nominal_grating_s_mm,
 )
+from hil.errors import HilError
 
 #: The grooves of the fixture drawing (§5.7.2): a 55 mm constant-curvature arc.
 GROOVE_ARC_MM = 55.0
@@ -198,6 +199,12 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--fixtures must include 0 (the straight fixture gives λ0)")
     if not args.dwell_s > 0.3:
         ap.error("--dwell-s must be > 0.3 s (0.2 s settle + scans)")
+    from hil.run import check_writable
+
+    try:
+        check_writable(args.out, "--out")  # before the recording, so that nothing is lost
+    except HilError as exc:
+        ap.exit(2, f"hil calibrate fbg-shape: {exc}\n")
     recs = record_fixtures(angles, args.dwell_s, rate_hz=args.rate_hz, noise_pm=args.noise_pm,
                            seed=args.seed)
     cal = fit_calibration(recs[0.0], recs)

@@ -158,3 +158,41 @@ def test_fbg_motion_calibration_options_are_checked_before_the_sweep(
     assert main(["--out", str(out), option, value]) == 2
     assert f"error: {option} must be" in capsys.readouterr().err
     assert not out.exists()
+
+
+def _calibrate_main(name: str) -> Callable[[list[str]], int]:
+    if name == "lgpr-explore":
+        from controllers.lgpr_controller import explore_main
+        return lambda argv: explore_main(["ch4-p2p", *argv])
+    if name == "fbg-motion":
+        from fusion.fbg_motion_train import main
+        return main
+    if name == "fbg-shape":
+        from fusion.fbg_shape_calib import main as shape_main
+        return shape_main
+    from controllers.learned_pcc_calib import main as pcc_main
+    return pcc_main
+
+
+def _exit_code(main: Callable[[list[str]], int], argv: list[str]) -> int:
+    try:
+        return main(argv)
+    except SystemExit as exc:  # argparse's ap.exit / ap.error
+        return int(exc.code or 0)
+
+
+@pytest.mark.parametrize("name", ["lgpr-explore", "fbg-motion", "fbg-shape", "catheter-pcc"])
+def test_calibrate_refuses_an_unwritable_out_before_it_records(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], name: str) -> None:
+    """--out a directory ran the whole recording first, then lost it (fbg-shape: a traceback)."""
+    main = _calibrate_main(name)
+    assert _exit_code(main, ["--out", str(tmp_path)]) == 2
+    assert f"--out {tmp_path}: is a directory" in capsys.readouterr().err
+
+
+def test_lgpr_explore_needs_a_sample(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--samples 0 was reported as the scenario's controller.clusters."""
+    from controllers.lgpr_controller import explore_main
+
+    assert explore_main(["ch4-p2p", "--out", str(tmp_path / "x.npz"), "--samples", "0"]) == 2
+    assert "--samples: expected an integer >= 1, got 0" in capsys.readouterr().err
