@@ -108,7 +108,7 @@ def csv_path(path: Path, scale: float, offset_mm: tuple[float, float, float], *,
     added last. Errors name the file and line.
     """
     try:
-        text = path.read_text().splitlines()
+        text = path.read_text(encoding="utf-8-sig").splitlines()  # a spreadsheet's BOM too
     except (OSError, UnicodeDecodeError) as exc:
         why = exc.strerror if isinstance(exc, OSError) else "not a text file"
         raise HilError(f"reference path {path}: cannot read ({why})") from None

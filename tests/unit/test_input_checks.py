@@ -196,3 +196,17 @@ def test_lgpr_explore_needs_a_sample(tmp_path: Path, capsys: pytest.CaptureFixtu
 
     assert explore_main(["ch4-p2p", "--out", str(tmp_path / "x.npz"), "--samples", "0"]) == 2
     assert "--samples: expected an integer >= 1, got 0" in capsys.readouterr().err
+
+
+def test_a_path_csv_saved_with_a_bom_reads_as_without(tmp_path: Path) -> None:
+    """A spreadsheet's "CSV UTF-8" starts with a BOM: its header was not recognised
+    (reported as '\\ufeffx'), and a headerless file's first number was not a number."""
+    from hil.paths import csv_path
+
+    for text in ("x,y\n0,0\n1,2\n", "0,0\n1,2\n"):
+        plain, bom = tmp_path / "plain.csv", tmp_path / "bom.csv"
+        plain.write_text(text, encoding="utf-8")
+        bom.write_text(text, encoding="utf-8-sig")
+        args = (1.0, (0.0, 0.0, 0.0))
+        np.testing.assert_array_equal(csv_path(bom, *args, plane="xy"),
+                                      csv_path(plain, *args, plane="xy"))
