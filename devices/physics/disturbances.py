@@ -44,6 +44,9 @@ KINDS: dict[str, dict[str, Any]] = {
     "pulsatile_flow": {"heart_rate_bpm": 75.0, "amplitude_mm": 1.0,
                        "direction": (1.0, 0.0, 0.0)},
 }
+#: Parameters that are physical magnitudes, >= 0 (a negative mass or ramp would run silently).
+NON_NEGATIVE = ("mass_g", "from_g", "ramp_s", "ramp_at_s", "from_bar", "to_bar",
+                "nozzle_diameter_mm", "frontal_area_mm2", "heart_rate_bpm")
 SOFT_ROBOT_KINDS = ("tip_mass", "push", "air_jet", "stiffness_drift")
 #: Kinds whose load depends on where the tip is (the plant solves them to a consistent tip).
 TIP_DEPENDENT_KINDS = ("air_jet",)
@@ -78,7 +81,7 @@ class Event:
 def _vector(kind: str, key: str, value: Any) -> tuple[float, float, float]:
     try:
         vec = tuple(float(v) for v in value)
-    except TypeError:
+    except (TypeError, ValueError):  # not a list, or a string ("big" -> 'b')
         vec = ()
     if len(vec) != 3 or not all(math.isfinite(v) for v in vec):
         raise DisturbanceError(f"disturbance {kind!r}: {key} must be 3 numbers, got {value!r}")
@@ -103,6 +106,9 @@ def parse(disturbances: Mapping[str, Sequence[Any]], allowed: Sequence[str]) -> 
                 elif isinstance(value, bool) or not isinstance(value, int | float):
                     raise DisturbanceError(f"disturbance {kind!r}: {key} must be a number, "
                                            f"got {value!r}")
+                elif key in NON_NEGATIVE and value < 0:
+                    raise DisturbanceError(f"disturbance {kind!r} (start_s = {d.start_s}): "
+                                           f"{key} must be >= 0, got {value!r}")
                 else:
                     params[key] = float(value)
             events.append(Event(kind, float(d.start_s), float(d.end_s), params))

@@ -210,3 +210,19 @@ def test_a_path_csv_saved_with_a_bom_reads_as_without(tmp_path: Path) -> None:
         args = (1.0, (0.0, 0.0, 0.0))
         np.testing.assert_array_equal(csv_path(bom, *args, plane="xy"),
                                       csv_path(plain, *args, plane="xy"))
+
+
+@pytest.mark.parametrize(("scenario", "disturbance", "message"), [
+    ("ch4-force", '{kind="push", start_s=1.0, end_s=5.0, force_n="big"}',
+     "force_n must be 3 numbers, got 'big'"),  # was "could not convert string to float: 'b'"
+    ("ch4-force", '{kind="push", start_s=1.0, end_s=5.0, ramp_s=-1.0}', "ramp_s must be >= 0"),
+    ("ch4-load", '{kind="tip_mass", start_s=0.0, mass_g=-6.0}', "mass_g must be >= 0"),
+])
+def test_a_bad_disturbance_parameter_is_named(scenario: str, disturbance: str,
+                                              message: str) -> None:
+    """A string force named no key; a negative ramp or tip mass ran silently."""
+    from hil.scenario.assemble import assemble
+
+    sc = load(_scenario(scenario), [f"disturbances=[{disturbance}]"], quick=True)
+    with pytest.raises(HilError, match=re.escape(message)):
+        assemble(sc)
