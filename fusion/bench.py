@@ -20,6 +20,7 @@ from rich.console import Console
 from rich.table import Table
 
 from fusion.factor_graph import FactorGraphConfig, FixedLagGraph
+from hil.argtypes import positive_float
 
 #: (name, rate Hz, latency s, 1-sigma mm)
 STREAMS = (("em", 40.0, 0.006, 0.4), ("elm", 50.0, 0.05, 0.8), ("slam", 30.0, 0.03, 0.5))
@@ -58,8 +59,10 @@ def run(duration_s: float, lag_s: float, seed: int = 1, scale: bool = True) -> n
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="hil bench fusion", description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=60.0, help="simulated seconds (default 60)")
-    ap.add_argument("--lag", type=float, default=2.0, help="smoother window, s (default 2)")
+    ap.add_argument("--duration", type=positive_float, default=60.0,
+                    help="simulated seconds (default 60)")
+    ap.add_argument("--lag", type=positive_float, default=2.0,
+                    help="smoother window, s (default 2)")
     ap.add_argument("--no-scale", action="store_true", help="no scale-error state on the motion")
     args = ap.parse_args(argv)
     dt = run(args.duration, args.lag, scale=not args.no_scale) * 1e3

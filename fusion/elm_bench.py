@@ -14,6 +14,7 @@ from collections.abc import Callable
 import numpy as np
 
 from fusion.elm import RbfLayer, RlsElm
+from hil.argtypes import positive_int
 
 
 def _median_us(fn: Callable[[int], object], repeats: int) -> float:
@@ -29,10 +30,10 @@ def main(argv: list[str] | None = None) -> int:
     """Run the bench; ``--hidden``, ``--inputs``, ``--repeats`` change the sizes."""
     ap = argparse.ArgumentParser(prog="hil bench estimators.elm",
                                  description="time per RLS update and prediction of the ELM")
-    ap.add_argument("--hidden", type=int, default=200, help="hidden RBF nodes N (200)")
-    ap.add_argument("--inputs", type=int, default=16, help="wavelengths per scan (16)")
-    ap.add_argument("--init", type=int, default=450, help="initialisation pairs N0 (450)")
-    ap.add_argument("--repeats", type=int, default=2000, help="timed calls per figure")
+    ap.add_argument("--hidden", type=positive_int, default=200, help="hidden RBF nodes N (200)")
+    ap.add_argument("--inputs", type=positive_int, default=16, help="wavelengths per scan (16)")
+    ap.add_argument("--init", type=positive_int, default=450, help="initialisation pairs N0 (450)")
+    ap.add_argument("--repeats", type=positive_int, default=2000, help="timed calls per figure")
     args = ap.parse_args(argv)
     rng = np.random.default_rng(0)
     x = rng.normal(size=(args.init + args.repeats, args.inputs))

@@ -35,6 +35,7 @@ from rich.markup import escape
 from rich.table import Table
 from threadpoolctl import threadpool_limits
 
+from hil.argtypes import positive_float, positive_int
 from hil.clock import SimClock
 from hil.graph import GraphBuilder
 from hil.messages import ActuatorTrack, PlantState
@@ -289,11 +290,11 @@ def main(argv: list[str]) -> int:
     """Print the simulator figures; returns 0 (targets are reported, not enforced)."""
     ap = argparse.ArgumentParser(prog="hil bench sim", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--speed-ratio", type=float, default=REFERENCE_SPEED_RATIO,
+    ap.add_argument("--speed-ratio", type=positive_float, default=REFERENCE_SPEED_RATIO,
                     help="this machine's speed / the 2-core 2.0 GHz reference "
                     f"(default {REFERENCE_SPEED_RATIO:g})")
     ap.add_argument("--only", default="", help="run only scenarios whose label contains this")
-    ap.add_argument("--repeat", type=int, default=3,
+    ap.add_argument("--repeat", type=positive_int, default=3,
                     help="clean runs per scenario; the best is reported (default 3)")
     ap.add_argument("--no-eager", action="store_true",
                     help="skip the eager (fixed-step) comparison runs")

@@ -22,6 +22,7 @@ from rich.table import Table
 
 from devices.fbg.driver import FbgDriver
 from devices.fbg.messages import FbgPeaks
+from hil.argtypes import positive_float
 from hil.process import served
 
 READY = re.compile(r"maintenance <- udp://([\d.]+):(\d+)")
@@ -104,8 +105,8 @@ def run_one(rate_hz: float, duration_s: float, fiber: str = "helical_16",
 def main(argv: list[str]) -> int:
     """Print the bench table (and a warning line if any run lost datagrams); returns 0."""
     ap = argparse.ArgumentParser(prog="hil bench devices.fbg", description=__doc__)
-    ap.add_argument("--rates", type=float, nargs="+", default=[1000.0, 5000.0])
-    ap.add_argument("--duration", type=float, default=3.0, help="seconds per rate")
+    ap.add_argument("--rates", type=positive_float, nargs="+", default=[1000.0, 5000.0])
+    ap.add_argument("--duration", type=positive_float, default=3.0, help="seconds per rate")
     ap.add_argument("--fiber", default="helical_16")
     args = ap.parse_args(argv)
     results = [run_one(r, args.duration, args.fiber) for r in args.rates]

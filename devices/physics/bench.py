@@ -25,6 +25,7 @@ from rich.table import Table
 from devices.physics import chamber
 from devices.physics.catheter_plant import CatheterPlantParams, CatheterRobot
 from devices.physics.pneumatic_3ch import Pneumatic3ChamberParams, Pneumatic3ChamberRobot
+from hil.argtypes import positive_float, positive_int
 
 TARGET_ROD_RTF = 20.0
 """Rod-body soft robot, case (a), on the users' reference machine (issue 8)."""
@@ -148,13 +149,14 @@ def _actuators(seconds: float, rate_hz: float, fmu: str) -> dict[str, float]:
 def main(argv: list[str]) -> int:
     """Print the plant physics figures as a table; returns 0."""
     ap = argparse.ArgumentParser(prog="hil bench plant", description=__doc__)
-    ap.add_argument("--seconds", type=float, default=5.0, help="simulated seconds per run")
-    ap.add_argument("--repeat", type=int, default=3,
+    ap.add_argument("--seconds", type=positive_float, default=5.0, help="simulated seconds per run")
+    ap.add_argument("--repeat", type=positive_int, default=3,
                     help="timed runs per plant and case; the best is shown (default 3)")
-    ap.add_argument("--rate-hz", type=float, default=1000.0, help="physics (actuator) rate")
-    ap.add_argument("--body-rate-hz", type=float, default=100.0, help="rod solve rate")
+    ap.add_argument("--rate-hz", type=positive_float, default=1000.0,
+                    help="physics (actuator) rate")
+    ap.add_argument("--body-rate-hz", type=positive_float, default=100.0, help="rod solve rate")
     ap.add_argument("--fmu", default="builtin", help="actuator FMU (default: build ours)")
-    ap.add_argument("--fbg-hz", type=float, default=1000.0,
+    ap.add_argument("--fbg-hz", type=positive_float, default=1000.0,
                     help="sample rate of case (a), like an FBG interrogator reading the shape")
     args = ap.parse_args(argv)
     console = Console(width=max(Console().width, 130))

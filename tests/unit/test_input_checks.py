@@ -226,3 +226,27 @@ def test_a_bad_disturbance_parameter_is_named(scenario: str, disturbance: str,
     sc = load(_scenario(scenario), [f"disturbances=[{disturbance}]"], quick=True)
     with pytest.raises(HilError, match=re.escape(message)):
         assemble(sc)
+
+
+@pytest.mark.parametrize(("entry", "argv"), [
+    ("devices.physics.bench:main", ["--seconds", "0"]),  # was ZeroDivisionError
+    ("devices.physics.bench:main", ["--repeat", "0"]),  # was max() of an empty sequence
+    ("devices.physics.bench:main", ["--rate-hz", "0"]),
+    ("hil.bench_sim:main", ["--repeat", "0"]),  # ran every scenario first
+    ("devices.fbg.bench:main", ["--duration", "-1"]),
+    ("fusion.elm_bench:main", ["--repeats", "0"]),  # was IndexError
+    ("fusion.elm_bench:main", ["--hidden", "0"]),
+    ("fusion.bench:main", ["--duration", "0"]),  # was IndexError
+    ("fusion.bench:main", ["--lag", "nan"]),
+])
+def test_a_bench_refuses_a_count_or_duration_below_one(
+        capsys: pytest.CaptureFixture[str], entry: str, argv: list[str]) -> None:
+    import importlib
+
+    module, func = entry.split(":")
+    main = getattr(importlib.import_module(module), func)
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert f"error: argument {argv[0]}: expected " in err and "Traceback" not in err
