@@ -169,6 +169,10 @@ class ModelFreeJacobianParams:
     the image centre (200, 200) px); empty = zeros."""
 
     def __post_init__(self) -> None:
+        origin = self.feedback_origin
+        if len(origin) not in (0, 2) or not all(math.isfinite(v) for v in origin):
+            raise ValueError(f"feedback_origin must be empty or 2 finite values (u, v px: the "
+                             f"image feedback's zero), got {list(origin)}")
         for name in ("kp", "max_task_step"):
             v = getattr(self, name)
             if not v > 0:

@@ -313,6 +313,11 @@ def main(argv: list[str]) -> int:
 def _bench(args: argparse.Namespace) -> int:
     """The runs and their tables (``main`` after parsing)."""
     console = Console(width=max(Console().width, 170))  # the table is wide; never squash it
+    labels = [name + (f" [{variant}]" if variant else "") for name, variant, _ in RUNS]
+    if args.only and not any(args.only in label for label in labels):
+        print(f"error: --only {args.only!r} matches no scenario; the scenarios are: "
+              f"{', '.join(labels)}", file=sys.stderr)
+        return 2
     figures = []
     for name, variant, target in RUNS:
         label = name + (f" [{variant}]" if variant else "")

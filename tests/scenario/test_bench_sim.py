@@ -17,6 +17,14 @@ def test_bench_sim_prints_its_table(capsys: pytest.CaptureFixture[str]) -> None:
     assert "rerun recording overhead" in text
 
 
+def test_an_only_that_matches_nothing_is_refused(capsys: pytest.CaptureFixture[str]) -> None:
+    """No run at all (not even the recording's), and the names it could have matched."""
+    assert main(["bench", "sim", "--only", "nosuch"]) == 2
+    captured = capsys.readouterr()
+    assert "matches no scenario" in captured.err and "ch3-cc-square" in captured.err
+    assert "rerun recording overhead" not in captured.out
+
+
 def test_figures_split_the_run_by_node_and_replay_the_plant() -> None:
     f = measure("ch3-cc-circle-drives", "", 5.0, ["duration_s=3"], repeat=1)
     nodes = f.profile.by_node()

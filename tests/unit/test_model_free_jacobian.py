@@ -282,3 +282,10 @@ def test_an_initialisation_that_sees_too_little_motion_is_a_clear_error() -> Non
     with pytest.raises(HilError, match=r"c: the initialisation \(Eq. 6.9\) saw the feedback "
                                        r"move in fewer than 2 independent directions"):
         _run(params, one_column, np.array([230.0, 185.0]), 20)
+
+
+@pytest.mark.parametrize("origin", [(0.0,), (1.0, 2.0, 3.0), (200.0, float("nan"))])
+def test_a_feedback_origin_that_is_not_a_pixel_is_refused(origin: tuple[float, ...]) -> None:
+    """The origin is added to the template's z_px (u, v): one value would broadcast silently."""
+    with pytest.raises(ValueError, match="feedback_origin must be empty or 2 finite values"):
+        ModelFreeJacobianParams(init_step=(10.0, 10.0, 10.0), feedback_origin=origin)
