@@ -98,7 +98,7 @@ class ImagePathParams:
 def load_pixel_path(params: ImagePathParams, scenario_dir: str) -> FloatArray:
     """The path's points (n, 2) px, origin added, closing repeat dropped."""
     pts = paths.csv_path(Path(scenario_dir) / params.path, params.scale, (0.0, 0.0, 0.0),
-                         plane="xy")[:, :2]
+                         plane="xy", unit="px", what="image path")[:, :2]
     if len(pts) > 1 and np.allclose(pts[0], pts[-1]):
         pts = pts[:-1]
     return pts + np.asarray(params.origin_px, dtype=float)

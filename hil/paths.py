@@ -98,20 +98,22 @@ def _is_number(text: str) -> bool:
 
 
 def csv_path(path: Path, scale: float, offset_mm: tuple[float, float, float], *,
-             plane: str = "xz", size_mm: float | None = None) -> FloatArray:
+             plane: str = "xz", size_mm: float | None = None, unit: str = "mm",
+             what: str = "reference path") -> FloatArray:
     """Points (n, 3) mm from a CSV file of 3 columns (x, y, z) or 2 (u, v in ``plane``).
 
     A first row of names says which column is which (see `_csv_columns`); without one the
     columns are x, y, z (or u, v). Lines starting with ``#`` are skipped. ``size_mm``, if
     given, rescales the points about the file's origin so that their largest extent (max over
     the axes of max - min) is ``size_mm``; ``scale`` multiplies after that; ``offset_mm`` is
-    added last. Errors name the file and line.
+    added last. Errors name the file and line, and say ``what`` it is and its ``unit`` (an
+    image path's are pixels).
     """
     try:
         text = path.read_text(encoding="utf-8-sig").splitlines()  # a spreadsheet's BOM too
     except (OSError, UnicodeDecodeError) as exc:
         why = exc.strerror if isinstance(exc, OSError) else "not a text file"
-        raise HilError(f"reference path {path}: cannot read ({why})") from None
+        raise HilError(f"{what} {path}: cannot read ({why})") from None
     rows: list[list[float]] = []
     columns: list[int] | None = None
     n_cols = 0
@@ -136,9 +138,9 @@ def csv_path(path: Path, scale: float, offset_mm: tuple[float, float, float], *,
         try:
             values = [float(v) for v in row]
         except ValueError:
-            raise HilError(f"{path}:{lineno}: expected numbers (mm), got {row}") from None
+            raise HilError(f"{path}:{lineno}: expected numbers ({unit}), got {row}") from None
         if not all(np.isfinite(values)):
-            raise HilError(f"{path}:{lineno}: expected finite numbers (mm), got {row}")
+            raise HilError(f"{path}:{lineno}: expected finite numbers ({unit}), got {row}")
         rows.append(values)
     if len(rows) < 2:
         raise HilError(f"{path}: a path needs at least 2 points, found {len(rows)}")

@@ -250,3 +250,15 @@ def test_a_bench_refuses_a_count_or_duration_below_one(
     assert info.value.code == 2
     err = capsys.readouterr().err
     assert f"error: argument {argv[0]}: expected " in err and "Traceback" not in err
+
+
+def test_an_image_path_file_s_errors_speak_of_pixels(tmp_path: Path) -> None:
+    """The same CSV reader as the paths in mm, but its errors say what the file is for."""
+    from controllers.image_path import ImagePathParams, load_pixel_path
+
+    bad = tmp_path / "px.csv"
+    bad.write_text("u,v\n1,2\nx,3\n")
+    with pytest.raises(HilError, match=r"px\.csv:3: expected numbers \(px\)"):
+        load_pixel_path(ImagePathParams(path=bad.name), str(tmp_path))
+    with pytest.raises(HilError, match=r"image path .*nope\.csv: cannot read"):
+        load_pixel_path(ImagePathParams(path="nope.csv"), str(tmp_path))
