@@ -115,10 +115,23 @@ def _quick_table(data: dict[str, Any], file: str) -> dict[str, Any]:
 
 
 def apply_quick(data: dict[str, Any], file: str) -> None:
-    """Apply the scenario's ``[quick]`` overrides to the raw table and drop it (``--quick``)."""
-    for key, value in _quick_table(data, file).items():
+    """Apply the scenario's ``[quick]`` overrides to the raw table and drop it (``--quick``).
+
+    Its ``duration_s`` also caps a variant's own (a smoke run is short in every run: ch6-liver's
+    estimation half would otherwise run its full 230 s)."""
+    table = _quick_table(data, file)
+    for key, value in table.items():
         set_path(data, key.split("."), value, f"{file}: quick")
     data.pop("quick", None)
+    short = table.get("duration_s")
+    variants = data.get("variants")
+    if not isinstance(short, int | float) or isinstance(short, bool) \
+            or not isinstance(variants, dict):
+        return
+    for overrides in variants.values():
+        own = overrides.get("duration_s") if isinstance(overrides, dict) else None
+        if isinstance(own, int | float) and not isinstance(own, bool) and own > short:
+            overrides["duration_s"] = short
 
 
 def _check_quick(data: dict[str, Any], file: str) -> None:

@@ -34,6 +34,18 @@ def test_quick_applies_its_overrides_and_set_wins(tmp_path: Path) -> None:
     assert load(path, ["duration_s=3.0"], quick=True).duration_s == 3.0
 
 
+def test_quick_duration_caps_a_variant_s_own(tmp_path: Path) -> None:
+    """A variant that sets a longer duration_s (ch6-liver's 230 s estimation half) is as short
+    as the smoke run; a shorter one keeps its own; without --quick nothing changes."""
+    path = _write(tmp_path, '[variants.long]\n"duration_s" = 30.0\n[variants.short]\n'
+                            '"duration_s" = 1.0\n[variants.other]\n"controller.kp" = 0.5\n'
+                            '[quick]\nduration_s = 2.0\n')
+    quick = load(path, quick=True)
+    assert {k: v.duration_s for k, v in quick.variants.items()} == {
+        "long": 2.0, "short": 1.0, "other": 2.0}
+    assert load(path).variants["long"].duration_s == 30.0
+
+
 def test_quick_run_is_marked_in_the_json(tmp_path: Path) -> None:
     path = _write(tmp_path, '[quick]\nduration_s = 1.0\n"metrics.start_s" = 0.0\n')
     out = tmp_path / "m.json"
