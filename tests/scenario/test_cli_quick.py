@@ -92,3 +92,12 @@ def test_every_shipped_scenario_has_a_quick_run_that_validates(path: Path) -> No
     quick = load(str(path), quick=True)
     full = load(str(path))
     assert quick.duration_s <= min(full.duration_s, 60.0)
+
+
+def test_every_shipped_smoke_run_has_a_metrics_window() -> None:
+    """Each scenario's --quick run, main and variants, ends after its metrics start: a smoke
+    run with an empty window warns and gives no figures to look at."""
+    for path in sorted((ROOT / "scenarios").glob("*.toml")):
+        sc = load(str(path), quick=True)
+        for name, run in [("main", sc), *sc.variants.items()]:
+            assert run.duration_s > run.metrics.start_s, (path.name, name)
