@@ -40,6 +40,7 @@ from devices.camera.emulator import (
     parse_disturbances,
 )
 from hil import kinematics as km
+from hil.argtypes import port
 from hil.process import announce, stop_on_signals
 
 #: Parts a client may wait for before its connection is called dead (s).
@@ -186,7 +187,7 @@ def circular_pose(t_s: float, length_mm: float, bend_deg: float,
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hil serve camera", description=__doc__.splitlines()[0])
     p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1)")
-    p.add_argument("--port", type=int, default=8080, help="TCP port, 0 = any free (default 8080)")
+    p.add_argument("--port", type=port, default=8080, help="TCP port, 0 = any free (default 8080)")
     p.add_argument("--scene", choices=("lego", "liver"), default="lego")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate (Hz, default 30)")
     p.add_argument("--quality", type=int, default=85, help="JPEG quality 1..100")

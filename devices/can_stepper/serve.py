@@ -21,6 +21,7 @@ import can
 from devices.can_stepper import codec
 from devices.can_stepper.codec import CanFrame
 from devices.can_stepper.emulator import DriveBus, EmulatorFaults
+from hil.argtypes import non_negative_float
 from hil.errors import HilError
 from hil.links.can import open_bus
 from hil.process import announce, stop_on_signals
@@ -107,9 +108,9 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--can", default="socketcand://127.0.0.1:29536/can0",
                         help="bus URL: socketcand://HOST:PORT/CHANNEL or virtual://CHANNEL")
     parser.add_argument("--nodes", type=int, default=3, help="number of drives (ids 1..N)")
-    parser.add_argument("--load", type=float, default=0.0,
+    parser.add_argument("--load", type=non_negative_float, default=0.0,
                         help="load torque / holding torque of every drive (>= 1 stalls)")
-    parser.add_argument("--silent-after", type=float, default=None, metavar="S",
+    parser.add_argument("--silent-after", type=non_negative_float, default=None, metavar="S",
                         help="stop sending anything after S seconds (heartbeat loss)")
     args = parser.parse_args(argv)
     if not 1 <= args.nodes <= 127:

@@ -44,6 +44,7 @@ import numpy as np
 
 from devices.em_tracker.emulator import AuroraConfig, AuroraEmulator, EmFaults
 from devices.physics.em_field import standalone_path
+from hil.argtypes import non_negative_float, port, positive_float, probability
 from hil.process import announce, stop_on_signals
 
 _BAUD_CONST = {9600: termios.B9600, 19200: termios.B19200, 38400: termios.B38400,
@@ -104,23 +105,23 @@ def _set_pty_baud(fd: int, baud: int) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hil serve em-tracker", description=__doc__.splitlines()[0])
-    p.add_argument("--tcp", type=int, default=None, metavar="PORT",
+    p.add_argument("--tcp", type=port, default=None, metavar="PORT",
                    help="also listen on TCP 127.0.0.1:PORT (0 = any free port)")
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--link", default=None, metavar="PATH", help="symlink PATH -> pty slave")
     p.add_argument("--sensors", type=int, default=1, help="number of 6-DoF sensors (1..4)")
-    p.add_argument("--rate-hz", type=float, default=40.0)
+    p.add_argument("--rate-hz", type=positive_float, default=40.0)
     p.add_argument("--freeze-tag", default=AuroraConfig.freeze_tag,
                    help="VER 0 'Freeze Tag:' value ('AURORA Rev 007' makes sksurgery use TX)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--position-rms-mm", type=float, default=0.7)
-    p.add_argument("--orientation-rms-deg", type=float, default=0.3)
+    p.add_argument("--position-rms-mm", type=non_negative_float, default=0.7)
+    p.add_argument("--orientation-rms-deg", type=non_negative_float, default=0.3)
     p.add_argument("--unplug", type=_window, action="append", default=[])
     p.add_argument("--out-of-volume", type=_window, action="append", default=[])
     p.add_argument("--corrupt-every", type=int, default=0)
-    p.add_argument("--corrupt-probability", type=float, default=0.0)
-    p.add_argument("--command-corrupt-probability", type=float, default=0.0)
-    p.add_argument("--latency-ms", type=float, default=0.0)
+    p.add_argument("--corrupt-probability", type=probability, default=0.0)
+    p.add_argument("--command-corrupt-probability", type=probability, default=0.0)
+    p.add_argument("--latency-ms", type=non_negative_float, default=0.0)
     p.add_argument("--no-baud-check", action="store_true")
     p.add_argument("--pace", action="store_true",
                    help="time the pty like a UART: 10 bits per byte at the current baud rate")

@@ -35,6 +35,7 @@ from devices.fbg.emulator import (
     scan_interval_us,
 )
 from devices.physics.fiber import FIBERS, CurvatureProfile
+from hil.argtypes import non_negative_float, port
 from hil.process import announce, stop_on_signals
 
 #: Backbone length of the demo motion per fiber (mm): the 90 mm pneumatic robot, the 63.4 mm
@@ -73,19 +74,21 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--dest", type=_host_port, default=("127.0.0.1", codec.DATA_PORT),
                     help="where peak datagrams go (default 127.0.0.1:30002)")
     ap.add_argument("--rate", type=float, default=1000.0, help="scan rate Hz (<= 5000)")
-    ap.add_argument("--maintenance-port", type=int, default=codec.MAINTENANCE_PORT,
+    ap.add_argument("--maintenance-port", type=port, default=codec.MAINTENANCE_PORT,
                     help="UDP port for maintenance messages (default 30070; 0 = any free)")
     ap.add_argument("--bind", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     ap.add_argument("--fiber", choices=sorted(FIBERS), default="helical_16")
     ap.add_argument("--scans-per-datagram", type=int, default=0, help="0 = most that fit")
-    ap.add_argument("--noise-pm", type=float, default=1.0, help="wavelength noise RMS (pm)")
+    ap.add_argument("--noise-pm", type=non_negative_float, default=1.0,
+                    help="wavelength noise RMS (pm)")
     ap.add_argument("--temperature-drift", type=float, default=0.0, help="°C per second")
     ap.add_argument("--drop", type=_probability, default=0.0, help="datagram drop probability")
     ap.add_argument("--duplicate", type=_probability, default=0.0, help="duplicate probability")
     ap.add_argument("--reorder", type=_probability, default=0.0, help="reorder probability")
     ap.add_argument("--stuck-channel", type=int, default=-1, help="channel whose peaks freeze")
     ap.add_argument("--standby", action="store_true", help="start in standby (no data)")
-    ap.add_argument("--duration", type=float, default=0.0, help="stop after S seconds (0: never)")
+    ap.add_argument("--duration", type=non_negative_float, default=0.0,
+                    help="stop after S seconds (0: never)")
     ap.add_argument("--seed", type=int, default=0, help="noise/fault seed")
     return ap
 
@@ -102,6 +105,17 @@ def main(argv: list[str]) -> int:
             faults=FbgFaults(args.drop, args.duplicate, args.reorder, args.stuck_channel))
     except (ValueError, codec.FbgPacketError) as exc:
         print(f"hil serve fbg: {exc}", file=sys.stderr)
+        return 2
+    try:  # an unknown host would drop every datagram silently (the sends' errors are ignored)
+        socket.getaddrinfo(args.dest[0], args.dest[1], socket.AF_INET, socket.SOCK_DGRAM)
+    except OSError as exc:
+        print(f"hil serve fbg: --dest {args.dest[0]}:{args.dest[1]}: cannot resolve the host "
+              f"({exc})", file=sys.stderr)
+        return 2
+    channels = FIBERS[args.fiber].channels
+    if not -1 <= args.stuck_channel < channels:
+        print(f"hil serve fbg: --stuck-channel must be -1 (none) or 0..{channels - 1} (the "
+              f"{args.fiber} fiber's channels), got {args.stuck_channel}", file=sys.stderr)
         return 2
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:

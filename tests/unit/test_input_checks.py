@@ -262,3 +262,29 @@ def test_an_image_path_file_s_errors_speak_of_pixels(tmp_path: Path) -> None:
         load_pixel_path(ImagePathParams(path=bad.name), str(tmp_path))
     with pytest.raises(HilError, match=r"image path .*nope\.csv: cannot read"):
         load_pixel_path(ImagePathParams(path="nope.csv"), str(tmp_path))
+
+
+@pytest.mark.parametrize(("module", "argv", "message"), [
+    ("devices.fbg.serve", ["--dest", "no-such-host.invalid:1", "--duration", "1"],
+     "cannot resolve the host"),
+    ("devices.fbg.serve", ["--stuck-channel", "99", "--duration", "1"], "--stuck-channel"),
+    ("devices.fbg.serve", ["--maintenance-port", "70000"], "expected a port 0..65535"),
+    ("devices.camera.serve", ["--port", "99999"], "expected a port 0..65535"),
+    ("devices.em_tracker.serve", ["--rate-hz", "0"], "expected a finite number > 0"),
+    ("devices.em_tracker.serve", ["--corrupt-probability", "5"], "probability in [0, 1]"),
+    ("devices.can_stepper.serve", ["--load", "-1"], "expected a finite number >= 0"),
+])
+def test_hil_serve_refuses_bad_options_before_serving(
+        module: str, argv: list[str], message: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """An emulator process given a bad option stops at once with one line (exit 2): no
+    OverflowError at the bind, no datagrams sent to a host that does not resolve."""
+    import importlib
+
+    main = importlib.import_module(module).main
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse's usage error
+        code = exc.code
+    assert code == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
