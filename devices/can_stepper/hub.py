@@ -26,6 +26,8 @@ import threading
 import time
 from dataclasses import dataclass, field
 
+from hil.argtypes import port
+
 JOIN_GRACE_S = 0.05
 #: Longest command accepted before the client is dropped (bytes).
 MAX_COMMAND = 256
@@ -201,7 +203,7 @@ class CanHub:
 def main(argv: list[str]) -> int:
     """``hil can-hub [--port P]``: run the hub in the foreground; prints ``127.0.0.1:PORT``."""
     parser = argparse.ArgumentParser(prog="hil can-hub", description=__doc__.splitlines()[0])
-    parser.add_argument("--port", type=int, default=29536,
+    parser.add_argument("--port", type=port, default=29536,
                         help="TCP port on 127.0.0.1 (0 = any free port; default 29536)")
     args = parser.parse_args(argv)
     hub = CanHub(args.port)

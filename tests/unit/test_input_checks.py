@@ -273,6 +273,7 @@ def test_an_image_path_file_s_errors_speak_of_pixels(tmp_path: Path) -> None:
     ("devices.em_tracker.serve", ["--rate-hz", "0"], "expected a finite number > 0"),
     ("devices.em_tracker.serve", ["--corrupt-probability", "5"], "probability in [0, 1]"),
     ("devices.can_stepper.serve", ["--load", "-1"], "expected a finite number >= 0"),
+    ("devices.can_stepper.hub", ["--port", "99999"], "expected a port 0..65535"),
 ])
 def test_hil_serve_refuses_bad_options_before_serving(
         module: str, argv: list[str], message: str, capsys: pytest.CaptureFixture[str]) -> None:
