@@ -1,64 +1,47 @@
-"""argparse ``type=`` checks for command-line numbers, so that a bench or calibration given
-``--seconds 0`` or ``--repeat 0`` stops at once with a one-line usage error (exit 2), not with a
-ZeroDivisionError or an empty ``max()`` after minutes of work."""
+"""argparse ``type=`` checks for command-line numbers, so that a bench, calibration or emulator
+given ``--seconds 0``, ``--repeat 0`` or ``--port 99999`` stops at once with a one-line usage
+error (exit 2), not with a ZeroDivisionError, an OverflowError at a bind or an empty ``max()``
+after minutes of work."""
 
 from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Callable
+
+
+def _number(text: str, cast: Callable[[str], float], ok: Callable[[float], bool],
+            expected: str) -> float:
+    """``cast(text)`` if it parses and ``ok`` holds (finite for floats), else a usage error."""
+    try:
+        value = cast(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+    if not (math.isfinite(value) and ok(value)):
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
+    return value
 
 
 def positive_float(text: str) -> float:
     """A finite number > 0 (durations, rates, ratios)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
-    return value
+    return _number(text, float, lambda v: v > 0, "a finite number > 0")
 
 
 def positive_int(text: str) -> int:
     """An integer >= 1 (counts: repeats, sizes)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
-    return value
+    return int(_number(text, int, lambda v: v >= 1, "an integer >= 1"))
 
 
 def non_negative_float(text: str) -> float:
     """A finite number >= 0 (noise levels, latencies, loads)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}") from None
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
-    return value
+    return _number(text, float, lambda v: v >= 0, "a finite number >= 0")
 
 
 def probability(text: str) -> float:
     """A probability in [0, 1] (drop, corruption)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], got {text!r}") \
-            from None
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], got {text!r}")
-    return value
+    return _number(text, float, lambda v: 0.0 <= v <= 1.0, "a probability in [0, 1]")
 
 
 def port(text: str) -> int:
     """A TCP/UDP port number, 0..65535 (0: any free one)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a port 0..65535, got {text!r}") from None
-    if not 0 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"expected a port 0..65535, got {text!r}")
-    return value
+    return int(_number(text, int, lambda v: 0 <= v <= 65535, "a port 0..65535"))
