@@ -60,6 +60,7 @@ import numpy as np
 from fusion.fbg_motion import FbgMotionModel, FbgMotionPair
 from fusion.motion_fusion import true_step_motion
 from fusion.template_motion import TemplateMotionParams
+from hil.argtypes import non_negative_float
 from hil.errors import HilError
 from hil.messages import FloatArray
 
@@ -372,7 +373,7 @@ def main(argv: list[str] | None = None) -> int:
                     metavar=("LO", "HI"), help="range of the common mode (extension, steps)")
     ap.add_argument("--max-speed-steps-s", type=float, default=default.max_speed_steps_s,
                     help="fastest differential actuation speed of a segment (steps/s)")
-    ap.add_argument("--push-max-n", type=float, default=0.0,
+    ap.add_argument("--push-max-n", type=non_negative_float, default=0.0,
                     help="lateral tip loads during the sweep: random force targets up to this "
                          "(N), ramped over 4 s, a new one every 5-10 s (default 0: none, as the "
                          "thesis's sweep)")
@@ -383,9 +384,6 @@ def main(argv: list[str] | None = None) -> int:
         hidden = tuple(int(h) for h in args.hidden.split(","))
     except ValueError:
         hidden = ()
-    if not (math.isfinite(args.push_max_n) and args.push_max_n >= 0):
-        print(f"error: --push-max-n must be >= 0, got {args.push_max_n}", file=sys.stderr)
-        return 2
     if not (math.isfinite(args.settle_s) and args.settle_s > 1.0):  # the approach is 1 s less
         print(f"error: --settle-s must be > 1 s, got {args.settle_s}", file=sys.stderr)
         return 2

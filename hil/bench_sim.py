@@ -319,8 +319,7 @@ def _bench(args: argparse.Namespace) -> int:
               f"{', '.join(labels)}", file=sys.stderr)
         return 2
     figures = []
-    for name, variant, target in RUNS:
-        label = name + (f" [{variant}]" if variant else "")
+    for (name, variant, target), label in zip(RUNS, labels, strict=True):
         if args.only and args.only not in label:
             continue
         console.print(f"running {escape(label)} ...")

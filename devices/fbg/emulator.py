@@ -81,7 +81,7 @@ class FbgEmulatorConfig:
     """Which as-built fiber is drawn from ``fiber_tolerances`` (not the run's noise seed)."""
 
     def __post_init__(self) -> None:
-        make_fiber(self.fiber)
+        fiber = make_fiber(self.fiber)
         if self.fiber_seed < 0:
             raise ValueError(f"fiber_seed must be >= 0, got {self.fiber_seed}")
         if self.scan_interval_us < round(1e6 / MAX_SCAN_RATE_HZ):
@@ -94,11 +94,13 @@ class FbgEmulatorConfig:
             raise ValueError(f"tx_every_n_scans must be >= 1, got {self.tx_every_n_scans}")
         if self.noise_pm < 0:
             raise ValueError(f"noise_pm must be >= 0, got {self.noise_pm}")
-        fiber = make_fiber(self.fiber)
         top = codec.max_scans_per_datagram(fiber.channels, fiber.gratings_per_channel)
         if not 0 <= self.scans_per_datagram <= top:
             raise ValueError(f"scans_per_datagram must be 0 (max) or 1..{top} for "
                              f"{self.fiber}, got {self.scans_per_datagram}")
+        if not -1 <= self.faults.stuck_channel < fiber.channels:  # else silently never stuck
+            raise ValueError(f"stuck_channel must be -1 (none) or a channel 0..{fiber.channels - 1}"
+                             f" of {self.fiber}, got {self.faults.stuck_channel}")
 
 
 MIN_SCAN_RATE_HZ = 1e6 / (0x01FF * 50)  # 511 steps x 50 µs: the slowest scan code, 39.1 Hz

@@ -35,7 +35,7 @@ from devices.fbg.emulator import (
     scan_interval_us,
 )
 from devices.physics.fiber import FIBERS, CurvatureProfile
-from hil.argtypes import non_negative_float, port
+from hil.argtypes import non_negative_float, port, probability
 from hil.process import announce, stop_on_signals
 
 #: Backbone length of the demo motion per fiber (mm): the 90 mm pneumatic robot, the 63.4 mm
@@ -62,13 +62,6 @@ def _host_port(text: str) -> tuple[str, int]:
     return host or "127.0.0.1", int(port)
 
 
-def _probability(text: str) -> float:
-    p = float(text)
-    if not 0.0 <= p <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], got {text!r}")
-    return p
-
-
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="hil serve fbg", description=__doc__.split("\n\n")[0])
     ap.add_argument("--dest", type=_host_port, default=("127.0.0.1", codec.DATA_PORT),
@@ -82,9 +75,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--noise-pm", type=non_negative_float, default=1.0,
                     help="wavelength noise RMS (pm)")
     ap.add_argument("--temperature-drift", type=float, default=0.0, help="°C per second")
-    ap.add_argument("--drop", type=_probability, default=0.0, help="datagram drop probability")
-    ap.add_argument("--duplicate", type=_probability, default=0.0, help="duplicate probability")
-    ap.add_argument("--reorder", type=_probability, default=0.0, help="reorder probability")
+    ap.add_argument("--drop", type=probability, default=0.0, help="datagram drop probability")
+    ap.add_argument("--duplicate", type=probability, default=0.0, help="duplicate probability")
+    ap.add_argument("--reorder", type=probability, default=0.0, help="reorder probability")
     ap.add_argument("--stuck-channel", type=int, default=-1, help="channel whose peaks freeze")
     ap.add_argument("--standby", action="store_true", help="start in standby (no data)")
     ap.add_argument("--duration", type=non_negative_float, default=0.0,
@@ -111,11 +104,6 @@ def main(argv: list[str]) -> int:
     except OSError as exc:
         print(f"hil serve fbg: --dest {args.dest[0]}:{args.dest[1]}: cannot resolve the host "
               f"({exc})", file=sys.stderr)
-        return 2
-    channels = FIBERS[args.fiber].channels
-    if not -1 <= args.stuck_channel < channels:
-        print(f"hil serve fbg: --stuck-channel must be -1 (none) or 0..{channels - 1} (the "
-              f"{args.fiber} fiber's channels), got {args.stuck_channel}", file=sys.stderr)
         return 2
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:

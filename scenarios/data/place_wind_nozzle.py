@@ -42,6 +42,8 @@ DIAMETERS_MM = (1.0, 0.7, 0.5, 0.4, 0.3)
 RESOLUTION_MM = 0.005
 #: A path point counts as held when the static tip is within this (mm) of it.
 HELD_MM = 0.05
+#: Simulated time (s) for the steppers to reach the start pose (500 steps at 1000 steps/s).
+ONSET_SETTLE_S = 2.0
 
 
 def jet_event(table: dict[str, Any], diameter_mm: float, bar: float) -> dist.Event:
@@ -107,17 +109,16 @@ class JetStatics:
         return out
 
     def onset_mm(self, diameter_mm: float, bar: float) -> float:
-        """How far the jet moves the tip of the robot at its start pose (mm)."""
-        event = jet_event(self.table, diameter_mm, bar)
-        free = self.tip(self.start, np.zeros(3), None).tip_mm
-        point, sol = free, None
-        for _ in range(200):  # the plant's damped fixed point (pneumatic_3ch._solve)
-            sol = self.tip(self.start, dist.air_jet_force_n(event, 1.0, point), sol)
-            if np.linalg.norm(sol.tip_mm - point) < 1e-4:
-                break
-            point = point + 0.5 * (sol.tip_mm - point)
-        return float(np.linalg.norm(point - free))
-
+        """How far the jet moves the tip of the robot at its start pose (mm): the plant itself
+        (its consistent-tip solve of a tip-dependent load), with and without the jet."""
+        tips = []
+        for events in ([], [jet_event(self.table, diameter_mm, bar)]):
+            robot = Pneumatic3ChamberRobot(self.params, events)
+            state = robot.initial_state()
+            while state.time_s < ONSET_SETTLE_S:  # the steppers reach the start pose
+                state = robot.step(state, self.start, 0.01)
+            tips.append(robot.tip_position_mm(state))
+        return float(np.linalg.norm(tips[1] - tips[0]))
 
 def main() -> None:
     statics = JetStatics()

@@ -267,7 +267,8 @@ def test_an_image_path_file_s_errors_speak_of_pixels(tmp_path: Path) -> None:
 @pytest.mark.parametrize(("module", "argv", "message"), [
     ("devices.fbg.serve", ["--dest", "no-such-host.invalid:1", "--duration", "1"],
      "cannot resolve the host"),
-    ("devices.fbg.serve", ["--stuck-channel", "99", "--duration", "1"], "--stuck-channel"),
+    ("devices.fbg.serve", ["--stuck-channel", "99", "--duration", "1"],
+     "stuck_channel must be -1 (none) or a channel 0..0 of helical_16, got 99"),
     ("devices.fbg.serve", ["--maintenance-port", "70000"], "expected a port 0..65535"),
     ("devices.camera.serve", ["--port", "99999"], "expected a port 0..65535"),
     ("devices.em_tracker.serve", ["--rate-hz", "0"], "expected a finite number > 0"),
@@ -289,3 +290,11 @@ def test_hil_serve_refuses_bad_options_before_serving(
     assert code == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
+
+
+def test_a_stuck_channel_the_fiber_does_not_have_is_refused_in_a_scenario() -> None:
+    """The same check as `hil serve fbg`'s, in the emulator's config: a scenario's fault on a
+    channel the fiber lacks never fired, silently."""
+    with pytest.raises(ScenarioError, match="stuck_channel must be -1 .* got 4"):
+        load(_scenario("ch6-liver"), ["devices.fbg.stuck_channel=4"])
+    load(_scenario("ch6-liver"), ["devices.fbg.stuck_channel=0"])  # its one channel
