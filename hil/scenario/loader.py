@@ -194,6 +194,9 @@ def _disturbances(items: Any, file: str) -> tuple[Disturbance, ...]:
                           allow_inf=True),
             params=params,
         )
+        if d.start_s < 0.0:
+            raise ScenarioError(file, f"{key}.start_s", "a time >= 0 s (the run starts at 0)",
+                                d.start_s)
         if d.end_s < d.start_s:
             raise ScenarioError(file, f"{key}.end_s", f"a time >= start_s ({d.start_s})", d.end_s)
         out.append(d)

@@ -71,6 +71,7 @@ def test_inf_is_kept_where_the_default_is_inf() -> None:
     ("metrics.start_s=-1", "metrics.start_s", ">= 0"),
     ('disturbances=[{kind="payload", start_s=nan}]', "disturbances[0].start_s", "finite"),
     ('disturbances=[{kind="payload", mass_g=inf}]', "disturbances[0].mass_g", "finite"),
+    ('disturbances=[{kind="payload", start_s=-1.0}]', "disturbances[0].start_s", ">= 0"),
 ])
 def test_scenario_values_run_would_reject_name_their_key(override: str, key: str,
                                                          expected: str) -> None:
