@@ -15,6 +15,7 @@ from devices.physics.camera_scene import CameraScene, Conditions
 from fusion.vo.align import fit_alignment, smooth_variance, umeyama
 from fusion.vo.bench import K_NOMINAL, circle_pose
 from fusion.vo.features import MAX_HAMMING, OrbExtractor, match
+from fusion.vo.match_kernel import NONE, two_nearest
 from fusion.vo.node import MonoSlamNode, MonoSlamParams, SlamStatus
 from fusion.vo.tracker import LOST, TRACKING, Tracker
 from hil.clock import SimClock
@@ -83,6 +84,25 @@ def test_match_equals_the_knn_ratio_test_with_one_query_per_train() -> None:
             query, train, ratio)
         assert len(np.unique(ti)) == len(ti)
     assert len(match(query, train[:1])[0]) == 0  # no second neighbour: no ratio test
+
+
+def test_two_nearest_gives_opencvs_hamming_distances() -> None:
+    """The compiled brute force against ``cv2.batchDistance`` (NORM_HAMMING, K=2): the same
+    best and second distances, and the same best index wherever the best is unique."""
+    rng = np.random.default_rng(7)
+    train = rng.integers(0, 256, (257, 32), dtype=np.uint8)
+    train[200:210] = train[:10]  # exact duplicates: ties for the best
+    query = np.vstack([train[:40] ^ np.packbits(rng.random((40, 256)) < 0.05, axis=1),
+                       rng.integers(0, 256, (60, 32), dtype=np.uint8), train[5:6]])
+    dist, nidx = cv2.batchDistance(query, train, cv2.CV_32S, normType=cv2.NORM_HAMMING, K=2)
+    best_j, best, second = two_nearest(query.view(np.uint64), train.view(np.uint64))
+    np.testing.assert_array_equal(best, dist[:, 0])
+    np.testing.assert_array_equal(second, dist[:, 1])
+    unique = best < second
+    assert unique.sum() > 60 and (~unique).any()
+    np.testing.assert_array_equal(best_j[unique], nidx[unique, 0])
+    j, b, s = two_nearest(query.view(np.uint64)[:3], train.view(np.uint64)[:1])
+    assert (j == 0).all() and (s == NONE).all() and (b < NONE).all()
 
 
 def test_orb_tries_the_strict_fast_threshold_first_and_falls_back_in_dim_light() -> None:
