@@ -34,6 +34,15 @@ from controllers.pcc_model import (
     segment_bends_rad,
     training_targets,
 )
+from hil.argtypes import (
+    float_in,
+    non_negative_float,
+    non_negative_int,
+    number_list,
+    positive_float,
+    positive_int,
+    size_list,
+)
 from hil.errors import HilError
 
 DEFAULT_OUT = "out/catheter_pcc_model.json"
@@ -157,31 +166,56 @@ def learn(knob: FloatArray, s_mm: FloatArray, signed_curvature: FloatArray,
     return LearnedPccModel(geometry, net, rng, {**(info or {}), **facts})
 
 
+def _excitation_error(turns: Sequence[float], knob_range: tuple[float, float]) -> str:
+    """Why the knob sequence 0, ``turns`` (rad) cannot be an excitation of a knob that stops at
+    ``knob_range`` (rad), or ""."""
+    lo, hi = knob_range
+    if not all(lo <= v <= hi for v in turns):
+        return f"turning points must be within the knob's range [{lo:g}, {hi:g}] rad"
+    steps = np.diff([0.0, *turns])
+    if np.any(steps == 0.0):
+        return "each turning point must differ from the one before (and the first from 0)"
+    if not (np.any(steps > 0) and np.any(steps < 0)):
+        return "the knob must move both ways (a direction reversal)"
+    return ""
+
+
 def main(argv: list[str] | None = None) -> int:
+    from devices.fbg.emulator import MAX_SCAN_RATE_HZ, MIN_SCAN_RATE_HZ
+    from devices.physics.catheter import CatheterParams
+
+    plant = CatheterParams()  # the excitation's ep_catheter
+    knob_range = (plant.lower_limits[0], plant.upper_limits[0])
+    knob_speed = plant.max_actuator_speed[0]
+
     ap = argparse.ArgumentParser(prog="hil calibrate catheter-pcc",
                                  description=(__doc__ or "").split("\n")[0])
     ap.add_argument("--out", default=DEFAULT_OUT, help=f"model file (default {DEFAULT_OUT})")
     ap.add_argument("--shape-calibration", default=DEFAULT_SHAPE_CAL,
                     help=f"fbg_shape calibration (default {DEFAULT_SHAPE_CAL}; "
                          f"`hil calibrate fbg-shape` makes it)")
-    ap.add_argument("--turns", default=",".join(f"{v:g}" for v in DEFAULT_TURNS),
+    ap.add_argument("--turns", type=number_list, default=DEFAULT_TURNS,
                     help="knob turning points (rad), comma separated")
-    ap.add_argument("--speed-rad-s", type=float, default=0.1, help="knob speed (rad/s)")
-    ap.add_argument("--rate-hz", type=float, default=1000.0, help="interrogator scan rate")
-    ap.add_argument("--average-scans", type=int, default=100, help="scans per shape estimate")
-    ap.add_argument("--noise-pm", type=float, default=1.0, help="interrogator noise (pm RMS)")
-    ap.add_argument("--hidden", default="16,16", help="hidden layer sizes, comma separated")
-    ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--speed-rad-s", type=positive_float, default=0.1,
+                    help=f"knob speed (rad/s), <= the knob's slew rate {knob_speed:g} rad/s")
+    ap.add_argument("--rate-hz", type=float_in(MIN_SCAN_RATE_HZ, MAX_SCAN_RATE_HZ, "Hz"),
+                    default=1000.0, help="interrogator scan rate (Hz)")
+    ap.add_argument("--average-scans", type=positive_int, default=100,
+                    help="scans per shape estimate")
+    ap.add_argument("--noise-pm", type=non_negative_float, default=1.0,
+                    help="interrogator noise (pm RMS)")
+    ap.add_argument("--hidden", type=size_list, default=(16, 16),
+                    help="hidden layer sizes, comma separated")
+    ap.add_argument("--seed", type=non_negative_int, default=11)
     args = ap.parse_args(argv)
-    try:
-        turns = [float(v) for v in args.turns.split(",") if v.strip()]
-        hidden = tuple(int(v) for v in args.hidden.split(",") if v.strip())
-    except ValueError:
-        ap.error("--turns and --hidden take comma-separated numbers")
+    turns, hidden = list(args.turns), args.hidden
     if len(turns) < 2:
         ap.error("--turns needs at least 2 turning points (a reversal)")
-    if not (math.isfinite(args.speed_rad_s) and args.speed_rad_s > 0):
-        ap.error("--speed-rad-s must be > 0")
+    if why := _excitation_error(turns, knob_range):
+        ap.error(f"--turns: {why}, got {','.join(f'{v:g}' for v in turns)}")
+    if args.speed_rad_s > knob_speed:  # else the script outruns the knob: no turning point
+        ap.error(f"--speed-rad-s: expected <= {knob_speed:g} rad/s (the knob's slew rate), got "
+                 f"{args.speed_rad_s:g}")
     from hil.run import check_writable
 
     try:

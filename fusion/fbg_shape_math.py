@@ -118,7 +118,7 @@ class ShapeCalibration:
         except FileNotFoundError:
             raise ValueError(f"{p}: no such calibration file (write it with "
                              f"`hil calibrate fbg-shape --out {p}`)") from None
-        except (OSError, json.JSONDecodeError) as exc:
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise ValueError(f"{p}: not a readable JSON calibration file ({exc})") from None
         if not isinstance(data, dict):
             raise ValueError(f"{p}: expected a JSON object")

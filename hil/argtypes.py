@@ -42,6 +42,43 @@ def probability(text: str) -> float:
     return _number(text, float, lambda v: 0.0 <= v <= 1.0, "a probability in [0, 1]")
 
 
+def non_negative_int(text: str) -> int:
+    """An integer >= 0 (seeds: random generators take no negative ones)."""
+    return int(_number(text, int, lambda v: v >= 0, "an integer >= 0"))
+
+
+def float_in(lo: float, hi: float, unit: str = "") -> Callable[[str], float]:
+    """A check for a finite number in [lo, hi] (e.g. a device's scan-rate range)."""
+    expected = f"a number in [{lo:.4g}, {hi:.4g}]{' ' + unit if unit else ''}"
+
+    def check(text: str) -> float:
+        return _number(text, float, lambda v: lo <= v <= hi, expected)
+    return check
+
+
+def _list(text: str, cast: Callable[[str], float], ok: Callable[[float], bool],
+          expected: str) -> list[float]:
+    """Each comma-separated item of ``text`` checked as ``_number`` does; at least one."""
+    try:
+        items = [_number(v, cast, ok, expected) for v in text.split(",") if v.strip()]
+    except argparse.ArgumentTypeError:
+        items = []
+    if not items:
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
+    return items
+
+
+def number_list(text: str) -> tuple[float, ...]:
+    """Comma-separated finite numbers, at least one (turning points, angles)."""
+    return tuple(_list(text, float, lambda _: True, "comma-separated finite numbers"))
+
+
+def size_list(text: str) -> tuple[int, ...]:
+    """Comma-separated integers >= 1, at least one (hidden layer sizes like 16,16)."""
+    return tuple(int(v) for v in _list(text, int, lambda v: v >= 1,
+                                       "comma-separated integers >= 1 like 16,16"))
+
+
 def port(text: str) -> int:
     """A TCP/UDP port number, 0..65535 (0: any free one)."""
     return int(_number(text, int, lambda v: 0 <= v <= 65535, "a port 0..65535"))

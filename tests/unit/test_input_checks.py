@@ -298,3 +298,39 @@ def test_a_stuck_channel_the_fiber_does_not_have_is_refused_in_a_scenario() -> N
     with pytest.raises(ScenarioError, match="stuck_channel must be -1 .* got 4"):
         load(_scenario("ch6-liver"), ["devices.fbg.stuck_channel=4"])
     load(_scenario("ch6-liver"), ["devices.fbg.stuck_channel=0"])  # its one channel
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--turns", "nan,0.5"], "argument --turns: expected comma-separated finite numbers"),
+    (["--turns", "0,0"], "--turns: each turning point must differ"),  # was controller.waypoints
+    (["--turns", "0.3,0.5"], "--turns: the knob must move both ways"),  # lost the recording
+    (["--turns", "1,-1"], "--turns: turning points must be within the knob's range"),
+    (["--speed-rad-s", "100"], "--speed-rad-s: expected <= 0.5 rad/s"),
+    (["--rate-hz", "1"], "argument --rate-hz: expected a number in [39.14, 5000] Hz"),
+    (["--average-scans", "0"], "argument --average-scans: expected an integer >= 1"),
+    (["--noise-pm", "-1"], "argument --noise-pm: expected a finite number >= 0"),
+    (["--hidden", "0"], "argument --hidden: expected comma-separated integers >= 1"),
+    (["--hidden", ","], "argument --hidden: expected comma-separated integers >= 1"),
+    (["--seed", "-1"], "argument --seed: expected an integer >= 0"),  # was key 'seed'
+])
+def test_catheter_pcc_options_are_checked_before_the_excitation(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], message: str) -> None:
+    """Bad numbers were reported as keys of the generated excitation scenario; --hidden 0 and
+    a one-way excitation failed only after the whole recording."""
+    from controllers.learned_pcc_calib import main
+
+    out = tmp_path / "m.json"
+    assert _exit_code(main, ["--out", str(out), *argv]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_a_shape_calibration_that_is_not_text_is_named(tmp_path: Path) -> None:
+    """A PNG given as the fbg_shape calibration was a bare 'utf-8' codec error."""
+    from fusion.fbg_shape_math import ShapeCalibration
+
+    png = tmp_path / "x.png"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n0000")
+    with pytest.raises(ValueError, match=f"{png}: not a readable JSON calibration file"):
+        ShapeCalibration.load(png)
