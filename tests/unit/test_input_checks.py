@@ -334,3 +334,26 @@ def test_a_shape_calibration_that_is_not_text_is_named(tmp_path: Path) -> None:
     png.write_bytes(b"\x89PNG\r\n\x1a\n0000")
     with pytest.raises(ValueError, match=f"{png}: not a readable JSON calibration file"):
         ShapeCalibration.load(png)
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--fixtures", "0"], "--fixtures needs a bent fixture besides 0"),  # was a traceback
+    (["--fixtures", "0,0"], "--fixtures needs a bent fixture besides 0"),
+    (["--fixtures", "nan,0"], "argument --fixtures: expected comma-separated finite numbers"),
+    (["--fixtures", "0,180"], "--fixtures: expected angles within ±105°"),
+    (["--dwell-s", "inf"], "argument --dwell-s: expected a finite number > 0"),
+    (["--rate-hz", "1"], "argument --rate-hz: expected a number in [39.14, 5000] Hz"),
+    (["--noise-pm", "nan"], "argument --noise-pm: expected a finite number >= 0"),
+    (["--seed", "-1"], "argument --seed: expected an integer >= 0"),
+])
+def test_fbg_shape_options_are_checked_before_the_fixtures(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], message: str) -> None:
+    """A lone straight fixture raised a ValueError traceback after the recording; bad numbers
+    were reported as keys of the generated calibration scenario."""
+    from fusion.fbg_shape_calib import main
+
+    out = tmp_path / "c.json"
+    assert _exit_code(main, ["--out", str(out), *argv]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert not out.exists()
