@@ -52,6 +52,7 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 
 from controllers.lgpr import Lgpr, LgprConfig, nonredundant_mask
+from hil.argtypes import non_negative_int, positive_int
 from hil.components import AssemblyContext, Controller
 from hil.errors import HilError
 from hil.messages import ActuatorCommand, Message, frozen_array
@@ -315,11 +316,14 @@ def explore_main(argv: list[str]) -> int:
         "samples x = [u, dz], y = du to OUT (.npz)."))
     ap.add_argument("scenario", help="scenario file or name whose controller is lgpr")
     ap.add_argument("--out", required=True, help="output .npz file")
-    ap.add_argument("--samples", type=int, default=1000, help="exploration steps (default 1000)")
-    ap.add_argument("--seed", type=int, default=None, help="seed (default: the scenario's)")
+    ap.add_argument("--samples", type=positive_int, default=1000,
+                    help="exploration steps (default 1000)")
+    ap.add_argument("--seed", type=non_negative_int, default=None,
+                    help="seed (default: the scenario's)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="extra scenario overrides")
     args = ap.parse_args(argv)
+    from hil.clock import MAX_DURATION_S
     from hil.progress import sim_progress
     from hil.run import check_writable
     from hil.runtime import Runtime, make_clock
@@ -327,17 +331,19 @@ def explore_main(argv: list[str]) -> int:
     from hil.scenario.loader import load
 
     try:
-        if args.samples < 1:
-            raise HilError(f"--samples: expected an integer >= 1, got {args.samples}")
         check_writable(args.out, "--out")  # before the run, so that no sample is lost
         probe = load(args.scenario, list(args.set))
         if probe.controller.type != "lgpr":
             raise HilError(f"{args.scenario}: controller.type is {probe.controller.type!r}, "
                            "expected 'lgpr'")
         per_step_s = probe.controller.params.settle_s + 0.2  # settle + frame + tick, generous
+        if (duration_s := args.samples * per_step_s + 5.0) > MAX_DURATION_S:
+            raise HilError(f"--samples {args.samples}: {per_step_s:g} s each (controller.settle_s"
+                           f" + 0.2 s) is {duration_s:g} s simulated, more than a run's "
+                           f"{MAX_DURATION_S:g} s")
         overrides = [*args.set, 'controller.mode="explore"',
                      f"controller.explore_samples={args.samples}",
-                     f"duration_s={args.samples * per_step_s + 5.0}"]
+                     f"duration_s={duration_s}"]
         if args.seed is not None:
             overrides.append(f"seed={args.seed}")
         sc = load(args.scenario, overrides)

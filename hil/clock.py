@@ -16,6 +16,9 @@ from collections.abc import Callable
 
 Callback = Callable[[], None]
 NS_PER_S = 1_000_000_000
+#: The longest simulated run (s), ~32 years: far inside the float range of ``t_s * NS_PER_S``
+#: (a 1e300 s run was an OverflowError at the first event) and of int64 nanoseconds.
+MAX_DURATION_S = 1e9
 #: Events allowed at one instant before the scheduler calls it a livelock.
 MAX_EVENTS_PER_INSTANT = 1_000_000
 

@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from hil.clock import MAX_DURATION_S
 from hil.errors import ParamError
 
 
@@ -172,8 +173,9 @@ class ScenarioHeader:
     "eager": every physics period, as a fixed-step simulator does (same physics, for checking)."""
 
     def __post_init__(self) -> None:
-        if not self.duration_s > 0:
-            raise ParamError("duration_s", "a duration > 0 s", self.duration_s)
+        if not 0 < self.duration_s <= MAX_DURATION_S:
+            raise ParamError("duration_s", f"a duration > 0 s and <= {MAX_DURATION_S:g} s",
+                             self.duration_s)
         if not self.physics_rate_hz > 0:
             raise ParamError("physics_rate_hz", "a rate > 0 Hz", self.physics_rate_hz)
         if self.seed < 0:

@@ -190,12 +190,30 @@ def test_calibrate_refuses_an_unwritable_out_before_it_records(
     assert f"--out {tmp_path}: is a directory" in capsys.readouterr().err
 
 
-def test_lgpr_explore_needs_a_sample(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """--samples 0 was reported as the scenario's controller.clusters."""
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--samples", "0"], "argument --samples: expected an integer >= 1, got '0'"),
+    (["--seed", "-1"], "argument --seed: expected an integer >= 0"),  # was key 'seed'
+    (["--samples", "99999999999999999999"], "simulated, more than a run's 1e+09 s"),  # ran on
+    (["--set", "controller.settle_s=1e300"], "simulated, more than a run's"),  # OverflowError
+])
+def test_lgpr_explore_options_are_checked_before_the_run(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], message: str) -> None:
+    """--samples 0 was reported as the scenario's controller.clusters; a huge count (or settle
+    time) ran on for ever or was an OverflowError in the clock."""
     from controllers.lgpr_controller import explore_main
 
-    assert explore_main(["ch4-p2p", "--out", str(tmp_path / "x.npz"), "--samples", "0"]) == 2
-    assert "--samples: expected an integer >= 1, got 0" in capsys.readouterr().err
+    out = tmp_path / "x.npz"
+    assert _exit_code(explore_main, ["ch4-p2p", "--out", str(out), *argv]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_a_run_longer_than_the_clock_holds_is_refused_at_load() -> None:
+    """duration_s = 1e300 passed the schema and was an OverflowError at the first event."""
+    with pytest.raises(ScenarioError) as info:
+        load(_scenario("ch4-p2p"), ["duration_s=1e300"])
+    assert info.value.key == "duration_s"
 
 
 def test_a_path_csv_saved_with_a_bom_reads_as_without(tmp_path: Path) -> None:
