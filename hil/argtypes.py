@@ -68,6 +68,15 @@ def _list(text: str, cast: Callable[[str], float], ok: Callable[[float], bool],
     return items
 
 
+def int_in(lo: int, hi: int) -> Callable[[str], int]:
+    """A check for an integer in [lo, hi] (e.g. frames held in memory)."""
+    expected = f"an integer in [{lo}, {hi}]"
+
+    def check(text: str) -> int:
+        return int(_number(text, int, lambda v: lo <= v <= hi, expected))
+    return check
+
+
 def number_list(text: str) -> tuple[float, ...]:
     """Comma-separated finite numbers, at least one (turning points, angles)."""
     return tuple(_list(text, float, lambda _: True, "comma-separated finite numbers"))

@@ -26,13 +26,18 @@ from numpy.typing import NDArray
 from rich.console import Console
 from rich.table import Table
 
+from fusion.vo.features import orb_size_error
 from fusion.vo.tracker import TRACKING, Tracker, TrackerConfig
+from hil.argtypes import int_in, non_negative_int, positive_float, positive_int
 from hil.profile import REFERENCE_SPEED_RATIO
 
 F64 = NDArray[np.float64]
 
 #: Issue 9: VO time per 400 x 400 frame on the 2-core 2.0 GHz reference machine (ms).
 REFERENCE_TARGET_MS = 15.0
+
+#: Most frames a run renders: they are held in memory (0.5 MB each, 1.4 GB).
+MAX_FRAMES = 3000
 
 #: Nominal intrinsics of the 400x400, 90° diagonal FOV tip camera (datasheet).
 SIZE_PX = 400
@@ -129,18 +134,22 @@ def _run(data: list[tuple[F64, F64, NDArray[np.uint8]]], config: TrackerConfig, 
 def main(argv: list[str]) -> int:
     """Print the per-frame time of the VO; returns 0."""
     ap = argparse.ArgumentParser(prog="hil bench estimators.vo", description=__doc__)
-    ap.add_argument("--frames", type=int, default=300, help="frames to run (30 Hz)")
-    ap.add_argument("--repeat", type=int, default=2, help="runs; the best mean is reported")
-    ap.add_argument("--features", type=int, default=TrackerConfig.n_features,
+    ap.add_argument("--frames", type=int_in(1, MAX_FRAMES), default=300,
+                    help=f"frames to run (30 Hz), at most {MAX_FRAMES} (held in memory)")
+    ap.add_argument("--repeat", type=positive_int, default=2,
+                    help="runs; the best mean is reported")
+    ap.add_argument("--features", type=positive_int, default=TrackerConfig.n_features,
                     help="ORB features per frame")
-    ap.add_argument("--levels", type=int, default=TrackerConfig.n_levels,
+    ap.add_argument("--levels", type=positive_int, default=TrackerConfig.n_levels,
                     help="ORB pyramid levels")
-    ap.add_argument("--cv-threads", type=int, nargs="+", default=[1, 0], metavar="N",
+    ap.add_argument("--cv-threads", type=non_negative_int, nargs="+", default=[1, 0], metavar="N",
                     help="OpenCV thread counts to run with (0: OpenCV's default)")
-    ap.add_argument("--speed-ratio", type=float, default=REFERENCE_SPEED_RATIO,
+    ap.add_argument("--speed-ratio", type=positive_float, default=REFERENCE_SPEED_RATIO,
                     help="this machine's speed / the 2-core 2.0 GHz reference "
                     f"(default {REFERENCE_SPEED_RATIO:g})")
     args = ap.parse_args(argv)
+    if why := orb_size_error(args.features, args.levels, SIZE_PX, SIZE_PX):
+        ap.error(f"{'--features' if why.startswith('n_features') else '--levels'}: {why}")
     config = TrackerConfig(n_features=args.features, n_levels=args.levels)
     data = frames(args.frames)
     table = Table(title=f"mono_slam VO, {SIZE_PX}x{SIZE_PX} frames, {args.features} ORB "

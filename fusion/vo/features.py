@@ -17,6 +17,27 @@ from numpy.typing import NDArray
 
 #: Hamming distance above which two ORB descriptors (256 bits) are not the same point.
 MAX_HAMMING = 64
+#: ORB's pyramid scale between levels and its patch (px), as `OrbExtractor` builds it.
+SCALE_FACTOR = 1.2
+PATCH_PX = 19
+
+
+def orb_size_error(n_features: int, n_levels: int, width_px: int, height_px: int) -> str:
+    """Why ORB with ``n_features`` on ``n_levels`` cannot run on a W x H px image, or "".
+
+    At most one feature per pixel (more is a C int overflow or a huge allocation in OpenCV);
+    the coarsest pyramid level must still hold a patch (a level of 0 px was a cv2.error in
+    the resize, a smaller one finds nothing).
+    """
+    if not 1 <= n_features <= width_px * height_px:
+        return (f"n_features must be 1..{width_px * height_px} (one per pixel of the "
+                f"{width_px}x{height_px} image), got {n_features}")
+    side = min(width_px, height_px)
+    most = 1 + max(0, int(np.floor(np.log(side / PATCH_PX) / np.log(SCALE_FACTOR))))
+    if not 1 <= n_levels <= most:
+        return (f"n_levels must be 1..{most} for a {width_px}x{height_px} image (its coarsest "
+                f"pyramid level must hold the {PATCH_PX} px ORB patch), got {n_levels}")
+    return ""
 
 
 @dataclass(frozen=True, eq=False)
@@ -54,8 +75,9 @@ class OrbExtractor:
 
     @staticmethod
     def _orb(fast_threshold: int, n_features: int, n_levels: int) -> cv2.ORB:
-        return cv2.ORB_create(nfeatures=n_features, scaleFactor=1.2, nlevels=n_levels,
-                              edgeThreshold=19, patchSize=19, fastThreshold=fast_threshold)
+        return cv2.ORB_create(nfeatures=n_features, scaleFactor=SCALE_FACTOR, nlevels=n_levels,
+                              edgeThreshold=PATCH_PX, patchSize=PATCH_PX,
+                              fastThreshold=fast_threshold)
 
     def __call__(self, image: NDArray[np.uint8]) -> Features:
         grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image

@@ -66,7 +66,7 @@ from devices.camera.messages import CameraFrame
 from fusion.error_share import share_metrics
 from fusion.residual import RunningResidual
 from fusion.vo.align import Alignment, fit_alignment, smooth_variance
-from fusion.vo.features import Features
+from fusion.vo.features import Features, orb_size_error
 from fusion.vo.tracker import LOST, STATE_CODES, TRACKING, FrameResult, Tracker, TrackerConfig
 from hil.components import AssemblyContext, Estimator
 from hil.estimates import EstimateRun, trajectory_metrics
@@ -191,6 +191,8 @@ class MonoSlamParams:
                      "max_keyframes", "width_px", "height_px"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if why := orb_size_error(self.n_features, self.n_levels, self.width_px, self.height_px):
+            raise ValueError(why)
 
     def camera_matrix(self) -> np.ndarray:
         cx, cy = (self.width_px - 1) / 2, (self.height_px - 1) / 2

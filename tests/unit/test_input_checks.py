@@ -375,3 +375,32 @@ def test_fbg_shape_options_are_checked_before_the_fixtures(
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
     assert not out.exists()
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--frames", "0"], "argument --frames: expected an integer in [1, 3000]"),  # IndexError
+    (["--frames", "100000000000"], "argument --frames: expected an integer in [1, 3000]"),
+    (["--repeat", "0"], "argument --repeat: expected an integer >= 1"),  # AssertionError
+    (["--levels", "0"], "argument --levels: expected an integer >= 1"),  # cv2.error
+    (["--levels", "40"], "--levels: n_levels must be 1..17 for a 400x400 image"),  # cv2.error
+    (["--features", "100000000000"], "--features: n_features must be 1..160000"),  # C int
+    (["--cv-threads", "-1"], "argument --cv-threads: expected an integer >= 0"),
+    (["--speed-ratio", "0"], "argument --speed-ratio: expected a finite number > 0"),  # 1/0
+    (["--speed-ratio", "nan"], "argument --speed-ratio: expected a finite number > 0"),
+])
+def test_the_vo_bench_refuses_bad_options_before_rendering(
+        capsys: pytest.CaptureFixture[str], argv: list[str], message: str) -> None:
+    """Each was a traceback (after the frames were rendered and run, for --speed-ratio 0) or
+    a target of 'nan ms' / '-15 ms' printed with exit 0."""
+    from fusion.vo.bench import main
+
+    assert _exit_code(main, argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+
+
+def test_a_slam_pyramid_too_deep_for_the_image_is_named() -> None:
+    """estimators.slam.n_levels = 40 loaded and was a cv2.error at the first frame."""
+    with pytest.raises(ScenarioError) as info:
+        load(_scenario("ch6-slam"), ["estimators.slam.n_levels=40"])
+    assert info.value.key == "estimators.slam.n_levels"
