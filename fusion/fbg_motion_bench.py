@@ -9,7 +9,11 @@ import cv2
 import numpy as np
 
 from fusion.fbg_motion import FbgMotionModel
-from fusion.template_motion import match_block, to_gray
+from fusion.template_motion import TemplateMotionParams, match_block, to_gray
+from hil.argtypes import positive_int
+
+#: Side of the timed frames (px).
+SIZE_PX = 400
 
 
 def _best_ms(fn, repeat: int, number: int) -> float:  # noqa: ANN001 - any callable
@@ -24,15 +28,23 @@ def _best_ms(fn, repeat: int, number: int) -> float:  # noqa: ANN001 - any calla
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="hil bench estimators.motion", description=__doc__)
-    ap.add_argument("--repeat", type=int, default=3, help="best of this many runs")
-    ap.add_argument("--template-px", type=int, default=100)
-    ap.add_argument("--search-px", type=int, default=40)
+    ap.add_argument("--repeat", type=positive_int, default=3, help="best of this many runs")
+    ap.add_argument("--template-px", type=int, default=100,
+                    help=f"template side (px), 8..{SIZE_PX}")
+    ap.add_argument("--search-px", type=int, default=40, help="search margin (px), >= 1")
     args = ap.parse_args(argv)
+    try:  # the estimator's own checks, then the bench's frame
+        TemplateMotionParams(template_px=args.template_px, search_px=args.search_px)
+    except ValueError as exc:
+        ap.error(f"--template-px / --search-px: {exc}")
+    if args.template_px > SIZE_PX:
+        ap.error(f"--template-px: expected at most the {SIZE_PX} px frame, got "
+                 f"{args.template_px}")
     rng = np.random.default_rng(0)
     noise = rng.uniform(0, 255, (460, 460, 3)).astype(np.float32)
     tex = cv2.GaussianBlur(noise, (0, 0), 2.0).astype(np.uint8)
-    a, b = tex[:400, :400], tex[7:407, 5:405]
-    top_left = ((400 - args.template_px) // 2,) * 2
+    a, b = tex[:SIZE_PX, :SIZE_PX], tex[7:SIZE_PX + 7, 5:SIZE_PX + 5]
+    top_left = ((SIZE_PX - args.template_px) // 2,) * 2
 
     def tm_update() -> None:
         match_block(to_gray(a), to_gray(b), top_left, args.template_px, args.search_px)

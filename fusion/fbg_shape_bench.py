@@ -14,12 +14,13 @@ import numpy as np
 
 from fusion import fbg_shape_math as fm
 from fusion.fbg_shape import FbgShapeParams, ShapeReconstructor
+from hil.argtypes import positive_int
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="hil bench estimators.shape",
                                  description="time per FBG shape estimate and covariance")
-    ap.add_argument("--repeats", type=int, default=300, help="timed calls per figure")
+    ap.add_argument("--repeats", type=positive_int, default=300, help="timed calls per figure")
     args = ap.parse_args(argv)
     lam0 = 1530.0 + np.arange(fm.CORES * fm.PER_CORE, dtype=float).reshape(fm.CORES, -1)
     cal = fm.ShapeCalibration(

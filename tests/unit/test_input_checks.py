@@ -256,6 +256,9 @@ def test_a_bad_disturbance_parameter_is_named(scenario: str, disturbance: str,
     ("fusion.elm_bench:main", ["--hidden", "0"]),
     ("fusion.bench:main", ["--duration", "0"]),  # was IndexError
     ("fusion.bench:main", ["--lag", "nan"]),
+    ("fusion.fbg_shape_bench:main", ["--repeats", "0"]),  # a 'nan ms' figure, exit 0
+    ("fusion.fbg_shape_bench:main", ["--repeats", "-1"]),  # was a numpy ValueError
+    ("fusion.fbg_motion_bench:main", ["--repeat", "0"]),  # an 'inf ms' figure, exit 0
 ])
 def test_a_bench_refuses_a_count_or_duration_below_one(
         capsys: pytest.CaptureFixture[str], entry: str, argv: list[str]) -> None:
@@ -404,3 +407,17 @@ def test_a_slam_pyramid_too_deep_for_the_image_is_named() -> None:
     with pytest.raises(ScenarioError) as info:
         load(_scenario("ch6-slam"), ["estimators.slam.n_levels=40"])
     assert info.value.key == "estimators.slam.n_levels"
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--template-px", "0"], "template_px must be >= 8 and search_px >= 1"),  # cv2.error
+    (["--search-px", "-1"], "template_px must be >= 8 and search_px >= 1"),  # timed, exit 0
+    (["--template-px", "100000"], "--template-px: expected at most the 400 px frame"),
+])
+def test_the_motion_bench_checks_its_template_as_the_estimator_does(
+        capsys: pytest.CaptureFixture[str], argv: list[str], message: str) -> None:
+    from fusion.fbg_motion_bench import main
+
+    assert _exit_code(main, argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
