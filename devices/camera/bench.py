@@ -42,6 +42,7 @@ from devices.physics.camera_scene import (
     forget_cached_layers,
     orb_feature_count,
 )
+from hil.argtypes import positive_float, positive_int
 from hil.clock import WallClock
 from hil.graph import GraphBuilder
 from hil.node import Context, Node
@@ -208,17 +209,13 @@ def _verdict(best_ms: float, median_ms: float, p95_ms: float, target_ms: float) 
 def main(argv: list[str]) -> int:
     """Print the camera figures as rich tables; 0 on success."""
     p = argparse.ArgumentParser(prog="hil bench devices.camera")
-    p.add_argument("--frames", type=int, default=60, help="frames rendered per scene")
-    p.add_argument("--seconds", type=float, default=5.0, help="stream duration (s)")
-    p.add_argument("--fps", type=float, default=30.0)
-    p.add_argument("--speed-ratio", type=float, default=SPEED_RATIO,
+    p.add_argument("--frames", type=positive_int, default=60, help="frames rendered per scene")
+    p.add_argument("--seconds", type=positive_float, default=5.0, help="stream duration (s)")
+    p.add_argument("--fps", type=positive_float, default=30.0, help="stream frame rate (Hz)")
+    p.add_argument("--speed-ratio", type=positive_float, default=SPEED_RATIO,
                    help=f"this machine's speed over the 2-core 2.0 GHz reference machine's "
                         f"(default {SPEED_RATIO:g})")
     args = p.parse_args(argv)
-    if not args.speed_ratio > 0:
-        print(f"hil bench devices.camera: --speed-ratio must be > 0, got {args.speed_ratio}",
-              file=sys.stderr)
-        return 2
     console = Console(width=max(Console().width, 120))
     target_ms = REFERENCE_TARGET_MS / args.speed_ratio
 

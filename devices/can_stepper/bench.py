@@ -25,6 +25,7 @@ from rich.table import Table
 from devices.can_stepper.codec import CanFrame
 from devices.can_stepper.driver import Cia402Master, MasterConfig, run_master_on_bus
 from devices.can_stepper.emulator import DriveBus
+from hil.argtypes import int_in, positive_float
 from hil.links.can import open_bus
 from hil.process import served
 
@@ -175,9 +176,9 @@ def measure(url: str, n_drives: int, rate_hz: float, duration_s: float) -> dict[
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="hil bench devices.can_stepper",
                                      description=__doc__.splitlines()[0])
-    parser.add_argument("--duration", type=float, default=3.0, help="measured seconds")
-    parser.add_argument("--rate", type=float, default=100.0, help="SYNC rate (Hz)")
-    parser.add_argument("--nodes", type=int, default=3)
+    parser.add_argument("--duration", type=positive_float, default=3.0, help="measured seconds")
+    parser.add_argument("--rate", type=positive_float, default=100.0, help="SYNC rate (Hz)")
+    parser.add_argument("--nodes", type=int_in(1, 127), default=3, help="drives (1..127)")
     args = parser.parse_args(argv)
     ticks = measure_ticks(args.nodes)
     sim = Table(title=f"emulated CiA 402 bus in simulated time: {args.nodes} drives, 1 ms motion "

@@ -15,6 +15,7 @@ import time
 import numpy as np
 
 from devices.em_tracker.driver import AuroraClient
+from hil.argtypes import int_in, positive_float
 from hil.process import served
 
 
@@ -42,9 +43,9 @@ def _run(url: str, use_tx: bool, seconds: float, rate_hz: float) -> dict[str, fl
 
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="hil bench devices.em_tracker", description=__doc__)
-    ap.add_argument("--seconds", type=float, default=3.0)
-    ap.add_argument("--rate-hz", type=float, default=40.0)
-    ap.add_argument("--sensors", type=int, default=4)
+    ap.add_argument("--seconds", type=positive_float, default=3.0, help="seconds per run")
+    ap.add_argument("--rate-hz", type=positive_float, default=40.0, help="frame rate (Hz)")
+    ap.add_argument("--sensors", type=int_in(1, 4), default=4, help="6-DoF sensors (1..4)")
     args = ap.parse_args(argv)
     from rich.console import Console
     from rich.table import Table

@@ -259,6 +259,15 @@ def test_a_bad_disturbance_parameter_is_named(scenario: str, disturbance: str,
     ("fusion.fbg_shape_bench:main", ["--repeats", "0"]),  # a 'nan ms' figure, exit 0
     ("fusion.fbg_shape_bench:main", ["--repeats", "-1"]),  # was a numpy ValueError
     ("fusion.fbg_motion_bench:main", ["--repeat", "0"]),  # an 'inf ms' figure, exit 0
+    ("devices.camera.bench:main", ["--frames", "0"]),  # was a numpy ValueError
+    ("devices.camera.bench:main", ["--seconds", "0"]),  # ZeroDivisionError after the stream
+    ("devices.camera.bench:main", ["--fps", "0"]),  # the server failed to start, 5 s later
+    ("devices.em_tracker.bench:main", ["--seconds", "0"]),  # was IndexError
+    ("devices.em_tracker.bench:main", ["--rate-hz", "0"]),  # was ZeroDivisionError
+    ("devices.em_tracker.bench:main", ["--sensors", "5"]),
+    ("devices.can_stepper.bench:main", ["--duration", "0"]),  # was ZeroDivisionError
+    ("devices.can_stepper.bench:main", ["--rate", "0"]),
+    ("devices.can_stepper.bench:main", ["--nodes", "0"]),  # was a ValueError traceback
 ])
 def test_a_bench_refuses_a_count_or_duration_below_one(
         capsys: pytest.CaptureFixture[str], entry: str, argv: list[str]) -> None:
