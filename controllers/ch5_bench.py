@@ -18,6 +18,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from hil.argtypes import non_negative_int
+
 THESIS_INFINITY = {"learned_pcc": (0.62, 2.34), "cc_model": (1.23, 4.02)}
 THESIS_TELEOP = {"missed_fraction": (0.519, 0.333), "ablation_distance_mean_mm": (6.94, 5.61)}
 CC_VARIANT = "cc_model"
@@ -68,7 +70,8 @@ def infinity_main(argv: list[str]) -> int:
     """Learned PCC vs CC on the catheter's "∞" (§5.7.6), one run with variants."""
     ap = argparse.ArgumentParser(prog="hil bench thesis.ch5-infinity",
                                  description=infinity_main.__doc__)
-    ap.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    ap.add_argument("--seed", type=non_negative_int, default=None,
+                    help="override the scenario's seed")
     ap.add_argument("--quick", action="store_true",
                     help="smoke run: one loop (figures not comparable)")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
@@ -103,7 +106,7 @@ def teleop_main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="hil bench thesis.ch5-teleop",
                                  description=teleop_main.__doc__)
     ap.add_argument("--seeds", type=int, default=10, help="operators (seeds), default 10")
-    ap.add_argument("--first-seed", type=int, default=1)
+    ap.add_argument("--first-seed", type=non_negative_int, default=1)
     ap.add_argument("--quick", action="store_true",
                     help="smoke run: 2 seeds, 30 s each (figures not comparable)")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")

@@ -268,6 +268,8 @@ def test_a_bad_disturbance_parameter_is_named(scenario: str, disturbance: str,
     ("devices.can_stepper.bench:main", ["--duration", "0"]),  # was ZeroDivisionError
     ("devices.can_stepper.bench:main", ["--rate", "0"]),
     ("devices.can_stepper.bench:main", ["--nodes", "0"]),  # was a ValueError traceback
+    ("controllers.ch5_bench:infinity_main", ["--seed", "-1"]),  # was the scenario's key 'seed'
+    ("controllers.ch5_bench:teleop_main", ["--first-seed", "-1"]),
 ])
 def test_a_bench_refuses_a_count_or_duration_below_one(
         capsys: pytest.CaptureFixture[str], entry: str, argv: list[str]) -> None:
