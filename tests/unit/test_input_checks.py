@@ -190,12 +190,30 @@ def test_calibrate_refuses_an_unwritable_out_before_it_records(
     assert f"--out {tmp_path}: is a directory" in capsys.readouterr().err
 
 
-def test_lgpr_explore_needs_a_sample(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """--samples 0 was reported as the scenario's controller.clusters."""
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--samples", "0"], "argument --samples: expected an integer >= 1, got '0'"),
+    (["--seed", "-1"], "argument --seed: expected an integer >= 0"),  # was key 'seed'
+    (["--samples", "99999999999999999999"], "simulated, more than a run's 1e+09 s"),  # ran on
+    (["--set", "controller.settle_s=1e300"], "simulated, more than a run's"),  # OverflowError
+])
+def test_lgpr_explore_options_are_checked_before_the_run(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], message: str) -> None:
+    """--samples 0 was reported as the scenario's controller.clusters; a huge count (or settle
+    time) ran on for ever or was an OverflowError in the clock."""
     from controllers.lgpr_controller import explore_main
 
-    assert explore_main(["ch4-p2p", "--out", str(tmp_path / "x.npz"), "--samples", "0"]) == 2
-    assert "--samples: expected an integer >= 1, got 0" in capsys.readouterr().err
+    out = tmp_path / "x.npz"
+    assert _exit_code(explore_main, ["ch4-p2p", "--out", str(out), *argv]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_a_run_longer_than_the_clock_holds_is_refused_at_load() -> None:
+    """duration_s = 1e300 passed the schema and was an OverflowError at the first event."""
+    with pytest.raises(ScenarioError) as info:
+        load(_scenario("ch4-p2p"), ["duration_s=1e300"])
+    assert info.value.key == "duration_s"
 
 
 def test_a_path_csv_saved_with_a_bom_reads_as_without(tmp_path: Path) -> None:
@@ -238,6 +256,20 @@ def test_a_bad_disturbance_parameter_is_named(scenario: str, disturbance: str,
     ("fusion.elm_bench:main", ["--hidden", "0"]),
     ("fusion.bench:main", ["--duration", "0"]),  # was IndexError
     ("fusion.bench:main", ["--lag", "nan"]),
+    ("fusion.fbg_shape_bench:main", ["--repeats", "0"]),  # a 'nan ms' figure, exit 0
+    ("fusion.fbg_shape_bench:main", ["--repeats", "-1"]),  # was a numpy ValueError
+    ("fusion.fbg_motion_bench:main", ["--repeat", "0"]),  # an 'inf ms' figure, exit 0
+    ("devices.camera.bench:main", ["--frames", "0"]),  # was a numpy ValueError
+    ("devices.camera.bench:main", ["--seconds", "0"]),  # ZeroDivisionError after the stream
+    ("devices.camera.bench:main", ["--fps", "0"]),  # the server failed to start, 5 s later
+    ("devices.em_tracker.bench:main", ["--seconds", "0"]),  # was IndexError
+    ("devices.em_tracker.bench:main", ["--rate-hz", "0"]),  # was ZeroDivisionError
+    ("devices.em_tracker.bench:main", ["--sensors", "5"]),
+    ("devices.can_stepper.bench:main", ["--duration", "0"]),  # was ZeroDivisionError
+    ("devices.can_stepper.bench:main", ["--rate", "0"]),
+    ("devices.can_stepper.bench:main", ["--nodes", "0"]),  # was a ValueError traceback
+    ("controllers.ch5_bench:infinity_main", ["--seed", "-1"]),  # was the scenario's key 'seed'
+    ("controllers.ch5_bench:teleop_main", ["--first-seed", "-1"]),
 ])
 def test_a_bench_refuses_a_count_or_duration_below_one(
         capsys: pytest.CaptureFixture[str], entry: str, argv: list[str]) -> None:
@@ -298,3 +330,105 @@ def test_a_stuck_channel_the_fiber_does_not_have_is_refused_in_a_scenario() -> N
     with pytest.raises(ScenarioError, match="stuck_channel must be -1 .* got 4"):
         load(_scenario("ch6-liver"), ["devices.fbg.stuck_channel=4"])
     load(_scenario("ch6-liver"), ["devices.fbg.stuck_channel=0"])  # its one channel
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--turns", "nan,0.5"], "argument --turns: expected comma-separated finite numbers"),
+    (["--turns", "0,0"], "--turns: each turning point must differ"),  # was controller.waypoints
+    (["--turns", "0.3,0.5"], "--turns: the knob must move both ways"),  # lost the recording
+    (["--turns", "1,-1"], "--turns: turning points must be within the knob's range"),
+    (["--speed-rad-s", "100"], "--speed-rad-s: expected <= 0.5 rad/s"),
+    (["--rate-hz", "1"], "argument --rate-hz: expected a number in [39.14, 5000] Hz"),
+    (["--average-scans", "0"], "argument --average-scans: expected an integer >= 1"),
+    (["--noise-pm", "-1"], "argument --noise-pm: expected a finite number >= 0"),
+    (["--hidden", "0"], "argument --hidden: expected comma-separated integers >= 1"),
+    (["--hidden", ","], "argument --hidden: expected comma-separated integers >= 1"),
+    (["--seed", "-1"], "argument --seed: expected an integer >= 0"),  # was key 'seed'
+])
+def test_catheter_pcc_options_are_checked_before_the_excitation(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], message: str) -> None:
+    """Bad numbers were reported as keys of the generated excitation scenario; --hidden 0 and
+    a one-way excitation failed only after the whole recording."""
+    from controllers.learned_pcc_calib import main
+
+    out = tmp_path / "m.json"
+    assert _exit_code(main, ["--out", str(out), *argv]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_a_shape_calibration_that_is_not_text_is_named(tmp_path: Path) -> None:
+    """A PNG given as the fbg_shape calibration was a bare 'utf-8' codec error."""
+    from fusion.fbg_shape_math import ShapeCalibration
+
+    png = tmp_path / "x.png"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n0000")
+    with pytest.raises(ValueError, match=f"{png}: not a readable JSON calibration file"):
+        ShapeCalibration.load(png)
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--fixtures", "0"], "--fixtures needs a bent fixture besides 0"),  # was a traceback
+    (["--fixtures", "0,0"], "--fixtures needs a bent fixture besides 0"),
+    (["--fixtures", "nan,0"], "argument --fixtures: expected comma-separated finite numbers"),
+    (["--fixtures", "0,180"], "--fixtures: expected angles within ±105°"),
+    (["--dwell-s", "inf"], "argument --dwell-s: expected a finite number > 0"),
+    (["--rate-hz", "1"], "argument --rate-hz: expected a number in [39.14, 5000] Hz"),
+    (["--noise-pm", "nan"], "argument --noise-pm: expected a finite number >= 0"),
+    (["--seed", "-1"], "argument --seed: expected an integer >= 0"),
+])
+def test_fbg_shape_options_are_checked_before_the_fixtures(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], message: str) -> None:
+    """A lone straight fixture raised a ValueError traceback after the recording; bad numbers
+    were reported as keys of the generated calibration scenario."""
+    from fusion.fbg_shape_calib import main
+
+    out = tmp_path / "c.json"
+    assert _exit_code(main, ["--out", str(out), *argv]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--frames", "0"], "argument --frames: expected an integer in [1, 3000]"),  # IndexError
+    (["--frames", "100000000000"], "argument --frames: expected an integer in [1, 3000]"),
+    (["--repeat", "0"], "argument --repeat: expected an integer >= 1"),  # AssertionError
+    (["--levels", "0"], "argument --levels: expected an integer >= 1"),  # cv2.error
+    (["--levels", "40"], "--levels: n_levels must be 1..17 for a 400x400 image"),  # cv2.error
+    (["--features", "100000000000"], "--features: n_features must be 1..160000"),  # C int
+    (["--cv-threads", "-1"], "argument --cv-threads: expected an integer >= 0"),
+    (["--speed-ratio", "0"], "argument --speed-ratio: expected a finite number > 0"),  # 1/0
+    (["--speed-ratio", "nan"], "argument --speed-ratio: expected a finite number > 0"),
+])
+def test_the_vo_bench_refuses_bad_options_before_rendering(
+        capsys: pytest.CaptureFixture[str], argv: list[str], message: str) -> None:
+    """Each was a traceback (after the frames were rendered and run, for --speed-ratio 0) or
+    a target of 'nan ms' / '-15 ms' printed with exit 0."""
+    from fusion.vo.bench import main
+
+    assert _exit_code(main, argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+
+
+def test_a_slam_pyramid_too_deep_for_the_image_is_named() -> None:
+    """estimators.slam.n_levels = 40 loaded and was a cv2.error at the first frame."""
+    with pytest.raises(ScenarioError) as info:
+        load(_scenario("ch6-slam"), ["estimators.slam.n_levels=40"])
+    assert info.value.key == "estimators.slam.n_levels"
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--template-px", "0"], "template_px must be >= 8 and search_px >= 1"),  # cv2.error
+    (["--search-px", "-1"], "template_px must be >= 8 and search_px >= 1"),  # timed, exit 0
+    (["--template-px", "100000"], "--template-px: expected at most the 400 px frame"),
+])
+def test_the_motion_bench_checks_its_template_as_the_estimator_does(
+        capsys: pytest.CaptureFixture[str], argv: list[str], message: str) -> None:
+    from fusion.fbg_motion_bench import main
+
+    assert _exit_code(main, argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
