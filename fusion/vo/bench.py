@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 from rich.console import Console
 from rich.table import Table
 
-from fusion.vo.features import orb_size_error
+from fusion.vo.features import ORB_SCORES, orb_size_error
 from fusion.vo.tracker import TRACKING, Tracker, TrackerConfig
 from hil.argtypes import int_in, non_negative_int, positive_float, positive_int
 from hil.profile import REFERENCE_SPEED_RATIO
@@ -142,6 +142,8 @@ def main(argv: list[str]) -> int:
                     help="ORB features per frame")
     ap.add_argument("--levels", type=positive_int, default=TrackerConfig.n_levels,
                     help="ORB pyramid levels")
+    ap.add_argument("--orb-score", choices=sorted(ORB_SCORES), default=TrackerConfig.orb_score,
+                    help="how ORB ranks the FAST corners it keeps")
     ap.add_argument("--cv-threads", type=non_negative_int, nargs="+", default=[1, 0], metavar="N",
                     help="OpenCV thread counts to run with (0: OpenCV's default)")
     ap.add_argument("--speed-ratio", type=positive_float, default=REFERENCE_SPEED_RATIO,
@@ -150,10 +152,12 @@ def main(argv: list[str]) -> int:
     args = ap.parse_args(argv)
     if why := orb_size_error(args.features, args.levels, SIZE_PX, SIZE_PX):
         ap.error(f"{'--features' if why.startswith('n_features') else '--levels'}: {why}")
-    config = TrackerConfig(n_features=args.features, n_levels=args.levels)
+    config = TrackerConfig(n_features=args.features, n_levels=args.levels,
+                           orb_score=args.orb_score)
     data = frames(args.frames)
     table = Table(title=f"mono_slam VO, {SIZE_PX}x{SIZE_PX} frames, {args.features} ORB "
-                        f"features on {args.levels} levels, best of {args.repeat} runs")
+                        f"features on {args.levels} levels ({args.orb_score} score), best of "
+                        f"{args.repeat} runs")
     for col in ("cv threads", "frames", "tracked", "keyframes", "mean CPU ms", "median",
                 "p95", "max", "mean wall ms"):
         table.add_column(col, justify="right")

@@ -22,6 +22,9 @@ MAX_HAMMING = 64
 #: ORB's pyramid scale between levels and its patch (px), as `OrbExtractor` builds it.
 SCALE_FACTOR = 1.2
 PATCH_PX = 19
+#: How ORB ranks the FAST corners it keeps: the Harris response (OpenCV's default) or the FAST
+#: score itself (as ORB-SLAM does; it skips the Harris pass).
+ORB_SCORES = {"harris": cv2.ORB_HARRIS_SCORE, "fast": cv2.ORB_FAST_SCORE}
 
 
 def orb_size_error(n_features: int, n_levels: int, width_px: int, height_px: int) -> str:
@@ -67,19 +70,22 @@ class OrbExtractor:
     """
 
     def __init__(self, n_features: int = 500, n_levels: int = 3, fast_threshold: int = 20,
-                 rich_fast_threshold: int | None = None, backoff_frames: int = 15) -> None:
+                 rich_fast_threshold: int | None = None, backoff_frames: int = 15,
+                 score: str = "harris") -> None:
+        if score not in ORB_SCORES:
+            raise ValueError(f"score must be one of {', '.join(ORB_SCORES)}, got {score!r}")
         self.n_features = n_features
-        self.orb = self._orb(fast_threshold, n_features, n_levels)
+        self.orb = self._orb(fast_threshold, n_features, n_levels, score)
         self.rich = None if rich_fast_threshold is None or rich_fast_threshold <= fast_threshold \
-            else self._orb(rich_fast_threshold, n_features, n_levels)
+            else self._orb(rich_fast_threshold, n_features, n_levels, score)
         self.backoff_frames = backoff_frames
         self._backoff = 0
 
     @staticmethod
-    def _orb(fast_threshold: int, n_features: int, n_levels: int) -> cv2.ORB:
+    def _orb(fast_threshold: int, n_features: int, n_levels: int, score: str) -> cv2.ORB:
         return cv2.ORB_create(nfeatures=n_features, scaleFactor=SCALE_FACTOR, nlevels=n_levels,
                               edgeThreshold=PATCH_PX, patchSize=PATCH_PX,
-                              fastThreshold=fast_threshold)
+                              fastThreshold=fast_threshold, scoreType=ORB_SCORES[score])
 
     def __call__(self, image: NDArray[np.uint8]) -> Features:
         grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image

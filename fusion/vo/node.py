@@ -66,7 +66,7 @@ from devices.camera.messages import CameraFrame
 from fusion.error_share import share_metrics
 from fusion.residual import RunningResidual
 from fusion.vo.align import Alignment, fit_alignment, smooth_variance
-from fusion.vo.features import Features, orb_size_error
+from fusion.vo.features import ORB_SCORES, Features, orb_size_error
 from fusion.vo.tracker import LOST, STATE_CODES, TRACKING, FrameResult, Tracker, TrackerConfig
 from hil.components import AssemblyContext, Estimator
 from hil.estimates import EstimateRun, trajectory_metrics
@@ -163,6 +163,16 @@ class MonoSlamParams:
     the extraction by ~0.6 ms a frame, but changes which features are kept, and with them the
     map: ch6-slam seed 1 / 2 position RMSE 0.53 / 1.64 mm -> 0.74 / 0.89, relocalisations
     0 / 3 -> 0 / 5; not shown to be as accurate, so off."""
+    orb_score: str = "harris"
+    """How ORB ranks the FAST corners it keeps: "harris" (OpenCV's default) or "fast" (the FAST
+    score, as ORB-SLAM; no Harris pass, ~0.3 ms a frame less). "fast" makes SLAM itself more
+    accurate: ch6-slam seeds 1-4 APE 0.55 / 0.72 / 0.54 / 0.54 -> 0.50 / 0.46 / 0.44 / 0.40 mm,
+    max 3.9 / 3.0 / 3.5 / 1.9 -> 1.8 / 1.7 / 2.1 / 1.5 mm, relocalisations 3 -> 0; ch6-lighting
+    seed 1 / 2 APE 0.55 / 0.50 -> 0.43 / 0.49 mm, relocalisations 4 / 8 -> 1 / 2; ch6-occlusion
+    seed 1 0.59 -> 0.43 mm. But the GTSAM fusion of that SLAM with the ELM came out worse in all
+    three closed loops tried (position RMSE 0.358 / 0.322 / 0.453 -> 0.381 / 0.344 / 0.486 mm,
+    lighting 1 / 2, occlusion 1): the fuser's SLAM noise model was calibrated on the Harris
+    features' errors. So "harris" stays the default until that model is revisited."""
     gate_px: float = 60.0
     """A map point's match must lie this close (px) to its predicted projection."""
     min_inliers: int = 30
@@ -187,6 +197,9 @@ class MonoSlamParams:
         if not (math.isfinite(self.focal_error_px) and self.focal_error_px >= 0):
             raise ValueError(f"focal_error_px must be finite and >= 0, got "
                              f"{self.focal_error_px}")
+        if self.orb_score not in ORB_SCORES:
+            raise ValueError(f"orb_score must be one of {', '.join(ORB_SCORES)}, got "
+                             f"{self.orb_score!r}")
         for name in ("n_features", "n_levels", "fast_threshold", "min_inliers",
                      "max_keyframes", "width_px", "height_px"):
             if getattr(self, name) < 1:
@@ -202,7 +215,8 @@ class MonoSlamParams:
     def tracker_config(self) -> TrackerConfig:
         return TrackerConfig(n_features=self.n_features, n_levels=self.n_levels,
                              fast_threshold=self.fast_threshold,
-                             rich_fast_threshold=self.rich_fast_threshold, gate_px=self.gate_px,
+                             rich_fast_threshold=self.rich_fast_threshold,
+                             orb_score=self.orb_score, gate_px=self.gate_px,
                              init_min_baseline=self.init_min_baseline,
                              min_inliers=self.min_inliers, max_rms_px=self.max_rms_px,
                              max_keyframes=self.max_keyframes)

@@ -48,6 +48,7 @@ class TrackerConfig:
     n_levels: int = 2
     fast_threshold: int = 20
     rich_fast_threshold: int = 0
+    orb_score: str = "harris"
     min_features: int = 80
     min_inliers: int = 30
     reloc_min_inliers: int = 40
@@ -96,7 +97,7 @@ class Tracker:
         self.size = (width_px, height_px)
         self.cfg = config or TrackerConfig()
         self.orb = OrbExtractor(self.cfg.n_features, self.cfg.n_levels, self.cfg.fast_threshold,
-                                self.cfg.rich_fast_threshold)
+                                self.cfg.rich_fast_threshold, score=self.cfg.orb_score)
         self.map = LocalMap(self.cfg.max_keyframes)
         self.state = INITIALISING
         self._ref: Features | None = None

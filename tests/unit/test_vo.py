@@ -122,6 +122,22 @@ def test_orb_tries_the_strict_fast_threshold_first_and_falls_back_in_dim_light()
     np.testing.assert_array_equal(off(bright).uv_px, plain(20, bright))
 
 
+def test_orb_score_picks_opencvs_corner_ranking() -> None:
+    (_, bright), = _frames(1)
+    grey = cv2.cvtColor(bright, cv2.COLOR_BGR2GRAY)
+    for score, flag in (("harris", cv2.ORB_HARRIS_SCORE), ("fast", cv2.ORB_FAST_SCORE)):
+        ref = cv2.ORB_create(nfeatures=800, scaleFactor=1.2, nlevels=2, edgeThreshold=19,
+                             patchSize=19, fastThreshold=20, scoreType=flag)
+        kp, desc = ref.detectAndCompute(grey, None)
+        got = OrbExtractor(800, 2, 20, score=score)(bright)
+        np.testing.assert_array_equal(got.uv_px, cv2.KeyPoint_convert(kp).reshape(-1, 2))
+        np.testing.assert_array_equal(got.descriptors, desc)
+    with pytest.raises(ValueError, match="harris, fast"):
+        OrbExtractor(800, 2, 20, score="shi-tomasi")
+    with pytest.raises(ValueError, match="orb_score"):
+        MonoSlamParams(orb_score="shi-tomasi")
+
+
 def _frames(n: int, dark: range = range(0), noise_seed: int = 1,
             ) -> list[tuple[np.ndarray, np.ndarray]]:
     scene = CameraScene("lego", robot_length_mm=ROBOT_LENGTH_MM)
