@@ -35,7 +35,6 @@ from controllers.pcc_model import (
     training_targets,
 )
 from hil.argtypes import (
-    float_in,
     non_negative_float,
     non_negative_int,
     number_list,
@@ -44,8 +43,14 @@ from hil.argtypes import (
     size_list,
 )
 from hil.errors import HilError
+from hil.scenario.assemble import assemble
+from hil.scenario.model import Scenario
 
 DEFAULT_OUT = "out/catheter_pcc_model.json"
+#: The excitation's knob drive: steps per rad and the profile velocity it is set to (steps/s),
+#: so the knob turns at most 0.5 rad/s.
+KNOB_STEPS_PER_RAD = 10000.0
+KNOB_PROFILE_VELOCITY_STEPS_S = 5000
 DEFAULT_SHAPE_CAL = "out/fbg_shape_calibration.json"
 #: Knob turning points (rad) of the excitation: full sweeps both ways, then smaller loops and
 #: reversals away from zero, so that both branches are seen across the knob range.
@@ -86,8 +91,8 @@ noise_pm = {noise_pm}
 [devices.drives]
 type = "cia402_drives"
 rate_hz = 20.0
-steps_per_unit = [10000.0, 3333.0, 500.0]
-profile_velocity_steps_s = 5000
+steps_per_unit = [{KNOB_STEPS_PER_RAD}, 3333.0, 500.0]
+profile_velocity_steps_s = {KNOB_PROFILE_VELOCITY_STEPS_S}
 profile_acceleration_steps_s2 = 50000
 [estimators.shape]
 type = "fbg_shape"
@@ -166,6 +171,14 @@ def learn(knob: FloatArray, s_mm: FloatArray, signed_curvature: FloatArray,
     return LearnedPccModel(geometry, net, rng, {**(info or {}), **facts})
 
 
+def plant_knob_range(sc: Scenario) -> tuple[float, float]:
+    """The knob's limits (rad) as the scenario's plant states them (`hil.components.PlantInfo`:
+    what a controller may know of its plant), not read from the physics."""
+    plant = assemble(sc).plant
+    knob = plant.actuator_names.index("knob") if "knob" in plant.actuator_names else 0
+    return plant.lower_limits[knob], plant.upper_limits[knob]
+
+
 def _excitation_error(turns: Sequence[float], knob_range: tuple[float, float]) -> str:
     """Why the knob sequence 0, ``turns`` (rad) cannot be an excitation of a knob that stops at
     ``knob_range`` (rad), or ""."""
@@ -181,13 +194,7 @@ def _excitation_error(turns: Sequence[float], knob_range: tuple[float, float]) -
 
 
 def main(argv: list[str] | None = None) -> int:
-    from devices.fbg.emulator import MAX_SCAN_RATE_HZ, MIN_SCAN_RATE_HZ
-    from devices.physics.catheter import CatheterParams
-
-    plant = CatheterParams()  # the excitation's ep_catheter
-    knob_range = (plant.lower_limits[0], plant.upper_limits[0])
-    knob_speed = plant.max_actuator_speed[0]
-
+    knob_speed = KNOB_PROFILE_VELOCITY_STEPS_S / KNOB_STEPS_PER_RAD  # the drive's, as set below
     ap = argparse.ArgumentParser(prog="hil calibrate catheter-pcc",
                                  description=(__doc__ or "").split("\n")[0])
     ap.add_argument("--out", default=DEFAULT_OUT, help=f"model file (default {DEFAULT_OUT})")
@@ -197,9 +204,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--turns", type=number_list, default=DEFAULT_TURNS,
                     help="knob turning points (rad), comma separated")
     ap.add_argument("--speed-rad-s", type=positive_float, default=0.1,
-                    help=f"knob speed (rad/s), <= the knob's slew rate {knob_speed:g} rad/s")
-    ap.add_argument("--rate-hz", type=float_in(MIN_SCAN_RATE_HZ, MAX_SCAN_RATE_HZ, "Hz"),
-                    default=1000.0, help="interrogator scan rate (Hz)")
+                    help=f"knob speed (rad/s), <= the knob drive's profile velocity "
+                         f"{knob_speed:g} rad/s")
+    ap.add_argument("--rate-hz", type=positive_float, default=1000.0,
+                    help="interrogator scan rate (Hz), within the interrogator's range")
     ap.add_argument("--average-scans", type=positive_int, default=100,
                     help="scans per shape estimate")
     ap.add_argument("--noise-pm", type=non_negative_float, default=1.0,
@@ -211,14 +219,22 @@ def main(argv: list[str] | None = None) -> int:
     turns, hidden = list(args.turns), args.hidden
     if len(turns) < 2:
         ap.error("--turns needs at least 2 turning points (a reversal)")
-    if why := _excitation_error(turns, knob_range):
-        ap.error(f"--turns: {why}, got {','.join(f'{v:g}' for v in turns)}")
     if args.speed_rad_s > knob_speed:  # else the script outruns the knob: no turning point
-        ap.error(f"--speed-rad-s: expected <= {knob_speed:g} rad/s (the knob's slew rate), got "
-                 f"{args.speed_rad_s:g}")
-    from hil.run import check_writable
+        ap.error(f"--speed-rad-s: expected <= {knob_speed:g} rad/s (the knob drive's profile "
+                 f"velocity), got {args.speed_rad_s:g}")
+    if why := _excitation_error(turns, (-math.inf, math.inf)):  # its shape; the range below
+        ap.error(f"--turns: {why}, got {','.join(f'{v:g}' for v in turns)}")
+    from hil.run import check_writable, validate_generated
 
+    rows = excitation_waypoints(turns, args.speed_rad_s)
+    probe = excitation_scenario(rows, "", rate_hz=args.rate_hz, average_scans=args.average_scans,
+                                noise_pm=args.noise_pm, seed=args.seed)
+    del probe["estimators"]  # the plant and the devices only: no calibration file needed yet
     try:
+        sc = validate_generated(probe, "<catheter-pcc excitation>", {  # their own rules
+            "devices.fbg": "--rate-hz", "devices.fbg.noise_pm": "--noise-pm"})
+        if why := _excitation_error(turns, plant_knob_range(sc)):
+            raise HilError(f"--turns: {why}, got {','.join(f'{v:g}' for v in turns)}")
         check_writable(args.out, "--out")  # before the recording, so that nothing is lost
     except HilError as exc:
         ap.exit(2, f"hil calibrate catheter-pcc: {exc}\n")
@@ -227,7 +243,6 @@ def main(argv: list[str] | None = None) -> int:
         ap.exit(2, f"hil calibrate catheter-pcc: {cal}: no fbg_shape calibration; run "
                    f"`hil calibrate fbg-shape` first (or give --shape-calibration)\n")
     geom = PccGeometry()
-    rows = excitation_waypoints(turns, args.speed_rad_s)
     knob, s_mm, signed = record(rows, str(cal.resolve()), rate_hz=args.rate_hz,
                                 average_scans=args.average_scans, noise_pm=args.noise_pm,
                                 seed=args.seed)

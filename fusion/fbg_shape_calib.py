@@ -37,7 +37,7 @@ from fusion.fbg_shape_math import (
     core_wavelengths_nm,
     nominal_grating_s_mm,
 )
-from hil.argtypes import float_in, non_negative_float, non_negative_int, number_list, positive_float
+from hil.argtypes import non_negative_float, non_negative_int, number_list, positive_float
 from hil.errors import HilError
 
 #: The grooves of the fixture drawing (§5.7.2): a 55 mm constant-curvature arc.
@@ -182,19 +182,16 @@ def record_fixtures(fixtures_deg: Sequence[float], dwell_s: float = 1.0,
 
 
 def main(argv: list[str] | None = None) -> int:
-    from devices.fbg.emulator import MAX_SCAN_RATE_HZ, MIN_SCAN_RATE_HZ
-    from devices.physics.fixtures import MAX_ANGLE_DEG
-
     ap = argparse.ArgumentParser(prog="hil calibrate fbg-shape", description=__doc__.split(
         "\n")[0])
     ap.add_argument("--out", default=DEFAULT_OUT, help=f"calibration file (default {DEFAULT_OUT})")
     ap.add_argument("--fixtures", type=number_list, default=DEFAULT_FIXTURES,
-                    help=f"groove angles in deg (within ±{MAX_ANGLE_DEG:g}), comma separated; must "
-                         f"include 0 (straight) and a bent one")
+                    help="groove angles in deg (the fixture board's grooves), comma separated; "
+                         "must include 0 (straight) and a bent one")
     ap.add_argument("--dwell-s", type=positive_float, default=1.0,
                     help="time in each groove (s), > 0.3")
-    ap.add_argument("--rate-hz", type=float_in(MIN_SCAN_RATE_HZ, MAX_SCAN_RATE_HZ, "Hz"),
-                    default=1000.0, help="interrogator scan rate (Hz)")
+    ap.add_argument("--rate-hz", type=positive_float, default=1000.0,
+                    help="interrogator scan rate (Hz), within the interrogator's range")
     ap.add_argument("--noise-pm", type=non_negative_float, default=1.0,
                     help="interrogator noise (pm RMS)")
     ap.add_argument("--seed", type=non_negative_int, default=7)
@@ -204,15 +201,17 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--fixtures must include 0 (the straight fixture gives λ0)")
     if all(a == 0.0 for a in angles):
         ap.error("--fixtures needs a bent fixture besides 0 (it gives the gain)")
-    if not all(abs(a) <= MAX_ANGLE_DEG for a in angles):
-        ap.error(f"--fixtures: expected angles within ±{MAX_ANGLE_DEG:g}° (the grooves), got "
-                 f"{','.join(f'{a:g}' for a in angles)}")
     if not args.dwell_s > 0.3:
         ap.error("--dwell-s must be > 0.3 s (0.2 s settle + scans)")
-    from hil.run import check_writable
+    from hil.run import check_writable, validate_generated
 
     try:
         check_writable(args.out, "--out")  # before the recording, so that nothing is lost
+        validate_generated(  # the plant's and the interrogator's own rules, by option
+            fixture_scenario(angles, args.dwell_s, args.rate_hz, args.noise_pm, args.seed),
+            "<fbg-shape calibration>", {"plant.fixture_schedule_deg": "--fixtures",
+                                        "devices.fbg": "--rate-hz",
+                                        "devices.fbg.noise_pm": "--noise-pm"})
     except HilError as exc:
         ap.exit(2, f"hil calibrate fbg-shape: {exc}\n")
     recs = record_fixtures(angles, args.dwell_s, rate_hz=args.rate_hz, noise_pm=args.noise_pm,

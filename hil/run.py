@@ -16,7 +16,7 @@ from threadpoolctl import threadpool_limits
 
 from hil import metrics
 from hil.clock import WallClock
-from hil.errors import HilError
+from hil.errors import HilError, ScenarioError
 from hil.estimates import EstimateRun
 from hil.runtime import Runtime, make_clock
 from hil.scenario.assemble import ESTIMATE_LOG, RECORDER, STREAMS, Assembly, assemble
@@ -134,6 +134,30 @@ def with_comparisons(main: RunResult, variants: dict[str, RunResult]) -> RunResu
              | ({"estimators": r.estimators} if r.estimators else {})
              for name, r in variants.items()}
     return replace(main, comparisons=comps)
+
+
+def validate_generated(data: dict[str, Any], what: str, options: dict[str, str]) -> Scenario:
+    """Validate a scenario that a command wrote from its options, before it runs.
+
+    ``options`` maps scenario keys (``plant.fixture_schedule_deg``; ``devices.fbg`` for a check
+    of the whole table) to the option that set them: a value the scenario refuses is reported
+    as that option's error (HilError ``--rate-hz: scan rate must be ...``), since the user
+    never saw the generated key; other errors keep their key. The component's own check is
+    the rule, so a command need not know the device's limits (nor import the device)."""
+    from hil.scenario.loader import validate
+
+    try:
+        sc = validate(data, what)
+        assemble(sc)  # devices, estimators, controller: every component's own checks
+    except ScenarioError as exc:
+        option = options.get(exc.key)
+        if option is None:
+            raise
+        expected = exc.expected.removeprefix("a valid value (").removeprefix(
+            "valid values (").removesuffix(")")
+        got = "" if exc.got is None else f", got {exc.got!r}"
+        raise HilError(f"{option}: {expected}{got}") from exc
+    return sc
 
 
 def check_writable(path: str | Path, option: str) -> None:

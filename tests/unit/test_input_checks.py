@@ -338,7 +338,7 @@ def test_a_stuck_channel_the_fiber_does_not_have_is_refused_in_a_scenario() -> N
     (["--turns", "0.3,0.5"], "--turns: the knob must move both ways"),  # lost the recording
     (["--turns", "1,-1"], "--turns: turning points must be within the knob's range"),
     (["--speed-rad-s", "100"], "--speed-rad-s: expected <= 0.5 rad/s"),
-    (["--rate-hz", "1"], "argument --rate-hz: expected a number in [39.14, 5000] Hz"),
+    (["--rate-hz", "1"], "--rate-hz: scan rate must be in [39.1, 5000] Hz, got 1.0"),
     (["--average-scans", "0"], "argument --average-scans: expected an integer >= 1"),
     (["--noise-pm", "-1"], "argument --noise-pm: expected a finite number >= 0"),
     (["--hidden", "0"], "argument --hidden: expected comma-separated integers >= 1"),
@@ -372,9 +372,10 @@ def test_a_shape_calibration_that_is_not_text_is_named(tmp_path: Path) -> None:
     (["--fixtures", "0"], "--fixtures needs a bent fixture besides 0"),  # was a traceback
     (["--fixtures", "0,0"], "--fixtures needs a bent fixture besides 0"),
     (["--fixtures", "nan,0"], "argument --fixtures: expected comma-separated finite numbers"),
-    (["--fixtures", "0,180"], "--fixtures: expected angles within ±105°"),
+    (["--fixtures", "0,180"], "--fixtures: fixture_schedule_deg: every angle must be within "
+                              "±105.0°"),
     (["--dwell-s", "inf"], "argument --dwell-s: expected a finite number > 0"),
-    (["--rate-hz", "1"], "argument --rate-hz: expected a number in [39.14, 5000] Hz"),
+    (["--rate-hz", "1"], "--rate-hz: scan rate must be in [39.1, 5000] Hz, got 1.0"),
     (["--noise-pm", "nan"], "argument --noise-pm: expected a finite number >= 0"),
     (["--seed", "-1"], "argument --seed: expected an integer >= 0"),
 ])
