@@ -167,12 +167,14 @@ class MonoSlamParams:
     """How ORB ranks the FAST corners it keeps: "harris" (OpenCV's default) or "fast" (the FAST
     score, as ORB-SLAM; no Harris pass, ~0.3 ms a frame less). "fast" makes SLAM itself more
     accurate: ch6-slam seeds 1-4 APE 0.55 / 0.72 / 0.54 / 0.54 -> 0.50 / 0.46 / 0.44 / 0.40 mm,
-    max 3.9 / 3.0 / 3.5 / 1.9 -> 1.8 / 1.7 / 2.1 / 1.5 mm, relocalisations 3 -> 0; ch6-lighting
-    seed 1 / 2 APE 0.55 / 0.50 -> 0.43 / 0.49 mm, relocalisations 4 / 8 -> 1 / 2; ch6-occlusion
-    seed 1 0.59 -> 0.43 mm. But the GTSAM fusion of that SLAM with the ELM came out worse in all
-    three closed loops tried (position RMSE 0.358 / 0.322 / 0.453 -> 0.381 / 0.344 / 0.486 mm,
-    lighting 1 / 2, occlusion 1): the fuser's SLAM noise model was calibrated on the Harris
-    features' errors. So "harris" stays the default until that model is revisited."""
+    relocalisations 3 -> 0; in the closed loops of ch6-lighting and ch6-occlusion (seeds 1-3
+    each) APE 0.55 / 0.50 / 0.54 and 0.59 / 0.48 / 0.53 -> 0.43 / 0.49 / 0.52 and 0.43 / 0.49 /
+    0.52 mm, relocalisations 18 / 22 -> 5 / 11. But the GTSAM output did not follow: ch6-lighting
+    0.358 / 0.322 / 0.318 -> 0.381 / 0.344 / 0.349 mm (worse on all three, and the loop's
+    tracking error with it), ch6-occlusion 0.453 / 0.478 / 0.592 -> 0.486 / 0.418 / 0.531 mm.
+    The ELM, trained on the EM along the path the loop takes, moves as much (0.50-0.93 mm), so
+    part of it is the loop's spread; and test_vo's dark-gap sequence relocalises once more
+    with it. Not shown to help the fused loop, so "harris" stays the default."""
     gate_px: float = 60.0
     """A map point's match must lie this close (px) to its predicted projection."""
     min_inliers: int = 30
