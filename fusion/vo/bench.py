@@ -7,7 +7,8 @@ with sensor noise and a JPEG round trip as on the camera link. The tip moves on 
 robot's circle (position and tilt together). Prints the mean / median / p95 / max CPU ms
 (process time, so other load on a shared machine counts less) per frame of
 ``Tracker.process`` (ORB, matching, PnP; a keyframe's local bundle adjustment is counted in
-the frame that makes it), and the mean wall ms, with OpenCV on one thread and on its default
+the frame that makes it), the mean share of the ORB extraction in it, and the mean wall ms,
+with OpenCV on one thread and on its default
 threads (``--cv-threads``): more threads cut the wall time of a frame (what real time at 30 fps
 needs) and add to its CPU (what a simulated-time run pays). The target is 15 ms on a 2-core
 2.0 GHz machine.
@@ -19,6 +20,7 @@ import argparse
 import math
 import sys
 import time
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -109,24 +111,41 @@ def frames(n: int, seed: int = 0, noise_std_dn: float = 2.0, rate_hz: float = 30
     return out
 
 
+@dataclass(frozen=True)
+class _Timing:
+    """One run's figures: CPU ms per frame (total and its ORB extraction), mean wall ms,
+    tracked frames, keyframes."""
+
+    cpu_ms: NDArray[np.float64]
+    orb_ms: NDArray[np.float64]
+    wall_ms: float
+    tracked: int
+    keyframes: int
+
+
 def _run(data: list[tuple[F64, F64, NDArray[np.uint8]]], config: TrackerConfig, repeat: int,
-         ) -> tuple[NDArray[np.float64], float, int, int]:
-    """The best of ``repeat`` runs by mean CPU: CPU ms per frame, mean wall ms, tracked
-    frames, keyframes."""
-    best: tuple[NDArray[np.float64], float, int, int] | None = None
+         ) -> _Timing:
+    """The best of ``repeat`` runs by mean CPU per frame (``Tracker.process`` timed as its two
+    halves: the ORB extraction, then matching, PnP and the map)."""
+    best: _Timing | None = None
     for _ in range(repeat):
         tracker = Tracker(K_NOMINAL, SIZE_PX, SIZE_PX, config)
-        cpu, wall, tracked, keyframes = [], [], 0, 0
+        cpu, orb, wall, tracked, keyframes = [], [], [], 0, 0
         for _, _, img in data:
             c0, t0 = time.process_time(), time.perf_counter()
-            res = tracker.process(img)
-            cpu.append(time.process_time() - c0)
+            feats = tracker.extract(img)
+            c1 = time.process_time()
+            res = tracker.process_features(feats)
+            c2 = time.process_time()
             wall.append(time.perf_counter() - t0)
+            cpu.append(c2 - c0)
+            orb.append(c1 - c0)
             tracked += res.state == TRACKING
             keyframes += res.keyframe
-        ms = np.array(cpu) * 1e3
-        if best is None or ms.mean() < best[0].mean():
-            best = (ms, float(np.mean(wall)) * 1e3, tracked, keyframes)
+        run = _Timing(np.array(cpu) * 1e3, np.array(orb) * 1e3, float(np.mean(wall)) * 1e3,
+                      tracked, keyframes)
+        if best is None or run.cpu_ms.mean() < best.cpu_ms.mean():
+            best = run
     assert best is not None
     return best
 
@@ -158,21 +177,22 @@ def main(argv: list[str]) -> int:
     table = Table(title=f"mono_slam VO, {SIZE_PX}x{SIZE_PX} frames, {args.features} ORB "
                         f"features on {args.levels} levels ({args.orb_score} score), best of "
                         f"{args.repeat} runs")
-    for col in ("cv threads", "frames", "tracked", "keyframes", "mean CPU ms", "median",
-                "p95", "max", "mean wall ms"):
+    for col in ("cv threads", "frames", "tracked", "keyframes", "mean CPU ms", "of which ORB",
+                "median", "p95", "max", "mean wall ms"):
         table.add_column(col, justify="right")
     before = cv2.getNumThreads()
     try:
         for n in args.cv_threads:
             cv2.setNumThreads(n if n > 0 else -1)  # -1: OpenCV's default
-            ms, wall_ms, tracked, keyframes = _run(data, config, args.repeat)
+            r = _run(data, config, args.repeat)
+            ms = r.cpu_ms
             table.add_row(str(n) if n > 0 else f"default ({cv2.getNumThreads()})", str(len(ms)),
-                          str(tracked), str(keyframes), f"{ms.mean():.2f}",
-                          f"{np.median(ms):.2f}", f"{np.percentile(ms, 95):.2f}",
-                          f"{ms.max():.2f}", f"{wall_ms:.2f}")
+                          str(r.tracked), str(r.keyframes), f"{ms.mean():.2f}",
+                          f"{r.orb_ms.mean():.2f}", f"{np.median(ms):.2f}",
+                          f"{np.percentile(ms, 95):.2f}", f"{ms.max():.2f}", f"{r.wall_ms:.2f}")
     finally:
         cv2.setNumThreads(before)
-    console = Console(width=max(Console().width, 110))
+    console = Console(width=max(Console().width, 120))
     console.print(table)
     console.print(f"target (issue 9): <= {REFERENCE_TARGET_MS:g} ms per frame on the 2-core "
                   f"2.0 GHz reference = <= {REFERENCE_TARGET_MS / args.speed_ratio:.1f} ms here, "

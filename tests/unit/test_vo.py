@@ -360,3 +360,16 @@ def test_the_alignment_s_own_error_grows_away_from_where_it_was_fitted() -> None
     at = [np.trace(white.position_cov(c + [d, 0.0, 0.0])) for d in (5.0, 25.0)]
     assert at[1] == pytest.approx(25 * at[0], rel=0.05)  # the std grows linearly
     assert np.trace(correlated.position_cov(c + [25.0, 0.0, 0.0])) > 10 * at[1]
+
+
+def test_the_vo_bench_prints_the_time_per_frame_and_its_orb_share(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from fusion.vo.bench import main
+
+    assert main(["--frames", "40", "--repeat", "1", "--cv-threads", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "of which" in out and "ORB" in out and "target (issue 9)" in out
+    row = next(line for line in out.splitlines() if line.startswith("│") and "40" in line)
+    cells = [c.strip() for c in row.strip("│").split("│")]
+    total_ms, orb_ms = float(cells[4]), float(cells[5])
+    assert 0 < orb_ms < total_ms  # extraction is part of the frame, and not all of it
