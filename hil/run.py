@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -77,9 +79,32 @@ def run_scenario(sc: Scenario, *, realtime: bool = False,
     BLAS runs on one thread: the simulator's matrices are small (GP fits, Kalman and factor
     graph updates), where OpenBLAS threads only contend with the run's own thread (3-7x slower
     LGPR fits on a busy 2-core machine), and the results do not depend on the core count.
+    OpenCV too (`_opencv_on_one_thread`).
     """
-    with threadpool_limits(limits=1, user_api="blas"):
+    with threadpool_limits(limits=1, user_api="blas"), _opencv_on_one_thread():
         return _run(sc, realtime, progress, assembly)
+
+
+@contextmanager
+def _opencv_on_one_thread() -> Iterator[None]:
+    """OpenCV on one thread while a run lasts, if a component uses it (imported by assembly).
+
+    The frames are 400x400: OpenCV's worker threads (one per core) cut no wall time there but
+    cost CPU, which the run's own thread and the other processes on a 2-core machine need.
+    Measured on ch6-slam (85 s simulated): 45.3 s wall / 56.4 s CPU on OpenCV's default two
+    threads, 45.8 s / 46.3 s on one, with the same JSON byte for byte (ORB, PnP and the warps
+    give the same results on any thread count).
+    """
+    cv2 = sys.modules.get("cv2")
+    if cv2 is None:
+        yield
+        return
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)
 
 
 def _run(sc: Scenario, realtime: bool, progress: Callable[[float], None] | None,
