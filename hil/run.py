@@ -89,11 +89,13 @@ def run_scenario(sc: Scenario, *, realtime: bool = False,
 def _opencv_on_one_thread() -> Iterator[None]:
     """OpenCV on one thread while a run lasts, if a component uses it (imported by assembly).
 
-    The frames are 400x400: OpenCV's worker threads (one per core) cut no wall time there but
-    cost CPU, which the run's own thread and the other processes on a 2-core machine need.
-    Measured on ch6-slam (85 s simulated): 45.3 s wall / 56.4 s CPU on OpenCV's default two
-    threads, 45.8 s / 46.3 s on one, with the same JSON byte for byte (ORB, PnP and the warps
-    give the same results on any thread count).
+    The frames are 400x400: OpenCV's worker threads (one per core) cut little wall time there
+    but cost CPU, which the run's own thread and the other processes on a 2-core machine need
+    (the CPU figure is what `hil bench sim` judges). Measured, OpenCV's default two threads ->
+    one: ch6-slam (85 s simulated) 45.3 s wall / 56.4 s CPU -> 42.0 / 42.5 s; ch6-elephant (60
+    s, twice) CPU 35.7 / 33.9 -> 32.2 / 30.2 s, wall 31.2 / 29.4 -> 32.2 / 30.2 s (+3 %: its
+    renders gain a little from a second thread). The JSON is the same byte for byte (ORB, PnP
+    and the warps give the same results on any thread count).
     """
     cv2 = sys.modules.get("cv2")
     if cv2 is None:
