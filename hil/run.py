@@ -79,15 +79,17 @@ def run_scenario(sc: Scenario, *, realtime: bool = False,
     BLAS runs on one thread: the simulator's matrices are small (GP fits, Kalman and factor
     graph updates), where OpenBLAS threads only contend with the run's own thread (3-7x slower
     LGPR fits on a busy 2-core machine), and the results do not depend on the core count.
-    OpenCV too (`_opencv_on_one_thread`).
+    OpenCV too in simulated time (`_opencv_on_one_thread`).
     """
-    with threadpool_limits(limits=1, user_api="blas"), _opencv_on_one_thread():
+    with threadpool_limits(limits=1, user_api="blas"), _opencv_on_one_thread(not realtime):
         return _run(sc, realtime, progress, assembly)
 
 
 @contextmanager
-def _opencv_on_one_thread() -> Iterator[None]:
-    """OpenCV on one thread while a run lasts, if a component uses it (imported by assembly).
+def _opencv_on_one_thread(active: bool = True) -> Iterator[None]:
+    """OpenCV on one thread while a simulated-time run lasts (``active``), if a component uses
+    it (imported by assembly). A real-time run keeps OpenCV's threads: there the wall time of
+    a frame is what must fit, and a second core may shorten it.
 
     The frames are 400x400: OpenCV's worker threads (one per core) cut little wall time there
     but cost CPU, which the run's own thread and the other processes on a 2-core machine need
@@ -98,7 +100,7 @@ def _opencv_on_one_thread() -> Iterator[None]:
     and the warps give the same results on any thread count).
     """
     cv2 = sys.modules.get("cv2")
-    if cv2 is None:
+    if cv2 is None or not active:
         yield
         return
     before = cv2.getNumThreads()

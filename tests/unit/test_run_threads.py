@@ -1,4 +1,4 @@
-"""A run keeps BLAS and OpenCV on one thread while it lasts, and gives them back after."""
+"""A run keeps BLAS on one thread, and OpenCV too in simulated time, and gives them back."""
 
 from __future__ import annotations
 
@@ -11,8 +11,9 @@ from hil.run import run_scenario
 from hil.scenario.loader import load
 
 
-def test_a_run_keeps_opencv_and_blas_on_one_thread_and_restores_them(
-        monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize(("realtime", "cv_threads"), [(False, 1), (True, 2)])
+def test_a_run_keeps_blas_and_in_simulated_time_opencv_on_one_thread(
+        monkeypatch: pytest.MonkeyPatch, realtime: bool, cv_threads: int) -> None:
     seen: list[tuple[int, list[int]]] = []
     inner = hil.run._run
 
@@ -25,9 +26,10 @@ def test_a_run_keeps_opencv_and_blas_on_one_thread_and_restores_them(
     before = cv2.getNumThreads()
     cv2.setNumThreads(2)
     try:
-        run_scenario(load("ch3-cc-square", ["duration_s=1.0", "variants={}"]))
+        run_scenario(load("ch3-cc-square", ["duration_s=0.5", "variants={}"]),
+                     realtime=realtime)  # (a real-time run takes its 0.5 s of wall time)
         assert cv2.getNumThreads() == 2  # given back
     finally:
         cv2.setNumThreads(before)
-    (cv_threads, blas_threads), = seen
-    assert cv_threads == 1 and all(n == 1 for n in blas_threads)
+    (cv, blas), = seen
+    assert cv == cv_threads and all(n == 1 for n in blas)
