@@ -42,9 +42,8 @@ from hil.argtypes import (
     positive_int,
     size_list,
 )
+from hil.components import PlantInfo
 from hil.errors import HilError
-from hil.scenario.assemble import assemble
-from hil.scenario.model import Scenario
 
 DEFAULT_OUT = "out/catheter_pcc_model.json"
 #: The excitation's knob drive: steps per rad and the profile velocity it is set to (steps/s),
@@ -171,12 +170,11 @@ def learn(knob: FloatArray, s_mm: FloatArray, signed_curvature: FloatArray,
     return LearnedPccModel(geometry, net, rng, {**(info or {}), **facts})
 
 
-def plant_knob_range(sc: Scenario) -> tuple[float, float]:
-    """The knob's limits (rad) as the scenario's plant states them (`hil.components.PlantInfo`:
-    what a controller may know of its plant), not read from the physics."""
-    plant = assemble(sc).plant
-    knob = plant.actuator_names.index("knob") if "knob" in plant.actuator_names else 0
-    return plant.lower_limits[knob], plant.upper_limits[knob]
+def knob_range(plant: PlantInfo) -> tuple[float, float]:
+    """The knob's limits (rad) as the excitation's plant states them (what a controller may
+    know of its plant), not read from the physics. The knob is the first actuator, as in the
+    excitation's waypoints and the drives' position[0] that `record` reads."""
+    return plant.lower_limits[0], plant.upper_limits[0]
 
 
 def _excitation_error(turns: Sequence[float], knob_range: tuple[float, float]) -> str:
@@ -231,9 +229,9 @@ def main(argv: list[str] | None = None) -> int:
                                 noise_pm=args.noise_pm, seed=args.seed)
     del probe["estimators"]  # the plant and the devices only: no calibration file needed yet
     try:
-        sc = validate_generated(probe, "<catheter-pcc excitation>", {  # their own rules
+        assembly = validate_generated(probe, "<catheter-pcc excitation>", {  # their own rules
             "devices.fbg": "--rate-hz", "devices.fbg.noise_pm": "--noise-pm"})
-        if why := _excitation_error(turns, plant_knob_range(sc)):
+        if why := _excitation_error(turns, knob_range(assembly.plant)):
             raise HilError(f"--turns: {why}, got {','.join(f'{v:g}' for v in turns)}")
         check_writable(args.out, "--out")  # before the recording, so that nothing is lost
     except HilError as exc:

@@ -165,19 +165,19 @@ def with_comparisons(main: RunResult, variants: dict[str, RunResult]) -> RunResu
     return replace(main, comparisons=comps)
 
 
-def validate_generated(data: dict[str, Any], what: str, options: dict[str, str]) -> Scenario:
-    """Validate a scenario that a command wrote from its options, before it runs.
+def validate_generated(data: dict[str, Any], what: str, options: dict[str, str]) -> Assembly:
+    """Validate and assemble a scenario that a command wrote from its options, before it runs.
 
     ``options`` maps scenario keys (``plant.fixture_schedule_deg``; ``devices.fbg`` for a check
     of the whole table) to the option that set them: a value the scenario refuses is reported
     as that option's error (HilError ``--rate-hz: scan rate must be ...``), since the user
     never saw the generated key; other errors keep their key. The component's own check is
-    the rule, so a command need not know the device's limits (nor import the device)."""
+    the rule, so a command need not know the device's limits (nor import the device). The
+    assembly tells what the graph may know of the plant (``.plant``: its actuator limits)."""
     from hil.scenario.loader import validate
 
-    try:
-        sc = validate(data, what)
-        assemble(sc)  # devices, estimators, controller: every component's own checks
+    try:  # assembling runs every component's own checks: devices, estimators, controller
+        return assemble(validate(data, what))
     except ScenarioError as exc:
         option = options.get(exc.key)
         if option is None:
@@ -186,7 +186,6 @@ def validate_generated(data: dict[str, Any], what: str, options: dict[str, str])
             "valid values (").removesuffix(")")
         got = "" if exc.got is None else f", got {exc.got!r}"
         raise HilError(f"{option}: {expected}{got}") from exc
-    return sc
 
 
 def check_writable(path: str | Path, option: str) -> None:
