@@ -60,7 +60,7 @@ import numpy as np
 from fusion.fbg_motion import FbgMotionModel, FbgMotionPair
 from fusion.motion_fusion import true_step_motion
 from fusion.template_motion import TemplateMotionParams
-from hil.argtypes import non_negative_float
+from hil.argtypes import non_negative_float, non_negative_int, positive_float, size_list
 from hil.errors import HilError
 from hil.messages import FloatArray
 
@@ -354,52 +354,42 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="hil calibrate fbg-motion", description=__doc__.split(
         "\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="out/fbg-motion.json", help="model file to write (JSON)")
-    ap.add_argument("--duration-s", type=float, default=1200.0, help="training sweep (s)")
-    ap.add_argument("--seed", type=int, default=7, help="run seed of the training sweep")
+    ap.add_argument("--duration-s", type=positive_float, default=1200.0,
+                    help="training sweep (s)")
+    ap.add_argument("--seed", type=non_negative_int, default=7,
+                    help="run seed of the training sweep")
     ap.add_argument("--scene", default="pattern", choices=("pattern", "lego", "liver"),
                     help="training view: the random-speckle card (default), lego or liver")
-    ap.add_argument("--scene-distance-mm", type=float, default=30.0,
+    ap.add_argument("--scene-distance-mm", type=positive_float, default=30.0,
                     help="camera-to-scene distance of the training view (mm); default the "
                          "liver's working distance")
-    ap.add_argument("--step-s", type=float, default=0.598,
+    ap.add_argument("--step-s", type=positive_float, default=0.598,
                     help="template-matching step (s): as in the task that uses the model")
     ap.add_argument("--settle-s", type=float, default=6.0,
                     help="steps before this time (s), the approach to the sweep's start, are "
                          "not used")
     default = ActuationSweep()
-    ap.add_argument("--radius-steps", type=float, default=default.radius_steps,
+    ap.add_argument("--radius-steps", type=positive_float, default=default.radius_steps,
                     help="bending: radius of the swept disc of differential actuation (steps)")
     ap.add_argument("--common-steps", type=float, nargs=2, default=default.common_steps,
                     metavar=("LO", "HI"), help="range of the common mode (extension, steps)")
-    ap.add_argument("--max-speed-steps-s", type=float, default=default.max_speed_steps_s,
+    ap.add_argument("--max-speed-steps-s", type=positive_float,
+                    default=default.max_speed_steps_s,
                     help="fastest differential actuation speed of a segment (steps/s)")
     ap.add_argument("--push-max-n", type=non_negative_float, default=0.0,
                     help="lateral tip loads during the sweep: random force targets up to this "
                          "(N), ramped over 4 s, a new one every 5-10 s (default 0: none, as the "
                          "thesis's sweep)")
-    ap.add_argument("--hidden", default="32,32",
+    ap.add_argument("--hidden", type=size_list, default=(32, 32),
                     help="hidden layer sizes of the network, comma-separated")
     args = ap.parse_args(argv)
-    try:
-        hidden = tuple(int(h) for h in args.hidden.split(","))
-    except ValueError:
-        hidden = ()
+    hidden = args.hidden
     if not (math.isfinite(args.settle_s) and args.settle_s > 1.0):  # the approach is 1 s less
         print(f"error: --settle-s must be > 1 s, got {args.settle_s}", file=sys.stderr)
         return 2
-    checks = {"--step-s": args.step_s, "--scene-distance-mm": args.scene_distance_mm,
-              "--radius-steps": args.radius_steps, "--max-speed-steps-s": args.max_speed_steps_s}
-    for option, value in checks.items():
-        if not (math.isfinite(value) and value > 0):
-            print(f"error: {option} must be > 0, got {value}", file=sys.stderr)
-            return 2
     lo, hi = args.common_steps
     if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi):
         print(f"error: --common-steps must be 0 <= LO <= HI, got {lo:g} {hi:g}", file=sys.stderr)
-        return 2
-    if not hidden or min(hidden) < 1:
-        print(f"error: --hidden must be positive integers like 32,32, got {args.hidden!r}",
-              file=sys.stderr)
         return 2
     from hil.run import check_writable
 

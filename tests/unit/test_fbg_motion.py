@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -102,9 +103,17 @@ def test_short_training_sweep_writes_a_loadable_model(tmp_path: Path,
     label = np.array(info["label_error_px"])
     assert np.all(label < np.array(info["label_step_rms_px"]))  # labels follow the motion
     assert model.predict(np.zeros(16), np.zeros(16)).shape == (1, 2)
-    assert main(["--out", str(out), "--scene-distance-mm", "0"]) == 2
-    assert main(["--out", str(out), "--common-steps", "600", "500"]) == 2
-    assert main(["--out", str(out), "--hidden", "32,x"]) == 2
+    for bad in (["--scene-distance-mm", "0"], ["--common-steps", "600", "500"],
+                ["--hidden", "32,x"]):
+        assert _exit_code(main, ["--out", str(out), *bad]) == 2
+
+
+def _exit_code(main: Callable[[list[str]], int], argv: list[str]) -> int:
+    """main's return value, or the code of argparse's usage error."""
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
 
 
 def test_actuation_sweep_covers_its_disc_at_every_speed_from_rest() -> None:

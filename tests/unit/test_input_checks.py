@@ -147,16 +147,22 @@ def test_estimator_camera_figures_name_their_key(scenario: str, override: str, k
     assert info.value.key == key
 
 
-@pytest.mark.parametrize(("option", "value"), [("--step-s", "0"), ("--settle-s", "-1")])
+@pytest.mark.parametrize(("option", "value", "message"), [
+    ("--step-s", "0", "argument --step-s: expected a finite number > 0"),
+    ("--settle-s", "-1", "error: --settle-s must be > 1 s"),
+    ("--hidden", "32,x", "argument --hidden: expected comma-separated integers >= 1"),
+    ("--seed", "-1", "argument --seed: expected an integer >= 0"),
+])
 def test_fbg_motion_calibration_options_are_checked_before_the_sweep(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str], option: str, value: str) -> None:
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], option: str, value: str,
+        message: str) -> None:
     """--step-s 0 ran the whole sweep and wrote a model with step_s = 0; --settle-s -1 was
     reported as the waypoints of a temporary scenario file."""
     from fusion.fbg_motion_train import main
 
     out = tmp_path / "m.json"
-    assert main(["--out", str(out), option, value]) == 2
-    assert f"error: {option} must be" in capsys.readouterr().err
+    assert _exit_code(main, ["--out", str(out), option, value]) == 2
+    assert message in capsys.readouterr().err
     assert not out.exists()
 
 
